@@ -1,0 +1,14 @@
+"""neural-samm: inverse reinforcement learning under state-adversarial perturbations.
+
+Packages, from the bottom layer up (imports only go downwards):
+
+- :mod:`neural_samm.samdp`: the problem (tabular SA-MDPs, grid worlds, exact operators).
+- :mod:`neural_samm.features`, :mod:`neural_samm.adversaries`, :mod:`neural_samm.data`.
+- :mod:`neural_samm.rl`, :mod:`neural_samm.irl`, :mod:`neural_samm.eval`,
+  :mod:`neural_samm.dashboards`.
+- :mod:`neural_samm.jobs`: runnable jobs (config in, run directory out).
+
+See ``docs/equations.md`` for where each equation of the paper lives.
+"""
+
+__version__ = "0.1.0"

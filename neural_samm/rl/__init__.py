@@ -1,0 +1,50 @@
+"""Forward solvers: exact tabular RL in SA-MDPs.
+
+- :func:`evaluate`: V, Q and E_P0 V of a policy under an adversary kernel (Eq. 4-5).
+- :func:`optimal_adversary`: nu*(pi) by value iteration on Eq. 6 (Theorem 1).
+- :func:`value_iteration`: the clean MDP's optimal policy (Eq. 2).
+- :func:`best_response`: the best policy against a fixed adversary (Figure 3b).
+- :func:`rso_optimize`: RSO policy optimisation (Eq. 8; Danskin ascent or Algorithm 2).
+"""
+
+from torch import Tensor
+
+from ..adversaries import OptimalAdversaryResult, solve_optimal_adversary
+from ..samdp import PolicyValues, TabularSAMDP, policy_evaluation
+from .policy_gradient import best_response
+from .result import PolicyResult
+from .rso import RSO_METHODS, rso_optimize
+from .value_iteration import value_iteration
+
+__all__ = [
+    "RSO_METHODS",
+    "OptimalAdversaryResult",
+    "PolicyResult",
+    "PolicyValues",
+    "best_response",
+    "evaluate",
+    "optimal_adversary",
+    "rso_optimize",
+    "value_iteration",
+]
+
+
+def evaluate(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, adversary_kernel=None, *,
+             reward_on: str = "true") -> PolicyValues:
+    """V, Q and the objective E_P0 V of an observation policy under a fixed adversary.
+
+    ``adversary_kernel`` is ``None`` (no attack), a dense ``[S, S]`` kernel or a
+    :class:`~neural_samm.samdp.PerturbationKernel`. See
+    :func:`neural_samm.samdp.policy_evaluation`.
+    """
+    return policy_evaluation(samdp, policy, reward, adversary_kernel, reward_on=reward_on)
+
+
+def optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
+                      reward_on: str = "true", tol: float = 1e-10) -> OptimalAdversaryResult:
+    """The optimal adversary nu*(pi) for a fixed policy (Theorem 1, Eq. 6).
+
+    Returns ``.kernel [S, S]`` (dense; ``.sparse`` for large problems), ``.values [S]``,
+    ``.shown [S]`` and ``.value`` = E_P0 V_{pi o nu*}.
+    """
+    return solve_optimal_adversary(samdp, policy, reward, reward_on=reward_on, tol=tol)

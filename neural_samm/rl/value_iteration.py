@@ -1,0 +1,45 @@
+"""Value iteration on the clean MDP (Eq. 2): the optimal policy without an adversary."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..samdp import TabularSAMDP, expected_next_value
+from ..samdp.operators import _check_reward, _tolerance_reached
+from .result import PolicyResult
+
+__all__ = ["value_iteration"]
+
+
+def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
+                    max_iter: int = 100_000) -> PolicyResult:
+    """Optimal values and a deterministic greedy policy of the clean MDP.
+
+    V <- R + gamma * max_a sum_s' P(s'|s,a) V(s') (the Bellman optimality operator; the
+    policy is optimal in every state, Eq. 2). Ties go to the lowest action index.
+
+    Args:
+        samdp: the problem (its perturbation sets are ignored).
+        reward: ``[S]`` state reward.
+
+    Returns:
+        :class:`PolicyResult` with a one-hot ``policy [S, A]``.
+    """
+    r = _check_reward(samdp, reward)
+    v = r.clone()
+    for it in range(1, max_iter + 1):
+        v_new = r + samdp.gamma * expected_next_value(samdp, v).max(1).values
+        delta = float((v_new - v).abs().max())
+        v = v_new
+        if _tolerance_reached(delta, samdp.gamma, tol):
+            break
+    else:
+        raise RuntimeError(f"value_iteration did not reach tol={tol} in {max_iter} backups")
+    q = expected_next_value(samdp, v)
+    best = q >= q.max(1, keepdim=True).values - 1e-12 * (1 + q.abs())
+    action = best.to(torch.int8).argmax(1)
+    policy = torch.nn.functional.one_hot(action, samdp.num_actions).to(torch.float64)
+    return PolicyResult(policy=policy, value=float(samdp.initial @ v), values=v,
+                        method="value_iteration", history=(float(samdp.initial @ v),),
+                        restarts=(float(samdp.initial @ v),))

@@ -1,0 +1,241 @@
+"""Exact operators of a tabular SA-MDP: evaluation under attack, occupancy, feature expectations.
+
+A policy here is an *observation* policy ``pi [S, A]``: ``pi[o, a]`` is the probability of
+action ``a`` when the agent is shown state ``o``. Under an adversary kernel nu, the agent in
+true state s acts with the effective policy (pi o nu)(a | s) = sum_o nu(o | s) pi(a | o)
+(paper Eq. 4-5). The world moves on the true state.
+
+Rewards are state rewards ``R [S]``. ``reward_on`` says which state earns it:
+
+- ``"true"``: R(s_t), the reward of Eq. 4 (what the environment pays).
+- ``"believed"``: R(nu(s_t)), the reward on the shown state, as in the paper's Appendix A.4
+  and in the believed feature expectations of Eq. 11 (for a stochastic kernel, its mean
+  sum_o nu(o | s) R(o)).
+
+Every operator has an iterative form (gathers over the padded tables; scales to millions
+of states) and the dense direct solves are kept as test oracles for small S.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .kernel import PerturbationKernel
+from .tabular import TabularSAMDP
+
+__all__ = [
+    "REWARD_ON",
+    "FeatureExpectations",
+    "PolicyValues",
+    "effective_reward",
+    "expected_next_value",
+    "feature_expectations",
+    "occupancy",
+    "occupancy_dense",
+    "policy_evaluation",
+    "policy_evaluation_dense",
+]
+
+REWARD_ON = ("believed", "true")
+
+
+@dataclass(frozen=True)
+class PolicyValues:
+    """Values of a policy under a fixed adversary kernel.
+
+    Attributes:
+        v: ``[S]`` state values V_{pi o nu}(s) (Eq. 4).
+        q: ``[S, A]`` action values Q_{pi o nu}(s, a) (Eq. 5).
+        value: E_{s ~ P0}[V(s)], the RSO objective of Eq. 8 for this (pi, nu).
+        iterations: backups used by the iterative solve (0 for the dense solve).
+    """
+
+    v: Tensor
+    q: Tensor
+    value: float
+    iterations: int = 0
+
+
+@dataclass(frozen=True)
+class FeatureExpectations:
+    """Discounted feature expectations from P0.
+
+    Attributes:
+        actual: ``[k]`` mu, features of the true states visited (Eq. 10).
+        believed: ``[k]`` mu~, features of the states shown (Eq. 11).
+        occupancy: ``[S]`` discounted state occupancy d(s) = sum_t gamma^t Pr(s_t = s).
+    """
+
+    actual: Tensor
+    believed: Tensor
+    occupancy: Tensor
+
+
+def _check_reward_on(reward_on: str) -> None:
+    if reward_on not in REWARD_ON:
+        raise ValueError(f"reward_on must be one of {', '.join(REWARD_ON)}; got {reward_on!r}")
+
+
+def _check_policy(samdp: TabularSAMDP, policy: Tensor) -> Tensor:
+    S, A = samdp.num_states, samdp.num_actions
+    policy = torch.as_tensor(policy, dtype=torch.float64, device=samdp.device)
+    if policy.shape != (S, A):
+        raise ValueError(f"policy must be [S, A]=[{S}, {A}], got {tuple(policy.shape)}")
+    if (policy < -1e-12).any() or ((policy.sum(1) - 1).abs() > 1e-6).any():
+        raise ValueError("policy rows must be probability distributions over actions")
+    return policy
+
+
+def _check_reward(samdp: TabularSAMDP, reward: Tensor) -> Tensor:
+    reward = torch.as_tensor(reward, dtype=torch.float64, device=samdp.device)
+    if reward.shape != (samdp.num_states,):
+        raise ValueError(f"reward must be a state reward [S]=[{samdp.num_states}], "
+                         f"got {tuple(reward.shape)}")
+    if not torch.isfinite(reward).all():
+        raise ValueError("reward has non-finite entries")
+    return reward
+
+
+def effective_reward(samdp: TabularSAMDP, reward: Tensor, kernel: PerturbationKernel,
+                     reward_on: str) -> Tensor:
+    """``[S]``: the reward earned in true state s under ``reward_on`` (see module docs)."""
+    _check_reward_on(reward_on)
+    reward = _check_reward(samdp, reward)
+    return kernel.believe(reward) if reward_on == "believed" else reward
+
+
+def expected_next_value(samdp: TabularSAMDP, v: Tensor) -> Tensor:
+    """``[S, A]``: sum_{s'} P(s' | s, a) V(s'), zero from terminal states."""
+    ev = (samdp.prob * v[samdp.next_state]).sum(-1)
+    return ev.masked_fill(samdp.terminal.unsqueeze(1), 0.0)
+
+
+def _flat_dynamics(samdp: TabularSAMDP, policy_eff: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-state successor weights under a true-state policy: ``([S, A*M], [S, A*M])``."""
+    w = policy_eff.unsqueeze(-1) * samdp.prob
+    w = w.masked_fill(samdp.terminal.view(-1, 1, 1), 0.0)
+    S = samdp.num_states
+    return w.reshape(S, -1), samdp.next_state.reshape(S, -1)
+
+
+def _tolerance_reached(delta: float, gamma: float, tol: float) -> bool:
+    # ||V_n - V*|| <= gamma / (1 - gamma) * ||V_n - V_{n-1}|| for a gamma-contraction
+    return delta * gamma <= tol * (1.0 - gamma) or gamma == 0.0
+
+
+def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
+                      adversary_kernel=None, *, reward_on: str = "true", tol: float = 1e-10,
+                      max_iter: int = 100_000) -> PolicyValues:
+    """V and Q of an observation policy under a fixed adversary (Eq. 4-5), iteratively.
+
+    Repeats V <- R_eff + gamma * sum_a (pi o nu)(a|s) sum_m p[s,a,m] V[next[s,a,m]] until the
+    sup-norm error bound falls below ``tol``. Cost per backup ``O(S * A * M)``.
+
+    Args:
+        samdp: the problem.
+        policy: ``[S, A]`` observation policy.
+        reward: ``[S]`` state reward.
+        adversary_kernel: ``None`` (no attack), a :class:`PerturbationKernel`, or ``[S, S]``.
+        reward_on: ``"true"`` or ``"believed"``.
+        tol: sup-norm accuracy of V.
+        max_iter: backups before giving up (raises ``RuntimeError``).
+
+    Returns:
+        :class:`PolicyValues`.
+    """
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    r = effective_reward(samdp, reward, kernel, reward_on)
+    w, idx = _flat_dynamics(samdp, kernel.believe(policy))
+    v = r.clone()
+    gamma = samdp.gamma
+    for it in range(1, max_iter + 1):
+        v_new = r + gamma * (w * v[idx]).sum(1)
+        delta = float((v_new - v).abs().max())
+        v = v_new
+        if _tolerance_reached(delta, gamma, tol):
+            break
+    else:
+        raise RuntimeError(f"policy_evaluation did not reach tol={tol} in {max_iter} backups")
+    q = r.unsqueeze(1) + gamma * expected_next_value(samdp, v)
+    return PolicyValues(v=v, q=q, value=float(samdp.initial @ v), iterations=it)
+
+
+def policy_evaluation_dense(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
+                            adversary_kernel=None, *, reward_on: str = "true") -> PolicyValues:
+    """Direct solve V = (I - gamma P_{pi o nu})^{-1} R_eff (Eq. 4); small S, test oracle."""
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    r = effective_reward(samdp, reward, kernel, reward_on)
+    P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
+    P_pi = torch.einsum("sa,sat->st", kernel.believe(policy), P)
+    S = samdp.num_states
+    eye = torch.eye(S, dtype=torch.float64, device=samdp.device)
+    v = torch.linalg.solve(eye - samdp.gamma * P_pi, r)
+    q = r.unsqueeze(1) + samdp.gamma * torch.einsum("sat,t->sa", P, v)
+    return PolicyValues(v=v, q=q, value=float(samdp.initial @ v))
+
+
+def occupancy(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None, *,
+              tol: float = 1e-10, max_iter: int = 100_000) -> Tensor:
+    """``[S]`` discounted occupancy d = sum_t gamma^t Pr(s_t = s) from P0 under pi o nu.
+
+    Iterates d <- P0 + gamma * P_{pi o nu}^T d with a scatter-add (no dense matrix).
+    Without terminal states, ``d.sum() == 1 / (1 - gamma)``.
+    """
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    w, idx = _flat_dynamics(samdp, kernel.believe(policy))
+    p0 = samdp.initial
+    d = p0.clone()
+    gamma = samdp.gamma
+    flat_idx = idx.reshape(-1)
+    for _ in range(max_iter):
+        pushed = torch.zeros_like(d).index_add_(0, flat_idx, (w * d.unsqueeze(1)).reshape(-1))
+        d_new = p0 + gamma * pushed
+        delta = float((d_new - d).abs().sum())
+        d = d_new
+        if _tolerance_reached(delta, gamma, tol):
+            return d
+    raise RuntimeError(f"occupancy did not reach tol={tol} in {max_iter} iterations")
+
+
+def occupancy_dense(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None) -> Tensor:
+    """Direct solve (I - gamma P_{pi o nu}^T) d = P0; small S, test oracle."""
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
+    P_pi = torch.einsum("sa,sat->st", kernel.believe(policy), P)
+    eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
+    return torch.linalg.solve(eye - samdp.gamma * P_pi.T, samdp.initial)
+
+
+def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
+                         adversary_kernel=None, *, tol: float = 1e-10,
+                         dense: bool = False) -> FeatureExpectations:
+    """Actual (Eq. 10) and believed (Eq. 11) perturbed feature expectations, exactly.
+
+    mu = sum_s d(s) phi(s) and mu~ = sum_s d(s) sum_o nu(o | s) phi(o), with d the discounted
+    occupancy of pi o nu from P0.
+
+    Args:
+        samdp: the problem.
+        policy: ``[S, A]`` observation policy.
+        features: ``[S, k]`` phi of every state (the observation of state s is phi[s]).
+        adversary_kernel: the adversary nu (``None`` for no attack).
+        dense: use the direct solve (oracle) instead of the iteration.
+    """
+    kernel = samdp.as_kernel(adversary_kernel)
+    features = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
+    if features.dim() != 2 or features.shape[0] != samdp.num_states:
+        raise ValueError(f"features must be [S={samdp.num_states}, k], "
+                         f"got {tuple(features.shape)}")
+    if dense:
+        d = occupancy_dense(samdp, policy, kernel)
+    else:
+        d = occupancy(samdp, policy, kernel, tol=tol)
+    return FeatureExpectations(actual=d @ features, believed=d @ kernel.believe(features),
+                               occupancy=d)

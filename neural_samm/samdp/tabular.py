@@ -1,0 +1,246 @@
+"""The tabular state-adversarial MDP (SA-MDP) of the paper, Section 4.
+
+A :class:`TabularSAMDP` is an MDP (S, A, P, P0, gamma) with a perturbation set B(s) for each
+state. Transitions are padded index tables rather than a dense ``[S, A, S]`` tensor:
+``next_state[s, a, m]`` is the m-th possible successor of (s, a) and ``prob[s, a, m]`` its
+probability (padding has probability 0). Perturbation sets are ``perturb_set[s, j]`` with a
+boolean ``perturb_mask[s, j]``. Every operator is a gather/scatter over these tables, so one
+Bellman backup costs ``O(S * A * M)`` and a 1000 x 1000 grid fits in memory.
+
+Rewards are state rewards ``R [S]`` (R = w . phi), received in the state the agent is in
+(or, with ``reward_on="believed"``, in the state it is shown; see :mod:`.operators`).
+A state flagged ``terminal`` ends the episode after its reward is received.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .kernel import PerturbationKernel
+
+__all__ = ["TabularSAMDP"]
+
+_PROB_ATOL = 1e-8
+
+
+def _as_float64(x, name: str) -> Tensor:
+    if isinstance(x, np.ndarray):
+        x = torch.from_numpy(x)
+    if not isinstance(x, Tensor):
+        try:
+            x = torch.as_tensor(x)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise TypeError(f"{name} must be a torch tensor or numpy array: {e}") from e
+    return x.to(torch.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class TabularSAMDP:
+    """A finite SA-MDP with padded transition and perturbation tables.
+
+    Args:
+        next_state: ``[S, A, M]`` long, successor states.
+        prob: ``[S, A, M]`` float64, their probabilities (each ``[s, a]`` row sums to 1).
+        initial: ``[S]`` float64, the initial-state distribution P0.
+        gamma: discount factor in [0, 1).
+        perturb_set: ``[S, J]`` long, the states the adversary may show at s (B(s)).
+        perturb_mask: ``[S, J]`` bool, which entries of ``perturb_set`` are real.
+        terminal: ``[S]`` bool, states that end the episode (default: none).
+
+    Raises:
+        ValueError: naming the field that is wrong (shapes, index range, probabilities,
+            gamma, empty perturbation sets).
+
+    Examples:
+        >>> import torch
+        >>> P = torch.tensor([[[0., 1.], [1., 0.]], [[0., 1.], [0., 1.]]])  # [S=2, A=2, S=2]
+        >>> m = TabularSAMDP.from_dense(P, torch.tensor([1., 0.]), 0.9, [[0, 1], [1]])
+        >>> m.num_states, m.num_actions, m.perturb_set.shape
+        (2, 2, torch.Size([2, 2]))
+    """
+
+    next_state: Tensor
+    prob: Tensor
+    initial: Tensor
+    gamma: float
+    perturb_set: Tensor
+    perturb_mask: Tensor
+    terminal: Tensor = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "prob", _as_float64(self.prob, "prob"))
+        object.__setattr__(self, "initial", _as_float64(self.initial, "initial"))
+        if self.terminal is None:
+            object.__setattr__(self, "terminal",
+                               torch.zeros(self.initial.shape[0], dtype=torch.bool,
+                                           device=self.initial.device))
+        self._validate()
+
+    def _validate(self) -> None:
+        ns, p = self.next_state, self.prob
+        if ns.dim() != 3:
+            raise ValueError(f"next_state must be [S, A, M], got shape {tuple(ns.shape)}")
+        if ns.dtype != torch.long:
+            raise ValueError(f"next_state must be long (int64), got {ns.dtype}")
+        if p.shape != ns.shape:
+            raise ValueError(
+                f"prob must have the shape of next_state {tuple(ns.shape)}, got {tuple(p.shape)}"
+            )
+        S, A, _ = ns.shape
+        if S == 0 or A == 0:
+            raise ValueError(f"need at least one state and one action, got S={S}, A={A}")
+        if ns.min() < 0 or ns.max() >= S:
+            raise ValueError(f"next_state has indices outside [0, {S}): "
+                             f"min {int(ns.min())}, max {int(ns.max())}")
+        if not torch.isfinite(p).all() or (p < 0).any():
+            raise ValueError("prob must be finite and non-negative")
+        sums = p.sum(-1)
+        bad = (sums - 1).abs() > _PROB_ATOL
+        if bad.any():
+            s, a = (int(i) for i in bad.nonzero()[0])
+            raise ValueError(
+                f"prob[{s}, {a}] sums to {float(sums[s, a]):.10g}; transition probabilities "
+                "of every (state, action) must sum to 1"
+            )
+        if self.initial.shape != (S,):
+            raise ValueError(f"initial must be [S]=[{S}], got {tuple(self.initial.shape)}")
+        if (self.initial < 0).any() or abs(float(self.initial.sum()) - 1) > 1e-6:
+            raise ValueError(
+                f"initial must be a probability distribution (non-negative, sum 1); "
+                f"it sums to {float(self.initial.sum()):.10g}"
+            )
+        if not (isinstance(self.gamma, (int, float)) and 0.0 <= float(self.gamma) < 1.0):
+            raise ValueError(f"gamma must be a number in [0, 1), got {self.gamma!r}")
+        object.__setattr__(self, "gamma", float(self.gamma))
+        ps, pm = self.perturb_set, self.perturb_mask
+        if ps.dim() != 2 or ps.shape[0] != S or ps.dtype != torch.long:
+            raise ValueError(f"perturb_set must be long [S={S}, J], got {tuple(ps.shape)} "
+                             f"of {ps.dtype}")
+        if pm.shape != ps.shape or pm.dtype != torch.bool:
+            raise ValueError(f"perturb_mask must be bool with shape {tuple(ps.shape)}, "
+                             f"got {tuple(pm.shape)} of {pm.dtype}")
+        if ps.min() < 0 or ps.max() >= S:
+            raise ValueError(f"perturb_set has states outside [0, {S})")
+        empty = ~pm.any(1)
+        if empty.any():
+            raise ValueError(f"perturbation set B(s) is empty for state {int(empty.nonzero()[0])};"
+                             " every B(s) needs at least one state")
+        if self.terminal.shape != (S,) or self.terminal.dtype != torch.bool:
+            raise ValueError(f"terminal must be bool [S]=[{S}], got {tuple(self.terminal.shape)}")
+
+    # ---------------------------------------------------------------- construction
+    @staticmethod
+    def from_dense(P, initial, gamma: float, perturb_sets: Sequence[Sequence[int]] | None = None,
+                   *, terminal=None) -> TabularSAMDP:
+        """Build from a dense transition tensor (small problems).
+
+        Args:
+            P: ``[S, A, S]`` transition probabilities P(s' | s, a), torch or numpy.
+            initial: ``[S]`` initial distribution.
+            gamma: discount factor in [0, 1).
+            perturb_sets: B(s) as a list of state lists (default: B(s) = {s}).
+            terminal: optional ``[S]`` bool.
+        """
+        P = _as_float64(P, "P")
+        if P.dim() != 3 or P.shape[0] != P.shape[2]:
+            raise ValueError(f"P must be [S, A, S], got shape {tuple(P.shape)}")
+        S = P.shape[0]
+        M = max(int((P > 0).sum(-1).max()), 1)
+        prob, next_state = P.topk(M, dim=-1)
+        if perturb_sets is None:
+            perturb_sets = [[s] for s in range(S)]
+        if len(perturb_sets) != S:
+            raise ValueError(f"perturb_sets must list B(s) for all {S} states, "
+                             f"got {len(perturb_sets)}")
+        J = max((len(b) for b in perturb_sets), default=1) or 1
+        ps = torch.zeros(S, J, dtype=torch.long)
+        pm = torch.zeros(S, J, dtype=torch.bool)
+        for s, b in enumerate(perturb_sets):
+            b = [int(x) for x in b]
+            if len(set(b)) != len(b):
+                raise ValueError(f"perturb_sets[{s}] lists a state twice: {b}")
+            ps[s, : len(b)] = torch.tensor(b, dtype=torch.long)
+            pm[s, : len(b)] = True
+            if b:
+                ps[s, len(b):] = b[0]
+        term = None if terminal is None else torch.as_tensor(terminal, dtype=torch.bool)
+        return TabularSAMDP(next_state.contiguous(), prob.contiguous(), initial, gamma,
+                            ps, pm, term)
+
+    # ---------------------------------------------------------------- views
+    @property
+    def num_states(self) -> int:
+        return self.next_state.shape[0]
+
+    @property
+    def num_actions(self) -> int:
+        return self.next_state.shape[1]
+
+    @property
+    def device(self) -> torch.device:
+        return self.next_state.device
+
+    def dense_transitions(self) -> Tensor:
+        """``[S, A, S]`` dense P(s' | s, a) (small S only; used by test oracles)."""
+        S, A, _ = self.next_state.shape
+        out = torch.zeros(S, A, S, dtype=torch.float64, device=self.device)
+        return out.scatter_add_(2, self.next_state, self.prob)
+
+    def perturbation_sets(self) -> list[list[int]]:
+        """B(s) as Python lists (small S only)."""
+        return [row[mask].tolist() for row, mask in zip(self.perturb_set, self.perturb_mask,
+                                                        strict=True)]
+
+    def to(self, device: torch.device | str) -> TabularSAMDP:
+        return TabularSAMDP(self.next_state.to(device), self.prob.to(device),
+                            self.initial.to(device), self.gamma, self.perturb_set.to(device),
+                            self.perturb_mask.to(device), self.terminal.to(device))
+
+    # ---------------------------------------------------------------- kernels
+    def as_kernel(self, adversary_kernel, *, check: bool = True) -> PerturbationKernel:
+        """Normalise an adversary kernel argument to a :class:`PerturbationKernel`.
+
+        Accepts ``None`` (no adversary: the identity), a :class:`PerturbationKernel`, or a
+        dense ``[S, S]`` tensor/array nu(s_hat | s). With ``check``, a kernel that puts mass
+        outside B(s) is refused (the identity of "no adversary" is always allowed).
+        """
+        if adversary_kernel is None:
+            return PerturbationKernel.identity(self.num_states, device=self.device)
+        if isinstance(adversary_kernel, PerturbationKernel):
+            kernel = adversary_kernel
+        else:
+            dense = _as_float64(adversary_kernel, "adversary_kernel")
+            if dense.shape != (self.num_states, self.num_states):
+                raise ValueError(f"adversary_kernel must be [S, S]=[{self.num_states}, "
+                                 f"{self.num_states}], got {tuple(dense.shape)}")
+            kernel = PerturbationKernel.from_dense(dense)
+        if kernel.num_states != self.num_states:
+            raise ValueError(f"adversary_kernel covers {kernel.num_states} states, "
+                             f"the SA-MDP has {self.num_states}")
+        if check:
+            self.check_kernel(kernel)
+        return kernel.to(self.device)
+
+    def check_kernel(self, kernel: PerturbationKernel) -> None:
+        """Raise ``ValueError`` if a kernel puts mass outside some B(s)."""
+        ok = kernel.supported_on(self.perturb_set, self.perturb_mask)
+        states = torch.arange(self.num_states, device=kernel.index.device)
+        identity = kernel.shown_state() == states
+        identity &= kernel.weight.max(1).values > 1 - 1e-12
+        if bool(identity.all()):
+            return
+        if not bool(ok.all()):
+            s = int((~ok).nonzero()[0])
+            raise ValueError(f"adversary kernel puts mass outside B({s}) = "
+                             f"{self.perturb_set[s][self.perturb_mask[s]].tolist()}")
+
+    def perturb_values(self, values: Tensor, *, invalid: float) -> Tensor:
+        """``[S, J, ...]``: ``values[perturb_set]`` with padding entries set to ``invalid``."""
+        out = values[self.perturb_set]
+        mask = self.perturb_mask.reshape(*self.perturb_mask.shape, *([1] * (values.dim() - 1)))
+        return out.masked_fill(~mask, invalid)

@@ -1,0 +1,549 @@
+"""Tests for :mod:`neural_samm.config`: defaults, round trips, overrides and error messages."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+import stat
+
+import pytest
+import yaml
+
+from neural_samm.config import (
+    ADVERSARY_KINDS,
+    ENV_KINDS,
+    EXPERT_SOLVERS,
+    FEATURE_KINDS,
+    IRL_INNER,
+    IRL_METHODS,
+    IRL_QP,
+    IRL_SELECT,
+    PAPER_TRUE_WEIGHTS,
+    REWARD_ON,
+    AdversaryConfig,
+    ConfigError,
+    DemosConfig,
+    EnvConfig,
+    ExperimentConfig,
+    ExpertConfig,
+    FeaturesConfig,
+    IRLConfig,
+    config_to_dict,
+    dump_config,
+    feature_dim,
+    load_config,
+    parse_config,
+)
+
+
+def _error(mapping, overrides=(), **kwargs) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        parse_config(mapping, overrides, **kwargs)
+    return info.value
+
+
+def _message(mapping, overrides=()) -> str:
+    return str(_error(mapping, overrides))
+
+
+# --------------------------------------------------------------------------- defaults
+
+
+def test_defaults_are_the_paper_set_up():
+    cfg = parse_config({})
+    assert cfg.name == "experiment"
+    assert cfg.seed == 0
+    env = cfg.env
+    assert env.kind == "grid"
+    assert (env.rows, env.cols) == (5, 5)
+    assert env.goal == (4, 4)
+    assert env.danger == ((1, 1), (1, 3), (3, 2))
+    assert env.initial == ((0, 0, 0.4), (0, 4, 0.2), (4, 0, 0.2), (2, 0, 0.2))
+    assert env.slip == 0.0
+    assert env.gamma == 0.9
+    assert env.perturb_radius == 1
+    assert env.perturb_goal is False
+    assert env.terminal_goal is False
+    assert env.reward_on == "believed"
+    assert cfg.features.kind == "paper_grid"
+    assert cfg.true_weights == (0.68, 0.34, 0.34, -0.51, -0.17) == PAPER_TRUE_WEIGHTS
+    assert cfg.adversary.kind == "uniform"
+    assert cfg.expert.solver == "exact"
+    assert cfg.demos == DemosConfig(exact=True)
+    assert (cfg.demos.exact, cfg.demos.episodes, cfg.demos.max_steps) == (True, None, None)
+    irl = cfg.irl
+    assert (irl.method, irl.iterations, irl.inner) == ("samm", 30, "best_response")
+    assert (irl.qp, irl.select, irl.tol) == ("max_margin", "closest", 1e-6)
+    assert cfg == ExperimentConfig()
+    assert parse_config(None) == cfg
+
+
+def test_null_sections_mean_defaults():
+    assert parse_config({"env": None, "irl": None}) == ExperimentConfig()
+
+
+def test_choice_constants():
+    assert ENV_KINDS == ("grid",)
+    assert FEATURE_KINDS == ("paper_grid", "one_hot")
+    assert ADVERSARY_KINDS == ("none", "uniform", "rs", "critic", "optimal")
+    assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
+    assert IRL_METHODS == ("samm", "max_margin")
+    assert IRL_INNER == ("best_response", "robust")
+    assert IRL_QP == ("max_margin", "projection")
+    assert IRL_SELECT == ("last", "closest", "mixture")
+    assert REWARD_ON == ("believed", "true")
+
+
+def test_configs_are_frozen_hashable_and_use_tuples():
+    cfg = parse_config({"env": {"danger": [[0, 1]]}, "true_weights": [1, 0, 0, 0, 0]})
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.seed = 1  # type: ignore[misc]
+    assert isinstance(cfg.env.danger, tuple) and isinstance(cfg.env.danger[0], tuple)
+    assert isinstance(cfg.env.goal, tuple)
+    assert isinstance(cfg.true_weights, tuple)
+    assert all(isinstance(w, float) for w in cfg.true_weights)
+    assert hash(cfg) == hash(parse_config(config_to_dict(cfg)))
+
+
+def test_python_construction_validates_and_normalises():
+    env = EnvConfig(goal=[4, 4], danger=[[1, 1]], initial=[[0, 0, 1]], gamma=0)
+    assert env.danger == ((1, 1),)
+    assert env.initial == ((0, 0, 1.0),)
+    assert isinstance(env.gamma, float)
+    with pytest.raises(ConfigError, match=r"env\.rows: 1 is out of range; must be an integer >= 2"):
+        EnvConfig(rows=1)
+    with pytest.raises(ConfigError, match=r"irl\.iterations"):
+        dataclasses.replace(IRLConfig(), iterations=0)
+    with pytest.raises(ConfigError, match=r"env: expected an instance of EnvConfig, got dict"):
+        ExperimentConfig(env={"rows": 5})  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"true_weights"):
+        ExperimentConfig(true_weights=(1.0, 2.0))
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+def _custom() -> ExperimentConfig:
+    return ExperimentConfig(
+        name="custom",
+        seed=7,
+        env=EnvConfig(
+            rows=3,
+            cols=4,
+            goal=(2, 3),
+            danger=((0, 1),),
+            initial=((0, 0, 0.5), (1, 0, 0.5)),
+            slip=0.1,
+            gamma=0.95,
+            perturb_radius=2,
+            perturb_goal=True,
+            terminal_goal=True,
+            reward_on="true",
+        ),
+        features=FeaturesConfig(kind="one_hot"),
+        true_weights=tuple(float(i) / 12 for i in range(12)),
+        adversary=AdversaryConfig(kind="critic"),
+        expert=ExpertConfig(solver="modified_sarsa"),
+        demos=DemosConfig(episodes=500, max_steps=100),
+        irl=IRLConfig(method="max_margin", iterations=5, inner="robust", qp="projection",
+                      select="mixture", tol=1e-3),
+    )
+
+
+@pytest.mark.parametrize("cfg", [ExperimentConfig(), _custom()], ids=["defaults", "custom"])
+def test_dict_round_trip(cfg):
+    plain = config_to_dict(cfg)
+    assert parse_config(plain) == cfg
+    # Plain YAML-able types only: safe_dump refuses tuples and other objects.
+    assert yaml.safe_load(yaml.safe_dump(plain)) == plain
+
+
+def test_config_to_dict_shape():
+    plain = config_to_dict(ExperimentConfig())
+    assert list(plain) == [
+        "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl"
+    ]
+    assert plain["demos"] == {"exact": True}
+    assert plain["env"]["danger"] == [[1, 1], [1, 3], [3, 2]]
+    assert config_to_dict(_custom())["demos"] == {"exact": False, "episodes": 500, "max_steps": 100}
+    with pytest.raises(TypeError):
+        config_to_dict({"name": "x"})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("cfg", [ExperimentConfig(), _custom()], ids=["defaults", "custom"])
+def test_dump_load_round_trip(tmp_path, cfg):
+    path = tmp_path / "out" / "exp.yaml"
+    assert dump_config(cfg, path) == path
+    assert load_config(path) == cfg
+    assert [p.name for p in path.parent.iterdir()] == ["exp.yaml"]  # no temp file left
+    # Overwriting keeps a single file too, and keeps the permissions.
+    path.chmod(0o600)
+    dump_config(dataclasses.replace(cfg, seed=99), path)
+    assert load_config(path).seed == 99
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert [p.name for p in path.parent.iterdir()] == ["exp.yaml"]
+
+
+def test_load_name_defaults_to_file_stem(tmp_path):
+    path = tmp_path / "uniform_adv.yaml"
+    path.write_text("adversary:\n  kind: uniform\n")
+    assert load_config(path).name == "uniform_adv"
+    path.write_text("name: explicit\n")
+    assert load_config(path).name == "explicit"
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    assert load_config(empty) == dataclasses.replace(ExperimentConfig(), name="empty")
+
+
+def test_load_reads_yaml_quirks(tmp_path):
+    path = tmp_path / "q.yaml"
+    path.write_text("irl:\n  tol: 1e-4\nenv:\n  reward_on: true\n  slip: 0\n")
+    cfg = load_config(path)
+    assert cfg.irl.tol == 1e-4
+    assert cfg.env.reward_on == "true"
+    assert cfg.env.slip == 0.0 and isinstance(cfg.env.slip, float)
+
+
+def test_load_refuses_duplicate_keys_and_bad_yaml(tmp_path):
+    path = tmp_path / "dup.yaml"
+    path.write_text("irl:\n  iterations: 3\n  iterations: 4\n")
+    with pytest.raises(ConfigError, match=r"(?s)dup\.yaml.*duplicate key 'iterations'"):
+        load_config(path)
+    path.write_text("env: [1, 2\n")
+    with pytest.raises(ConfigError, match=r"dup\.yaml: invalid YAML"):
+        load_config(path)
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match=r"expected a mapping"):
+        load_config(path)
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def test_overrides_of_several_kinds():
+    cfg = parse_config(
+        {"irl": {"iterations": 10}},
+        [
+            "irl.iterations=5",
+            "adversary.kind=rs",
+            "env.danger=[[1,1]]",
+            "seed=3",
+            "irl.tol=1e-3",
+            "name=override me",
+            "demos={episodes: 2, max_steps: 9}",
+        ],
+    )
+    assert cfg.irl.iterations == 5
+    assert cfg.adversary.kind == "rs"
+    assert cfg.env.danger == ((1, 1),)
+    assert cfg.seed == 3
+    assert cfg.irl.tol == 1e-3
+    assert cfg.name == "override me"
+    assert cfg.demos == DemosConfig(exact=False, episodes=2, max_steps=9)
+
+
+def test_overrides_do_not_mutate_the_mapping():
+    raw = {"irl": {"iterations": 10}}
+    parse_config(raw, ["irl.iterations=5", "env.rows=6"])
+    assert raw == {"irl": {"iterations": 10}}
+
+
+def test_load_config_with_overrides(tmp_path):
+    path = tmp_path / "exp.yaml"
+    dump_config(ExperimentConfig(), path)
+    cfg = load_config(path, ["adversary.kind=critic", "env.gamma=0.5"])
+    assert (cfg.adversary.kind, cfg.env.gamma) == ("critic", 0.5)
+
+
+def test_overrides_are_validated():
+    msg = _message({}, ["irl.inner=robustt"])
+    assert "irl.inner: 'robustt' is not one of best_response, robust" in msg
+    msg = _message({}, ["irl.iterations=0"])
+    assert "irl.iterations: 0 is out of range; must be an integer >= 1" in msg
+    msg = _message({}, ["env.danger=[[4,4]]"])
+    assert "env.danger[0]: [4, 4] is the goal cell" in msg
+
+
+def test_bad_overrides():
+    msg = _message({}, ["irl.iterations"])
+    assert "override 'irl.iterations'" in msg and "no '='" in msg
+    msg = _message({}, ["irl.iterationz=5"])
+    assert "override 'irl.iterationz=5': unknown key path 'irl.iterationz'" in msg
+    assert "allowed under irl: method, iterations, inner, qp, select, tol" in msg
+    msg = _message({}, ["bogus=1"])
+    assert "unknown key path 'bogus'" in msg and "seed" in msg
+    msg = _message({}, ["env.rows.x=1"])
+    assert "unknown key path 'env.rows.x'" in msg
+    msg = _message({}, ["env.danger=[[1,1]"])
+    assert "override 'env.danger=[[1,1]': value is not valid YAML" in msg
+    msg = _message({"env": 3}, ["env.rows=4"])
+    assert "override 'env.rows=4': env is int 3, not a mapping" in msg
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def test_error_is_value_error_with_source():
+    err = _error({"irl": {"inner": "robustt"}}, source="exp.yaml")
+    assert isinstance(err, ValueError)
+    assert err.source == "exp.yaml"
+    assert err.errors == ("irl.inner: 'robustt' is not one of best_response, robust; "
+                          "did you mean 'robust'?",)
+    assert str(err).startswith("exp.yaml: irl.inner: 'robustt' is not one of best_response, robust")
+    again = pickle.loads(pickle.dumps(err))
+    assert str(again) == str(err) and again.errors == err.errors
+
+
+def test_error_names_the_file(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("irl:\n  inner: robustt\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert str(path) in str(info.value)
+    assert "irl.inner: 'robustt' is not one of best_response, robust" in str(info.value)
+
+
+def test_unknown_key_top_level():
+    msg = _message({"seeed": 1})
+    assert "seeed: unknown key; allowed: name, seed, env, features, true_weights" in msg
+    assert "did you mean 'seed'?" in msg
+
+
+def test_unknown_key_nested():
+    msg = _message({"env": {"rowz": 5}})
+    assert "env.rowz: unknown key; allowed: kind, rows, cols, goal, danger, initial" in msg
+    assert "did you mean 'rows'?" in msg
+    msg = _message({"demos": {"exact": True, "episode": 3}})
+    assert "demos.episode: unknown key; allowed: exact, episodes, max_steps" in msg
+
+
+def test_section_not_a_mapping():
+    assert "irl: expected a mapping, got list [1, 2]" in _message({"irl": [1, 2]})
+
+
+@pytest.mark.parametrize(
+    ("mapping", "expected"),
+    [
+        ({"adversary": {"kind": "random"}},
+         "adversary.kind: 'random' is not one of none, uniform, rs, critic, optimal"),
+        ({"features": {"kind": "onehot"}},
+         "features.kind: 'onehot' is not one of paper_grid, one_hot"),
+        ({"expert": {"solver": "q"}},
+         "expert.solver: 'q' is not one of exact, sarsa, modified_sarsa"),
+        ({"irl": {"method": "maxent"}}, "irl.method: 'maxent' is not one of samm, max_margin"),
+        ({"irl": {"qp": "lp"}}, "irl.qp: 'lp' is not one of max_margin, projection"),
+        ({"irl": {"select": "best"}}, "irl.select: 'best' is not one of last, closest, mixture"),
+        ({"env": {"kind": "gym"}}, "env.kind: 'gym' is not one of grid"),
+        ({"env": {"reward_on": "actual"}}, "env.reward_on: 'actual' is not one of believed, true"),
+        ({"adversary": {"kind": 3}}, "adversary.kind: 3 is not one of none, uniform"),
+    ],
+)
+def test_bad_choice(mapping, expected):
+    assert expected in _message(mapping)
+
+
+@pytest.mark.parametrize(
+    ("mapping", "expected"),
+    [
+        ({"seed": "3"}, "seed: expected an integer, got str '3'"),
+        ({"irl": {"iterations": 2.5}}, "irl.iterations: expected an integer, got float 2.5"),
+        ({"env": {"gamma": "0.9"}}, "env.gamma: expected a number, got str '0.9'"),
+        ({"env": {"perturb_goal": "yes"}}, "env.perturb_goal: expected a boolean (true or false)"),
+        ({"env": {"terminal_goal": 1}}, "env.terminal_goal: expected a boolean (true or false)"),
+        ({"env": {"goal": 4}}, "env.goal: expected a cell [row, col], got int 4"),
+        ({"env": {"goal": [1, 2, 3]}}, "env.goal: expected a cell [row, col]"),
+        ({"env": {"danger": "none"}}, "env.danger: expected a list of cells [[row, col], ...]"),
+        ({"env": {"initial": [[0, 0]]}}, "env.initial[0]: expected [row, col, probability]"),
+        ({"true_weights": 1.0}, "true_weights: expected a list of numbers, got float 1.0"),
+        ({"true_weights": [1, 1, "a", 1, 1]}, "true_weights[2]: expected a number, got str 'a'"),
+        ({"name": ""}, "name: expected a non-empty string"),
+        ({"demos": {"exact": "no"}}, "demos.exact: expected a boolean (true or false), got str"),
+        ({"seed": None}, "seed: expected an integer, got null"),
+    ],
+)
+def test_wrong_type(mapping, expected):
+    assert expected in _message(mapping)
+
+
+@pytest.mark.parametrize(
+    ("mapping", "path"),
+    [
+        ({"seed": True}, "seed"),
+        ({"env": {"rows": True}}, "env.rows"),
+        ({"env": {"perturb_radius": False}}, "env.perturb_radius"),
+        ({"irl": {"iterations": True}}, "irl.iterations"),
+        ({"demos": {"episodes": True, "max_steps": 3}}, "demos.episodes"),
+        ({"env": {"goal": [True, 4]}}, "env.goal[0]"),
+    ],
+)
+def test_bool_is_not_an_int(mapping, path):
+    msg = _message(mapping)
+    assert f"{path}: expected an integer, got bool" in msg
+    assert "booleans are not integers" in msg
+
+
+def test_bool_is_not_a_float_but_int_is():
+    assert "env.gamma: expected a number, got bool False" in _message({"env": {"gamma": False}})
+    assert parse_config({"env": {"gamma": 0}}).env.gamma == 0.0
+    assert parse_config({"irl": {"tol": 1}}).irl.tol == 1.0
+
+
+@pytest.mark.parametrize(
+    ("mapping", "expected"),
+    [
+        ({"env": {"gamma": 1.0}}, "env.gamma: 1.0 is out of range; must be in [0, 1)"),
+        ({"env": {"gamma": -0.5}}, "env.gamma: -0.5 is out of range; must be in [0, 1)"),
+        ({"env": {"slip": -0.1}}, "env.slip: -0.1 is out of range; must be in [0, 1)"),
+        ({"env": {"slip": 1}}, "env.slip: 1.0 is out of range; must be in [0, 1)"),
+        ({"env": {"rows": 1}}, "env.rows: 1 is out of range; must be an integer >= 2"),
+        ({"env": {"cols": 0}}, "env.cols: 0 is out of range; must be an integer >= 2"),
+        ({"env": {"perturb_radius": -1}},
+         "env.perturb_radius: -1 is out of range; must be an integer >= 0"),
+        ({"irl": {"iterations": 0}}, "irl.iterations: 0 is out of range; must be an integer >= 1"),
+        ({"irl": {"tol": 0.0}}, "irl.tol: 0.0 is out of range; must be > 0"),
+        ({"irl": {"tol": float("nan")}}, "irl.tol: nan is out of range; must be > 0"),
+        ({"seed": -1}, "seed: -1 is out of range; must be an integer >= 0"),
+        ({"true_weights": [1, 1, float("inf"), 1, 1]},
+         "true_weights[2]: inf is out of range; must be a finite number"),
+        ({"demos": {"episodes": 0, "max_steps": 10}},
+         "demos.episodes: 0 is out of range; must be an integer >= 1"),
+        ({"demos": {"episodes": 10, "max_steps": 0}},
+         "demos.max_steps: 0 is out of range; must be an integer >= 1"),
+    ],
+)
+def test_out_of_range(mapping, expected):
+    assert expected in _message(mapping)
+
+
+def test_goal_outside_grid():
+    msg = _message({"env": {"goal": [5, 2]}})
+    assert "env.goal: [5, 2] is outside the 5x5 grid; row must be in 0..4 and col in 0..4" in msg
+    msg = _message({"env": {"rows": 3, "cols": 3, "goal": [2, 2], "danger": [[0, 3]],
+                            "initial": [[0, 0, 1.0]]}})
+    assert "env.danger[0]: [0, 3] is outside the 3x3 grid" in msg
+    msg = _message({"env": {"goal": [-1, 0]}})
+    assert "env.goal: [-1, 0] is outside the 5x5 grid" in msg
+
+
+def test_danger_on_goal_and_duplicates():
+    msg = _message({"env": {"danger": [[1, 1], [4, 4], [1, 1]]}})
+    assert "env.danger[1]: [4, 4] is the goal cell; danger cells must differ from env.goal" in msg
+    assert "env.danger[2]: [1, 1] duplicates env.danger[0]; danger cells must be distinct" in msg
+
+
+def test_initial_distribution():
+    msg = _message({"env": {"initial": [[0, 0, 0.5], [0, 1, 0.4]]}})
+    assert "env.initial: probabilities sum to 0.9; they must sum to 1 (within 1e-06)" in msg
+    msg = _message({"env": {"initial": [[0, 0, 1.0], [0, 1, 0.0]]}})
+    assert "env.initial[1][2]: 0.0 is out of range; must be > 0" in msg
+    msg = _message({"env": {"initial": [[4, 4, 1.0]]}})
+    assert "env.initial[0]: [4, 4] is the goal cell" in msg
+    msg = _message({"env": {"initial": [[0, 0, 0.5], [0, 0, 0.5]]}})
+    assert "env.initial[1]: [0, 0] duplicates env.initial[0]" in msg
+    msg = _message({"env": {"initial": [[9, 0, 1.0]]}})
+    assert "env.initial[0]: [9, 0] is outside the 5x5 grid" in msg
+    assert "env.initial: must list at least one" in _message({"env": {"initial": []}})
+    # Within the tolerance is fine.
+    cfg = parse_config({"env": {"initial": [[0, 0, 0.5], [0, 1, 0.5 + 5e-7]]}})
+    assert len(cfg.env.initial) == 2
+
+
+def test_demos_modes():
+    assert parse_config({"demos": {"exact": True}}).demos.exact is True
+    sampled = parse_config({"demos": {"episodes": 5, "max_steps": 20}}).demos
+    assert (sampled.exact, sampled.episodes, sampled.max_steps) == (False, 5, 20)
+    explicit = parse_config({"demos": {"exact": False, "episodes": 5, "max_steps": 20}}).demos
+    assert explicit == sampled
+
+
+def test_exact_demos_with_episodes():
+    msg = _message({"demos": {"exact": True, "episodes": 10, "max_steps": 5}})
+    assert "demos.episodes: not allowed when demos.exact is true" in msg
+    assert "demos.max_steps: not allowed when demos.exact is true" in msg
+    assert "{episodes: N, max_steps: M}" in msg
+
+
+def test_sampled_demos_need_both_counts():
+    msg = _message({"demos": {"episodes": 10}})
+    assert "demos.max_steps: required when demos.exact is false; must be an integer >= 1" in msg
+    msg = _message({"demos": {"exact": False}})
+    assert "demos.episodes: required when demos.exact is false" in msg
+    assert "demos.max_steps: required when demos.exact is false" in msg
+
+
+def test_true_weights_length():
+    msg = _message({"true_weights": [1.0, 2.0, 3.0]})
+    assert ("true_weights: has 3 weights but features.kind 'paper_grid' has 5 features; "
+            "must have length 5") in msg
+    msg = _message({"features": {"kind": "one_hot"}})
+    assert "true_weights: has 5 weights but features.kind 'one_hot' has 25 features" in msg
+    assert "rows*cols = 5*5" in msg
+    cfg = parse_config({"features": {"kind": "one_hot"}, "env": {"rows": 2, "cols": 3,
+                        "goal": [1, 2], "danger": [], "initial": [[0, 0, 1]]},
+                        "true_weights": [0, 0, 0, 0, 0, 1]})
+    assert len(cfg.true_weights) == feature_dim("one_hot", cfg.env) == 6
+    assert "true_weights: must not be empty" in _message({"true_weights": []})
+
+
+def test_feature_dim():
+    env = EnvConfig()
+    assert feature_dim("paper_grid", env) == 5
+    assert feature_dim("paper_grid", None) == 5
+    assert feature_dim("one_hot", env) == 25
+    assert feature_dim("one_hot", None) is None
+    assert feature_dim("unknown", env) is None
+
+
+# --------------------------------------------------------------------------- many errors
+
+
+def test_multiple_errors_reported_together():
+    err = _error(
+        {
+            "bogus": 1,
+            "seed": True,
+            "env": {"rowz": 5, "gamma": 1.0, "goal": [9, 9]},
+            "irl": {"inner": "robustt", "iterations": 0, "tol": -1},
+            "adversary": {"kind": "random"},
+            "true_weights": [1.0],
+        },
+        ["demos.episodes=3"],
+        source="many.yaml",
+    )
+    msg = str(err)
+    assert msg.startswith(f"many.yaml: {len(err.errors)} config errors:")
+    expected = [
+        "bogus: unknown key",
+        "seed: expected an integer, got bool True",
+        "env.rowz: unknown key",
+        "env.gamma: 1.0 is out of range",
+        "env.goal: [9, 9] is outside the 5x5 grid",
+        "irl.inner: 'robustt' is not one of best_response, robust",
+        "irl.iterations: 0 is out of range",
+        "irl.tol: -1.0 is out of range; must be > 0",
+        "adversary.kind: 'random' is not one of",
+        "demos.max_steps: required when demos.exact is false",
+        "true_weights: has 1 weights but features.kind 'paper_grid' has 5 features",
+    ]
+    for text in expected:
+        assert text in msg, text
+    assert len(err.errors) == len(expected)
+    for line in err.errors:
+        assert f"\n  - {line}" in msg
+
+
+def test_multiple_bad_overrides_reported_with_other_errors():
+    err = _error({"env": {"rows": 1}}, ["nope", "irl.x=1"])
+    assert len(err.errors) == 3
+    assert any(e.startswith("override 'nope'") for e in err.errors)
+    assert any(e.startswith("override 'irl.x=1'") for e in err.errors)
+    assert any(e.startswith("env.rows: 1 is out of range") for e in err.errors)
+
+
+def test_module_docstring_example_is_the_defaults():
+    import neural_samm.config as module
+
+    doc = module.__doc__
+    example = doc.split("::\n\n", 1)[1].split("\nThe public API", 1)[0]
+    cfg = parse_config(yaml.safe_load(example))
+    assert cfg == dataclasses.replace(ExperimentConfig(), name="paper_grid")
