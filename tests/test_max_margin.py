@@ -42,7 +42,7 @@ def paper_qp(mu_e: np.ndarray, mus: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def hull_qp(mu_e: np.ndarray, mus: np.ndarray) -> tuple[np.ndarray, float]:
-    """min ||mu_E - mus^T lam||^2 over the simplex, by cvxpy (OSQP-free: CLARABEL, tight)."""
+    """min ||mu_E - mus^T lam||^2 over the simplex, by cvxpy (CLARABEL, tight tolerances)."""
     lam = cp.Variable(mus.shape[0])
     prob = cp.Problem(cp.Minimize(cp.sum_squares(mu_e - mus.T @ lam)),
                       [lam >= 0, cp.sum(lam) == 1])

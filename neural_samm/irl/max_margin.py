@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -82,7 +81,8 @@ class MarginStep:
             hull of the ``mu_j``.
         mixture: ``lambda`` ``[n]`` on the simplex: the (normalised) multipliers of the margin
             constraints. ``sum_j lambda_j mu_j`` is the point of the hull closest to ``mu_E``
-            (Abbeel & Ng's mixed policy); ``lambda_j > 0`` only for constraints that are tight.
+            (Abbeel & Ng's mixed policy); ``lambda_j > 0`` only where the constraint is tight
+            (up to solver tolerance).
         solver: ``"clarabel"``, ``"nnls"``, or ``"closed_form"`` (``n == 1``, no solver run).
     """
 
@@ -127,8 +127,7 @@ def _vector(x: object, name: str) -> Tensor:
 def _expert_and_learners(expert_mu: object, learner_mus: object) -> tuple[Tensor, Tensor]:
     mu_e = _vector(expert_mu, "expert_mu")
     k = mu_e.shape[0]
-    if isinstance(learner_mus, Sequence) and not isinstance(learner_mus, str) \
-            and len(learner_mus) == 0:
+    if isinstance(learner_mus, (list, tuple)) and len(learner_mus) == 0:
         raise ValueError("learner_mus is empty (n == 0): at least one learner feature "
                          "expectation mu_j is needed")
     mus = _to_float64(learner_mus, "learner_mus")
@@ -237,8 +236,13 @@ def max_margin_step(
     """
     if solver not in _SOLVERS:
         raise ValueError(f"solver must be one of {_SOLVERS}; got {solver!r}")
-    if not (isinstance(tol, (int, float)) and math.isfinite(tol) and tol >= 0):
+    try:
+        tol_f = float(tol)
+    except (TypeError, ValueError):
+        tol_f = math.nan
+    if not (math.isfinite(tol_f) and tol_f >= 0):
         raise ValueError(f"tol must be a finite number >= 0; got {tol!r}")
+    tol = tol_f
     mu_e, mus = _expert_and_learners(expert_mu, learner_mus)
     device = mu_e.device
     n = mus.shape[0]
