@@ -1,7 +1,12 @@
 """The ``neural-samm`` command line: one subcommand per job.
 
-    neural-samm demo                       # the paper grid, end to end (make demo)
+    neural-samm demo                                  # what `make demo` runs
+    neural-samm reproduce [--config FILE] [--out DIR] [--workers N] [key=value ...]
+    neural-samm irl --config FILE [--out DIR] [key=value ...]
     neural-samm experts [--config FILE] [key=value ...]
+
+Every job takes ``key.sub=value`` overrides after the config (e.g. ``irl.iterations=5``)
+and writes its run directory under ``runs/<name>/`` unless ``--out`` says otherwise.
 """
 
 from __future__ import annotations
@@ -9,17 +14,53 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import torch
 
-from .config import ConfigError, load_config, parse_config
+from .config import ConfigError, ExperimentConfig, load_config, parse_config
+
+#: the name of the embedded default config: the config dataclasses' defaults are the paper
+#: reproduction, written out key by key in configs/paper_gridworld.yaml
+DEFAULT_NAME = "paper_gridworld"
 
 
-def _config(args):
-    overrides = list(args.overrides)
+def _config(args) -> ExperimentConfig:
     if args.config:
-        return load_config(args.config, overrides)
-    return parse_config({}, overrides, source="<defaults>", default_name="paper_gridworld")
+        return load_config(args.config, list(args.overrides))
+    return parse_config({}, list(args.overrides), source="<embedded default config>",
+                        default_name=DEFAULT_NAME)
+
+
+def _out(args, cfg: ExperimentConfig) -> Path:
+    return Path(args.out) if args.out else Path("runs") / cfg.name
+
+
+def _reproduce(args) -> int:
+    from .jobs.reproduce import format_report, reproduce
+
+    cfg = _config(args)
+    out = _out(args, cfg)
+    print(f"neural-samm reproduce: {cfg.name} -> {out}", file=sys.stderr)
+    result = reproduce(cfg, out, workers=args.workers, progress=not args.quiet)
+    print(format_report(cfg, result))
+    print(f"Run directory: {out} (TensorBoard: tensorboard --logdir {out / 'tb'})")
+    return 0
+
+
+def _irl(args) -> int:
+    from .jobs.irl import run_irl
+
+    cfg = _config(args)
+    out = _out(args, cfg)
+    outcome = run_irl(cfg, out, progress=not args.quiet)
+    print(f"{cfg.irl.method} under {cfg.adversary.kind}: SCC {outcome.scc:.3f}, "
+          f"PCC {outcome.pcc:.3f}, feature gap {outcome.feature_gap:.4f}, "
+          f"{outcome.result.iterations} iterations ({outcome.result.stop_reason}); "
+          f"expert value {outcome.expert_value:.3f}, learner value "
+          f"{outcome.learner_value:.3f}")
+    print(f"Run directory: {out}")
+    return 0
 
 
 def _experts(args) -> int:
@@ -28,7 +69,7 @@ def _experts(args) -> int:
     cfg = _config(args)
     problem = build_problem(cfg)
     t0 = time.perf_counter()
-    experts = expert_table(problem, seed=cfg.seed)
+    experts = expert_table(problem, seed=cfg.seed, solver=cfg.expert.solver)
     print(f"Experts on the {cfg.env.rows}x{cfg.env.cols} grid (reward_on={cfg.env.reward_on},"
           f" gamma={cfg.env.gamma}, w*={list(cfg.true_weights)}):\n")
     print(format_expert_table(experts))
@@ -36,19 +77,34 @@ def _experts(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="neural-samm", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, helptext in [("demo", "the paper grid end to end (what `make demo` runs)"),
-                           ("experts", "train the exact expert of every adversary kind")]:
+    jobs = [("demo", "the paper reproduction on its embedded config (make demo)"),
+            ("reproduce", "Tables 1a, 1b and 2 of the paper, every adversary and method"),
+            ("irl", "one IRL experiment; writes metrics.json"),
+            ("experts", "the exact expert of every adversary kind and its values")]
+    for name, helptext in jobs:
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("--config", help="YAML experiment config (default: the paper grid)")
-        p.add_argument("overrides", nargs="*", help="key.sub=value overrides")
-    args = parser.parse_args(argv)
-    torch.set_num_threads(1)  # env-heavy small problems: threads only add overhead here
+        p.add_argument("--config", help="YAML experiment config (default: the embedded "
+                                        "paper config, = configs/paper_gridworld.yaml)")
+        p.add_argument("--out", help="run directory (default: runs/<name>)")
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+        if name in ("demo", "reproduce"):
+            p.add_argument("--workers", type=int, default=None,
+                           help="processes (default: number of cores)")
+        p.add_argument("overrides", nargs="*", metavar="key=value",
+                       help="config overrides, e.g. irl.iterations=5")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
+    handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts}
     try:
-        return {"demo": _experts, "experts": _experts}[args.command](args)
+        return handlers[args.command](args)
     except ConfigError as e:
         print(f"neural-samm: {e}", file=sys.stderr)
         return 2

@@ -36,9 +36,20 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
       method: samm            # one of IRL_METHODS: samm | max_margin
       iterations: 30          # integer >= 1
       inner: best_response    # one of IRL_INNER: best_response | robust
-      qp: max_margin          # one of IRL_QP: max_margin | projection
+      qp: projection          # one of IRL_QP: max_margin | projection
       select: closest         # one of IRL_SELECT: last | closest | mixture
       tol: 1.0e-06            # number > 0
+      adversary_mode: fixed   # one of IRL_ADVERSARY_MODES: fixed | adaptive
+      inner_steps: 100        # ascent steps of each exact inner solve (integer >= 1)
+      inner_restarts: 2       # starts of each exact inner solve (integer >= 1)
+      solver: exact           # inner forward solver, one of EXPERT_SOLVERS
+    reproduce:                # the paper reproduction (neural-samm reproduce)
+      adversaries: [uniform, rs, critic, optimal]
+      methods: [samm, max_margin]
+      seeds: 3                # integer >= 1
+      sampled_episodes: 500   # demonstrations of the sampled setting (Table 3 sizes)
+      sampled_max_steps: 100
+      table2_adversary: uniform
 
 The public API:
 
@@ -93,6 +104,7 @@ __all__ = [
     "FEATURE_DIMS",
     "FEATURE_KINDS",
     "INITIAL_SUM_TOL",
+    "IRL_ADVERSARY_MODES",
     "IRL_INNER",
     "IRL_METHODS",
     "IRL_QP",
@@ -109,6 +121,7 @@ __all__ = [
     "ExpertConfig",
     "FeaturesConfig",
     "IRLConfig",
+    "ReproduceConfig",
     "config_to_dict",
     "dump_config",
     "feature_dim",
@@ -135,6 +148,8 @@ IRL_INNER: tuple[str, ...] = ("best_response", "robust")
 IRL_QP: tuple[str, ...] = ("max_margin", "projection")
 #: Which iterate IRL returns (``irl.select``).
 IRL_SELECT: tuple[str, ...] = ("last", "closest", "mixture")
+#: Whether the observer's adversary is held fixed or re-derived (``irl.adversary_mode``).
+IRL_ADVERSARY_MODES: tuple[str, ...] = ("fixed", "adaptive")
 #: Which state the reward is computed on (``env.reward_on``).
 REWARD_ON: tuple[str, ...] = ("believed", "true")
 
@@ -577,13 +592,23 @@ class IRLConfig(_Validated):
     method: str = "samm"
     iterations: int = 30
     inner: str = "best_response"
-    qp: str = "max_margin"
+    qp: str = "projection"
     select: str = "closest"
     tol: float = 1e-6
+    adversary_mode: str = "fixed"
+    inner_steps: int = 100
+    inner_restarts: int = 2
+    solver: str = "exact"
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
         values = {
+            "solver": _check_choice(issues, "irl.solver", self.solver, EXPERT_SOLVERS),
+            "inner_steps": _check_int(issues, "irl.inner_steps", self.inner_steps, minimum=1),
+            "inner_restarts": _check_int(issues, "irl.inner_restarts", self.inner_restarts,
+                                         minimum=1),
+            "adversary_mode": _check_choice(issues, "irl.adversary_mode", self.adversary_mode,
+                                            IRL_ADVERSARY_MODES),
             "method": _check_choice(issues, "irl.method", self.method, IRL_METHODS),
             "iterations": _check_int(issues, "irl.iterations", self.iterations, minimum=1),
             "inner": _check_choice(issues, "irl.inner", self.inner, IRL_INNER),
@@ -591,6 +616,49 @@ class IRLConfig(_Validated):
             "select": _check_choice(issues, "irl.select", self.select, IRL_SELECT),
             "tol": _check_float(issues, "irl.tol", self.tol, low=0.0, low_open=True),
         }
+        if not issues:
+            _set(self, **values)
+        return issues
+
+
+@dataclass(frozen=True)
+class ReproduceConfig(_Validated):
+    """``reproduce``: the grid of the paper reproduction (Table 1b and friends).
+
+    Every ``adversaries`` x ``methods`` x ``seeds`` cell is run twice: with the ``demos``
+    setting of the config (the default: exact expectations) and with sampled
+    demonstrations of ``sampled_episodes`` trajectories of ``sampled_max_steps`` steps
+    (the paper's Table 3 sizes).
+    """
+
+    adversaries: tuple[str, ...] = ("uniform", "rs", "critic", "optimal")
+    methods: tuple[str, ...] = ("samm", "max_margin")
+    seeds: int = 3
+    sampled_episodes: int = 500
+    sampled_max_steps: int = 100
+    table2_adversary: str = "uniform"
+
+    def _validate(self) -> list[str]:
+        issues: list[str] = []
+        values: dict[str, Any] = {}
+        for key, allowed in (("adversaries", ADVERSARY_KINDS), ("methods", IRL_METHODS)):
+            items = _as_list(getattr(self, key))
+            if not items:
+                issues.append(f"reproduce.{key}: must be a non-empty list of "
+                              f"{', '.join(allowed)}")
+                continue
+            checked = [_check_choice(issues, f"reproduce.{key}[{i}]", v, allowed)
+                       for i, v in enumerate(items)]
+            if len(set(checked)) != len(checked):
+                issues.append(f"reproduce.{key}: lists an entry twice: {checked}")
+            values[key] = tuple(checked)
+        values["seeds"] = _check_int(issues, "reproduce.seeds", self.seeds, minimum=1)
+        values["sampled_episodes"] = _check_int(issues, "reproduce.sampled_episodes",
+                                                self.sampled_episodes, minimum=1)
+        values["sampled_max_steps"] = _check_int(issues, "reproduce.sampled_max_steps",
+                                                 self.sampled_max_steps, minimum=1)
+        values["table2_adversary"] = _check_choice(
+            issues, "reproduce.table2_adversary", self.table2_adversary, ADVERSARY_KINDS)
         if not issues:
             _set(self, **values)
         return issues
@@ -646,6 +714,7 @@ class ExperimentConfig(_Validated):
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     demos: DemosConfig = field(default_factory=DemosConfig)
     irl: IRLConfig = field(default_factory=IRLConfig)
+    reproduce: ReproduceConfig = field(default_factory=ReproduceConfig)
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
@@ -674,6 +743,7 @@ SECTIONS: Mapping[str, type] = MappingProxyType(
         "expert": ExpertConfig,
         "demos": DemosConfig,
         "irl": IRLConfig,
+        "reproduce": ReproduceConfig,
     }
 )
 

@@ -73,7 +73,7 @@ def test_defaults_are_the_paper_set_up():
     assert (cfg.demos.exact, cfg.demos.episodes, cfg.demos.max_steps) == (True, None, None)
     irl = cfg.irl
     assert (irl.method, irl.iterations, irl.inner) == ("samm", 30, "best_response")
-    assert (irl.qp, irl.select, irl.tol) == ("max_margin", "closest", 1e-6)
+    assert (irl.qp, irl.select, irl.tol) == ("projection", "closest", 1e-6)
     assert cfg == ExperimentConfig()
     assert parse_config(None) == cfg
 
@@ -145,7 +145,7 @@ def _custom() -> ExperimentConfig:
         adversary=AdversaryConfig(kind="critic"),
         expert=ExpertConfig(solver="modified_sarsa"),
         demos=DemosConfig(episodes=500, max_steps=100),
-        irl=IRLConfig(method="max_margin", iterations=5, inner="robust", qp="projection",
+        irl=IRLConfig(method="max_margin", iterations=5, inner="robust", qp="max_margin",
                       select="mixture", tol=1e-3),
     )
 
@@ -161,7 +161,8 @@ def test_dict_round_trip(cfg):
 def test_config_to_dict_shape():
     plain = config_to_dict(ExperimentConfig())
     assert list(plain) == [
-        "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl"
+        "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl",
+        "reproduce",
     ]
     assert plain["demos"] == {"exact": True}
     assert plain["env"]["danger"] == [[1, 1], [1, 3], [3, 2]]
@@ -547,3 +548,22 @@ def test_module_docstring_example_is_the_defaults():
     example = doc.split("::\n\n", 1)[1].split("\nThe public API", 1)[0]
     cfg = parse_config(yaml.safe_load(example))
     assert cfg == dataclasses.replace(ExperimentConfig(), name="paper_grid")
+
+
+def test_reproduce_section_defaults_and_errors():
+    cfg = parse_config({})
+    assert cfg.reproduce.adversaries == ("uniform", "rs", "critic", "optimal")
+    assert cfg.reproduce.methods == ("samm", "max_margin")
+    assert cfg.reproduce.seeds == 3
+    assert (cfg.reproduce.sampled_episodes, cfg.reproduce.sampled_max_steps) == (500, 100)
+    assert cfg.irl.adversary_mode == "fixed"
+    cfg = parse_config({}, ["reproduce.adversaries=[rs, critic]", "reproduce.seeds=1"])
+    assert cfg.reproduce.adversaries == ("rs", "critic") and cfg.reproduce.seeds == 1
+    with pytest.raises(ConfigError, match=r"reproduce\.adversaries\[1\]: 'rss' is not one of"):
+        parse_config({"reproduce": {"adversaries": ["uniform", "rss"]}})
+    with pytest.raises(ConfigError, match=r"reproduce\.methods: lists an entry twice"):
+        parse_config({"reproduce": {"methods": ["samm", "samm"]}})
+    with pytest.raises(ConfigError, match=r"reproduce\.seeds"):
+        parse_config({"reproduce": {"seeds": 0}})
+    with pytest.raises(ConfigError, match=r"irl\.adversary_mode: 'adaptiv' is not one of fixed"):
+        parse_config({"irl": {"adversary_mode": "adaptiv"}})

@@ -1,6 +1,7 @@
 """The expert job: an expert per adversary on the configured grid, and its values.
 
-For each adversary kind the expert is the best policy in the model the learner will use:
+For each adversary kind the (exact) expert is the best policy in the model the learner
+will use:
 
 - ``none``: value iteration on the clean MDP (Eq. 2);
 - ``uniform``, ``rs``: the best response to that fixed adversary;
@@ -18,12 +19,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..adversaries import ADVERSARY_KINDS
+from ..irl import SOLVER_KINDS
 from ..rl import (
     PolicyResult,
     best_response,
     evaluate,
     optimal_adversary,
     rso_optimize,
+    sarsa,
     value_iteration,
 )
 from ..samdp import PerturbationKernel
@@ -44,19 +47,55 @@ class Expert:
     value_worst: float
 
 
-def train_expert(problem: Problem, adversary: str, *, seed: int = 0) -> Expert:
-    """The exact expert of one adversary kind (see the module docs)."""
+def _sarsa_expert(problem: Problem, kernel, *, modified: bool, seed: int) -> PolicyResult:
+    learned = sarsa(problem.samdp, problem.true_reward, kernel, reward_on=problem.reward_on,
+                    modified=modified, seed=seed)
+    return learned.to_policy_result(problem.samdp, problem.true_reward, kernel,
+                                    problem.reward_on)
+
+
+def train_expert(problem: Problem, adversary: str, *, seed: int = 0, solver: str = "exact",
+                 rounds: int = 5) -> Expert:
+    """The expert of one adversary kind (see the module docs).
+
+    Args:
+        problem: the world and its true reward.
+        adversary: the adversary's config name.
+        seed: seeds restarts / SARSA exploration.
+        solver: ``exact`` or the paper-faithful ``sarsa`` / ``modified_sarsa`` (Eq. 65/66,
+            Table 3 defaults). With SARSA the optimal adversary's expert comes from
+            Algorithm 2 (``rounds`` alternations of SARSA and nu*), keeping the round with
+            the best value under its own optimal adversary.
+    """
+    if solver not in SOLVER_KINDS:
+        raise ValueError(f"expert solver must be one of {', '.join(SOLVER_KINDS)}; "
+                         f"got {solver!r}")
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
     clean = value_iteration(samdp, reward)
+    modified = solver == "modified_sarsa"
     if adversary == "none":
-        result, kernel = clean, samdp.as_kernel(None)
-    elif adversary == "optimal":
+        kernel = samdp.as_kernel(None)
+        result = clean if solver == "exact" else _sarsa_expert(problem, None, modified=modified,
+                                                               seed=seed)
+    elif adversary == "optimal" and solver == "exact":
         result = rso_optimize(samdp, reward, reward_on=reward_on, seed=seed)
         kernel = result.adversary.sparse
+    elif adversary == "optimal":  # Algorithm 2 with SARSA as the RL step
+        kernel, best = samdp.as_kernel(None), None
+        for i in range(rounds):
+            result = _sarsa_expert(problem, kernel, modified=modified, seed=seed * 100 + i)
+            adv = optimal_adversary(samdp, result.policy, reward, reward_on=reward_on)
+            if best is None or adv.value > best[1].value:
+                best = (result, adv)
+            kernel = adv.sparse
+        result, kernel = best[0], best[1].sparse
     else:
         kernel = problem.adversary(adversary).attack(samdp, policy=clean.policy, reward=reward,
                                                      reward_on=reward_on)
-        result = best_response(samdp, reward, kernel, reward_on=reward_on, seed=seed)
+        if solver == "exact":
+            result = best_response(samdp, reward, kernel, reward_on=reward_on, seed=seed)
+        else:
+            result = _sarsa_expert(problem, kernel, modified=modified, seed=seed)
     value_attacked = evaluate(samdp, result.policy, reward, kernel, reward_on=reward_on).value
     return Expert(adversary=adversary, result=result, kernel=kernel,
                   value_attacked=value_attacked,
@@ -65,10 +104,10 @@ def train_expert(problem: Problem, adversary: str, *, seed: int = 0) -> Expert:
                                                 reward_on=reward_on).value)
 
 
-def expert_table(problem: Problem, adversaries=ADVERSARY_KINDS, *, seed: int = 0
-                 ) -> list[Expert]:
+def expert_table(problem: Problem, adversaries=ADVERSARY_KINDS, *, seed: int = 0,
+                 solver: str = "exact") -> list[Expert]:
     """One expert per adversary kind."""
-    return [train_expert(problem, kind, seed=seed) for kind in adversaries]
+    return [train_expert(problem, kind, seed=seed, solver=solver) for kind in adversaries]
 
 
 def format_expert_table(experts: list[Expert]) -> str:

@@ -5,6 +5,7 @@
 - :func:`value_iteration`: the clean MDP's optimal policy (Eq. 2).
 - :func:`best_response`: the best policy against a fixed adversary (Figure 3b).
 - :func:`rso_optimize`: RSO policy optimisation (Eq. 8; Danskin ascent or Algorithm 2).
+- :func:`sarsa`: the paper-faithful SARSA (Eq. 65) and modified SARSA (Eq. 66).
 """
 
 from torch import Tensor
@@ -14,17 +15,21 @@ from ..samdp import PolicyValues, TabularSAMDP, policy_evaluation
 from .policy_gradient import best_response
 from .result import PolicyResult
 from .rso import RSO_METHODS, rso_optimize
+from .sarsa import SARSA_DEFAULTS, SarsaResult, sarsa
 from .value_iteration import value_iteration
 
 __all__ = [
     "RSO_METHODS",
+    "SARSA_DEFAULTS",
     "OptimalAdversaryResult",
     "PolicyResult",
     "PolicyValues",
+    "SarsaResult",
     "best_response",
     "evaluate",
     "optimal_adversary",
     "rso_optimize",
+    "sarsa",
     "value_iteration",
 ]
 

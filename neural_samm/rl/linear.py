@@ -11,9 +11,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-
-#: problems with at most this many states use dense direct solves
-DENSE_MAX_STATES = 1500
+from ..samdp.operators import DENSE_MAX_STATES
 
 
 class LinearModel:
@@ -55,6 +53,17 @@ class LinearModel:
             if delta * self.gamma <= self.tol * (1 - self.gamma):
                 return v
         raise RuntimeError("policy evaluation did not converge")
+
+    def values_and_occupancy(self, policy_eff: Tensor, reward_eff: Tensor
+                             ) -> tuple[Tensor, Tensor]:
+        """``([S], [S])``: V and the discounted occupancy, sharing one LU factorisation."""
+        if not self.dense:
+            return self.values(policy_eff, reward_eff), self.occupancy(policy_eff)
+        P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+        lu, pivots = torch.linalg.lu_factor(self.eye - self.gamma * P_pi)
+        v = torch.linalg.lu_solve(lu, pivots, reward_eff.unsqueeze(1))[:, 0]
+        d = torch.linalg.lu_solve(lu, pivots, self.samdp.initial.unsqueeze(1), adjoint=True)
+        return v, d[:, 0]
 
     def q_values(self, v: Tensor, reward_eff: Tensor) -> Tensor:
         """``[S, A]`` Q(s, a) = R(s) + gamma sum_s' P(s'|s,a) V(s')."""

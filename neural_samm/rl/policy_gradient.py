@@ -124,8 +124,7 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
     def objective(theta: Tensor):
         pi = torch.softmax(theta, 1)
         pi_eff = kernel.believe(pi)
-        v = model.values(pi_eff, r)
-        d = model.occupancy(pi_eff)
+        v, d = model.values_and_occupancy(pi_eff, r)
         grad, d_obs = observation_gradient(kernel, d, model.q_values(v, r))
         return float(samdp.initial @ v), ascent_direction(pi, grad, d_obs), v
 

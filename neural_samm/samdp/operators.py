@@ -27,6 +27,7 @@ from .kernel import PerturbationKernel
 from .tabular import TabularSAMDP
 
 __all__ = [
+    "DENSE_MAX_STATES",
     "REWARD_ON",
     "FeatureExpectations",
     "PolicyValues",
@@ -40,6 +41,8 @@ __all__ = [
 ]
 
 REWARD_ON = ("believed", "true")
+#: problems with at most this many states use dense direct solves where ``dense=None``
+DENSE_MAX_STATES = 1500
 
 
 @dataclass(frozen=True)
@@ -215,7 +218,7 @@ def occupancy_dense(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None) 
 
 def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
                          adversary_kernel=None, *, tol: float = 1e-10,
-                         dense: bool = False) -> FeatureExpectations:
+                         dense: bool | None = None) -> FeatureExpectations:
     """Actual (Eq. 10) and believed (Eq. 11) perturbed feature expectations, exactly.
 
     mu = sum_s d(s) phi(s) and mu~ = sum_s d(s) sum_o nu(o | s) phi(o), with d the discounted
@@ -226,13 +229,16 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
         policy: ``[S, A]`` observation policy.
         features: ``[S, k]`` phi of every state (the observation of state s is phi[s]).
         adversary_kernel: the adversary nu (``None`` for no attack).
-        dense: use the direct solve (oracle) instead of the iteration.
+        dense: direct solve (True) or iteration (False); default: direct up to
+            ``DENSE_MAX_STATES`` states.
     """
     kernel = samdp.as_kernel(adversary_kernel)
     features = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
     if features.dim() != 2 or features.shape[0] != samdp.num_states:
         raise ValueError(f"features must be [S={samdp.num_states}, k], "
                          f"got {tuple(features.shape)}")
+    if dense is None:
+        dense = samdp.num_states <= DENSE_MAX_STATES
     if dense:
         d = occupancy_dense(samdp, policy, kernel)
     else:

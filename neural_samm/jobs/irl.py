@@ -1,0 +1,63 @@
+"""The ``irl`` job: one experiment from a config (``neural-samm irl --config FILE``).
+
+Trains the expert of ``adversary.kind`` (``expert.solver``), records its believed feature
+expectations (``demos``), runs ``irl.method`` and writes the run directory: ``config.yaml``,
+``metrics.json`` (scc, pcc, feature_gap, iterations, expert_value, learner_value, method,
+adversary, ...), ``history.json`` (per iteration: w, margin, distance, mu~) and TensorBoard
+events (``tb/``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..config import ExperimentConfig, dump_config
+from ..dashboards import RunWriter
+from .build import build_problem
+from .io import write_json
+from .pipeline import Outcome, run_experiment
+
+__all__ = ["run_irl"]
+
+
+def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool = True
+            ) -> Outcome:
+    """Run one IRL experiment and write its run directory (see the module docs)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, out / "config.yaml")
+    problem = build_problem(cfg)
+    names = problem.feature_map.names
+    bar = tqdm(total=cfg.irl.iterations, desc=f"{cfg.irl.method}/{cfg.adversary.kind}",
+               unit="it", disable=not progress)
+    with RunWriter(out / "tb") as writer:
+        def on_iteration(it) -> None:
+            writer.scalars("irl", {"distance": it.distance, "margin": it.margin,
+                                   "inner_value": it.inner_value}, it.index)
+            if it.w is not None:
+                writer.scalars("irl/w", dict(zip(names, it.w.tolist(), strict=True)), it.index)
+                bar.update()
+                bar.set_postfix(distance=f"{it.distance:.4f}")
+
+        outcome = run_experiment(problem, cfg.adversary.kind, cfg.irl.method, cfg.irl,
+                                 cfg.demos, seed=cfg.seed, expert_solver=cfg.expert.solver,
+                                 progress=on_iteration)
+        bar.close()
+        writer.heatmaps("reward", {"true": problem.true_reward,
+                                   "recovered": outcome.recovered_reward},
+                        problem.grid.rows, problem.grid.cols)
+        writer.hparams({"adversary": cfg.adversary.kind, "method": cfg.irl.method,
+                        "seed": cfg.seed, "qp": cfg.irl.qp, "select": cfg.irl.select,
+                        "inner": cfg.irl.inner, "reward_on": cfg.env.reward_on},
+                       {"scc": outcome.scc, "pcc": outcome.pcc,
+                        "feature_gap": outcome.feature_gap})
+    write_json(out / "metrics.json", outcome.metrics())
+    write_json(out / "history.json", [
+        {"iteration": it.index, "w": None if it.w is None else it.w.tolist(),
+         "margin": it.margin, "distance": it.distance, "believed_mu": it.believed_mu.tolist(),
+         "actual_mu": it.actual_mu.tolist(), "inner_value": it.inner_value}
+        for it in outcome.result.history])
+    return outcome

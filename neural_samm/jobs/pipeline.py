@@ -1,0 +1,125 @@
+"""One IRL experiment end to end: expert, demonstrations, IRL, evaluation.
+
+The pipeline is consistent by construction: the expert is the best policy in the model the
+learner uses (see :mod:`neural_samm.jobs.experts`), its believed feature expectations come
+from the same adversary kernel, and the learner's inner solver collects the reward on the
+same states (``env.reward_on``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..config import DemosConfig, IRLConfig
+from ..data import empirical_feature_expectations, sample_demonstrations
+from ..eval import reward_correlation
+from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
+from ..rl import evaluate
+from ..samdp import feature_expectations
+from .build import Problem
+from .experts import Expert, train_expert
+
+__all__ = ["Outcome", "expert_feature_expectations", "run_experiment", "run_method"]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one (adversary, method, seed) run measured.
+
+    Attributes:
+        adversary, method, seed: the cell.
+        expert: the expert and its adversary.
+        expert_mu: ``[k]`` the mu~_E the learner was given.
+        result: the IRL run's history.
+        w: ``[k]`` recovered weights (the config's ``irl.select``).
+        recovered_reward: ``[S]`` phi w.
+        scc, pcc: Spearman and Pearson correlation of recovered and true rewards.
+        feature_gap: ||mu~_E - mu~|| of the selected policy.
+        expert_value, learner_value: E_P0 V of the true reward under the expert's
+            adversary, for the expert and the learner's selected policy.
+    """
+
+    adversary: str
+    method: str
+    seed: int
+    expert: Expert
+    expert_mu: Tensor
+    result: IRLResult
+    w: Tensor
+    recovered_reward: Tensor
+    scc: float
+    pcc: float
+    feature_gap: float
+    expert_value: float
+    learner_value: float
+
+    def metrics(self) -> dict:
+        """The ``metrics.json`` fields of the ``irl`` job."""
+        return {"method": self.method, "adversary": self.adversary, "seed": self.seed,
+                "scc": self.scc, "pcc": self.pcc, "feature_gap": self.feature_gap,
+                "iterations": self.result.iterations, "converged": self.result.converged,
+                "stop_reason": self.result.stop_reason, "expert_value": self.expert_value,
+                "learner_value": self.learner_value, "w": self.w.tolist(),
+                "expert_mu": self.expert_mu.tolist()}
+
+
+def expert_feature_expectations(problem: Problem, expert: Expert, demos: DemosConfig, *,
+                                seed: int) -> Tensor:
+    """``[k]`` the expert's believed feature expectations mu~_E (Eq. 11).
+
+    Exact (occupancy solve) for ``demos.exact``, else from ``demos.episodes`` recorded
+    trajectories of ``demos.max_steps`` steps.
+    """
+    policy = expert.result.policy
+    if demos.exact:
+        return feature_expectations(problem.samdp, policy, problem.features,
+                                    expert.kernel).believed
+    recorded = sample_demonstrations(problem.samdp, policy, expert.kernel,
+                                     episodes=demos.episodes, max_steps=demos.max_steps,
+                                     seed=seed)
+    return empirical_feature_expectations(recorded, problem.features)[1]
+
+
+def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
+               irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None) -> Outcome:
+    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it."""
+    kwargs = dict(qp=irl.qp, select=irl.select, iterations=irl.iterations, tol=irl.tol,
+                  seed=seed, reward_on=problem.reward_on, progress=progress,
+                  expectations="exact" if demos.exact else "sampled",
+                  episodes=demos.episodes or 500, max_steps=demos.max_steps or 100)
+    if method == "samm":
+        solver = make_inner_solver(problem.samdp, irl.inner, solver=irl.solver,
+                                   reward_on=problem.reward_on, restarts=irl.inner_restarts,
+                                   steps=irl.inner_steps, seed=seed)
+        result = samm_irl(problem.samdp, problem.features, expert_mu,
+                          adversary_kernel=expert.kernel, inner=irl.inner, solver=solver,
+                          adversary=problem.adversary(expert.adversary),
+                          adversary_mode=irl.adversary_mode, **kwargs)
+    elif method == "max_margin":
+        solver = make_inner_solver(problem.samdp, "clean", solver=irl.solver, seed=seed)
+        result = max_margin_irl(problem.samdp, problem.features, expert_mu, solver=solver,
+                                **kwargs)
+    else:
+        raise ValueError(f"irl.method must be samm or max_margin; got {method!r}")
+    w = result.w
+    recovered = problem.features @ w
+    corr = reward_correlation(problem.true_reward, recovered)
+    learner_value = evaluate(problem.samdp, result.policy, problem.true_reward, expert.kernel,
+                             reward_on=problem.reward_on).value
+    return Outcome(adversary=expert.adversary, method=method, seed=seed, expert=expert,
+                   expert_mu=expert_mu, result=result, w=w, recovered_reward=recovered,
+                   scc=corr.scc, pcc=corr.pcc, feature_gap=result.final_distance,
+                   expert_value=expert.value_attacked, learner_value=learner_value)
+
+
+def run_experiment(problem: Problem, adversary: str, method: str, irl: IRLConfig,
+                   demos: DemosConfig, *, seed: int, expert_solver: str = "exact",
+                   progress=None) -> Outcome:
+    """Train the expert of ``adversary``, record its mu~_E and run one IRL method."""
+    torch.manual_seed(seed)
+    expert = train_expert(problem, adversary, seed=seed, solver=expert_solver)
+    mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
+    return run_method(problem, expert, mu_E, method, irl, demos, seed=seed, progress=progress)

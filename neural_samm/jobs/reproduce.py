@@ -1,0 +1,326 @@
+"""The paper reproduction: Tables 1a, 1b and 2 on the 5 x 5 grid (``neural-samm reproduce``).
+
+For every adversary of ``reproduce.adversaries`` and seed, the job trains the expert in the
+learner's own model (:func:`~neural_samm.jobs.experts.train_expert`), gives its believed
+feature expectations to every method of ``reproduce.methods`` in two settings:
+
+- ``default``: the config's ``demos`` (exact expectations unless configured otherwise);
+- ``sampled``: ``reproduce.sampled_episodes`` demonstrations of
+  ``reproduce.sampled_max_steps`` steps (the paper's Table 3 sizes), the learner's
+  expectations sampled the same way;
+
+and evaluates the recovered reward (PCC/SCC over states, Table 1b). The run directory gets
+``config.yaml``, ``summary.json`` (default setting), ``summary_sampled.json``,
+``cells.json`` (every run's metrics), ``results.md`` (all tables) and TensorBoard events
+under ``tb/<setting>/<adversary>/<method>/seed<k>`` (per-iteration margin, distance, w and
+theorem diagnostics; true and recovered reward heatmaps; hparams).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_all_start_methods, get_context
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from ..config import DemosConfig, ExperimentConfig, dump_config
+from ..dashboards import RunWriter
+from ..eval import (
+    diagnostics_row,
+    feature_matching_table,
+    format_markdown,
+    perturbation_radius,
+    policy_metrics,
+    table2,
+)
+from ..rl import value_iteration
+from ..samdp import feature_expectations
+from .build import Problem, build_problem
+from .experts import train_expert
+from .io import write_json
+from .pipeline import Outcome, expert_feature_expectations, run_method
+
+__all__ = ["PAPER_TABLE_1B", "ReproduceResult", "reproduce"]
+
+#: The paper's Table 1b: metric -> adversary -> method -> (mean, std).
+PAPER_TABLE_1B = {
+    "scc": {"uniform": {"max_margin": (0.48, 0.19), "samm": (0.91, 0.12)},
+            "rs": {"max_margin": (0.23, 0.07), "samm": (0.84, 0.12)},
+            "critic": {"max_margin": (0.52, 0.21), "samm": (0.78, 0.18)}},
+    "pcc": {"uniform": {"max_margin": (0.65, 0.13), "samm": (0.90, 0.09)},
+            "rs": {"max_margin": (0.38, 0.13), "samm": (0.83, 0.16)},
+            "critic": {"max_margin": (0.62, 0.15), "samm": (0.77, 0.17)}},
+}
+SETTINGS = ("default", "sampled")
+
+
+@dataclass(frozen=True)
+class ReproduceResult:
+    """What the reproduction measured.
+
+    Attributes:
+        out_dir: the run directory.
+        summaries: setting -> ``{adversary: {method: {scc_mean, scc_std, pcc_mean, pcc_std,
+            n}}}``.
+        cells: every run's metrics (a list of dicts).
+        tables: Markdown of every table, by name.
+        seconds: wall time.
+    """
+
+    out_dir: Path
+    summaries: dict
+    cells: list
+    tables: dict
+    seconds: float
+
+
+def _settings(cfg: ExperimentConfig) -> dict[str, DemosConfig]:
+    rep = cfg.reproduce
+    return {"default": cfg.demos,
+            "sampled": DemosConfig(exact=False, episodes=rep.sampled_episodes,
+                                   max_steps=rep.sampled_max_steps)}
+
+
+def _log_run(out_dir: Path, setting: str, problem: Problem, outcome: Outcome, cfg) -> list:
+    """TensorBoard events of one run; returns its per-iteration theorem diagnostics."""
+    samdp, grid = problem.samdp, problem.grid
+    k, gamma = problem.features.shape[1], samdp.gamma
+    lipschitz = problem.feature_map.lipschitz_bound() or float("nan")
+    delta = perturbation_radius(samdp, outcome.expert.kernel, grid.coords())
+    hist = outcome.result.history
+    rows = []
+    log_dir = out_dir / "tb" / setting / outcome.adversary / outcome.method / f"seed{outcome.seed}"
+    with RunWriter(log_dir) as writer:
+        for i, it in enumerate(hist):
+            scalars = {"distance": it.distance, "margin": it.margin,
+                       "inner_value": it.inner_value}
+            writer.scalars("irl", scalars, it.index)
+            if it.w is not None:
+                writer.scalars("irl/w", dict(zip(problem.feature_map.names, it.w.tolist(),
+                                                 strict=True)), it.index)
+            if i + 1 < len(hist):
+                row = diagnostics_row(k, gamma, outcome.expert_mu, it.believed_mu,
+                                      hist[i + 1].believed_mu, lipschitz, delta, it.actual_mu,
+                                      it.believed_mu)
+                rows.append(row)
+                writer.scalars("theory", {key: float(v) for key, v in row.items()}, it.index)
+        writer.heatmaps("reward", {"true": problem.true_reward,
+                                   "recovered": outcome.recovered_reward},
+                        grid.rows, grid.cols)
+        writer.hparams({"setting": setting, "adversary": outcome.adversary,
+                        "method": outcome.method, "seed": outcome.seed, "qp": cfg.irl.qp,
+                        "select": cfg.irl.select, "inner": cfg.irl.inner,
+                        "reward_on": problem.reward_on},
+                       {"scc": outcome.scc, "pcc": outcome.pcc,
+                        "feature_gap": outcome.feature_gap})
+    return rows
+
+
+def _cell(cfg: ExperimentConfig, adversary: str, seed: int, out_dir: str) -> list[dict]:
+    """Every method and setting for one (adversary, seed); runs in a worker process."""
+    torch.set_num_threads(1)
+    problem = build_problem(cfg)
+    expert = train_expert(problem, adversary, seed=seed, solver=cfg.expert.solver)
+    records = []
+    for setting, demos in _settings(cfg).items():
+        mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
+        for method in cfg.reproduce.methods:
+            t0 = time.perf_counter()
+            outcome = run_method(problem, expert, mu_E, method, cfg.irl, demos, seed=seed)
+            diagnostics = _log_run(Path(out_dir), setting, problem, outcome, cfg)
+            record = {"setting": setting, **outcome.metrics(),
+                      "seconds": time.perf_counter() - t0}
+            record["diagnostics"] = _summarise_diagnostics(diagnostics)
+            if setting == "default":
+                record.update(_table_inputs(problem, outcome, cfg))
+            records.append(record)
+    return records
+
+
+def _summarise_diagnostics(rows: list[dict]) -> dict:
+    if not rows:
+        return {}
+    ratios = [r["projection_ratio"] for r in rows if math.isfinite(r["projection_ratio"])]
+    return {"max_projection_ratio": max(ratios) if ratios else float("nan"),
+            "contraction_holds": all(bool(r["contraction_holds"]) for r in rows),
+            "eps0": rows[0]["eps0"],
+            "max_believed_gap": max(r["believed_gap"] for r in rows),
+            "lemma1_holds": all(bool(r["lemma1_holds"]) for r in rows)}
+
+
+def _table_inputs(problem: Problem, outcome: Outcome, cfg: ExperimentConfig) -> dict:
+    """Table 1a (actual feature expectations) and Table 2 inputs of one default-setting run."""
+    samdp, kernel = problem.samdp, outcome.expert.kernel
+    expert_policy, learner_policy = outcome.expert.result.policy, outcome.result.policy
+    mu_expert = feature_expectations(samdp, expert_policy, problem.features, kernel).actual
+    mu_learner = feature_expectations(samdp, learner_policy, problem.features, kernel).actual
+    out = {"actual_mu_expert": mu_expert.tolist(), "actual_mu_learner": mu_learner.tolist()}
+    if outcome.adversary == cfg.reproduce.table2_adversary and outcome.method == "samm":
+        goal = problem.grid.goal_state
+        reopt = value_iteration(samdp, outcome.recovered_reward).policy
+        expert_m = policy_metrics(samdp, expert_policy, problem.true_reward, goal)
+        ref = dict(reference_policy=expert_policy)
+        out["table2"] = table2(expert_m,
+                               policy_metrics(samdp, learner_policy, problem.true_reward, goal,
+                                              **ref),
+                               policy_metrics(samdp, reopt, problem.true_reward, goal, **ref))
+    return out
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    vals = [v for v in values if v == v]
+    if not vals:
+        return float("nan"), float("nan")
+    return statistics.fmean(vals), statistics.stdev(vals) if len(vals) > 1 else 0.0
+
+
+def _summary(cells: list[dict], setting: str) -> dict:
+    out: dict = {}
+    for c in cells:
+        if c["setting"] != setting:
+            continue
+        out.setdefault(c["adversary"], {}).setdefault(c["method"], []).append(c)
+    summary = {}
+    for adv, methods in out.items():
+        summary[adv] = {}
+        for method, runs in methods.items():
+            scc_m, scc_s = _mean_std([r["scc"] for r in runs])
+            pcc_m, pcc_s = _mean_std([r["pcc"] for r in runs])
+            summary[adv][method] = {"scc_mean": scc_m, "scc_std": scc_s, "pcc_mean": pcc_m,
+                                    "pcc_std": pcc_s, "n": len(runs)}
+    return summary
+
+
+def _table_1b(summary: dict, methods) -> str:
+    rows = []
+    for metric in ("scc", "pcc"):
+        for adv, by_method in summary.items():
+            row = {"metric": metric.upper(), "adversary": adv}
+            for method in methods:
+                s = by_method.get(method)
+                row[method] = "-" if s is None else (
+                    f"{s[f'{metric}_mean']:.2f} ± {s[f'{metric}_std']:.2f}")
+                paper = PAPER_TABLE_1B[metric].get(adv, {}).get(method)
+                row[f"paper {method}"] = ("-" if paper is None
+                                          else f"{paper[0]:.2f} ± {paper[1]:.2f}")
+            rows.append(row)
+    return format_markdown(rows)
+
+
+def _table_1a(cells: list[dict], names, true_w) -> str:
+    parts = []
+    for adv in dict.fromkeys(c["adversary"] for c in cells):
+        runs = [c for c in cells if c["setting"] == "default" and c["adversary"] == adv
+                and c["method"] == "samm"]
+        if not runs:
+            continue
+        means = {key: torch.tensor([r[key] for r in runs], dtype=torch.float64).mean(0)
+                 for key in ("actual_mu_expert", "actual_mu_learner", "w")}
+        rows = feature_matching_table(names, means["actual_mu_expert"],
+                                      means["actual_mu_learner"], true_w, means["w"])
+        parts.append(f"**{adv}** (SAMM-IRL, mean of {len(runs)} seeds)\n\n"
+                     + format_markdown(rows))
+    return "\n\n".join(parts)
+
+
+def _table_diagnostics(cells: list[dict]) -> str:
+    rows = []
+    for c in cells:
+        d = c.get("diagnostics") or {}
+        if c["setting"] != "default" or c["method"] != "samm" or not d:
+            continue
+        rows.append({"adversary": c["adversary"], "seed": c["seed"],
+                     "max ratio (Eq. 28)": d["max_projection_ratio"],
+                     "Eq. 28 holds": d["contraction_holds"], "eps0 (Eq. 13)": d["eps0"],
+                     "max ||mu - mu~||": d["max_believed_gap"],
+                     "Lemma 1 holds": d["lemma1_holds"]})
+    return format_markdown(rows, floatfmt=".3f")
+
+
+def _mp_context():
+    """fork where the platform has it (no ``__main__`` guard needed), else spawn."""
+    return get_context("fork" if "fork" in get_all_start_methods() else "spawn")
+
+
+def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | None = None,
+              progress: bool = True) -> ReproduceResult:
+    """Run the reproduction grid (see the module docs) and write the run directory.
+
+    Args:
+        cfg: the experiment config (``configs/paper_gridworld.yaml``).
+        out_dir: the run directory (created).
+        workers: processes for the (adversary, seed) cells; default ``os.cpu_count()``;
+            1 runs in this process.
+        progress: show a progress bar.
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, out / "config.yaml")
+    jobs = [(adv, seed) for adv in cfg.reproduce.adversaries
+            for seed in range(cfg.seed, cfg.seed + cfg.reproduce.seeds)]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    bar = tqdm(total=len(jobs), desc="reproduce", unit="cell", disable=not progress)
+    cells: list[dict] = []
+    if workers == 1:
+        for adv, seed in jobs:
+            cells += _cell(cfg, adv, seed, str(out))
+            bar.update()
+    else:
+        with ProcessPoolExecutor(workers, mp_context=_mp_context()) as pool:
+            futures = [pool.submit(_cell, cfg, adv, seed, str(out)) for adv, seed in jobs]
+            for fut in futures:
+                cells += fut.result()
+                bar.update()
+    bar.close()
+    summaries = {s: _summary(cells, s) for s in SETTINGS}
+    names = build_problem(cfg).feature_map.names
+    tables = {
+        "table1b_default": _table_1b(summaries["default"], cfg.reproduce.methods),
+        "table1b_sampled": _table_1b(summaries["sampled"], cfg.reproduce.methods),
+        "table1a": _table_1a(cells, names, torch.tensor(cfg.true_weights)),
+        "theory": _table_diagnostics(cells),
+    }
+    t2 = next((c["table2"] for c in cells if "table2" in c and c["seed"] == cfg.seed), None)
+    if t2 is not None:
+        tables["table2"] = format_markdown(t2)
+    write_json(out / "summary.json", summaries["default"])
+    write_json(out / "summary_sampled.json", summaries["sampled"])
+    write_json(out / "cells.json", cells)
+    seconds = time.perf_counter() - t0
+    result = ReproduceResult(out_dir=out, summaries=summaries, cells=cells, tables=tables,
+                             seconds=seconds)
+    (out / "results.md").write_text(format_report(cfg, result), encoding="utf-8")
+    return result
+
+
+def format_report(cfg: ExperimentConfig, result: ReproduceResult) -> str:
+    """All tables of a reproduction as Markdown."""
+    demos = "exact expectations" if cfg.demos.exact else (
+        f"{cfg.demos.episodes} demonstrations x {cfg.demos.max_steps} steps")
+    rep = cfg.reproduce
+    sections = [
+        f"# Reproduction: {cfg.name}\n\nSeeds {cfg.seed}..{cfg.seed + rep.seeds - 1}; "
+        f"irl: qp={cfg.irl.qp}, select={cfg.irl.select}, inner={cfg.irl.inner}, "
+        f"iterations={cfg.irl.iterations}; reward_on={cfg.env.reward_on}; "
+        f"{result.seconds:.0f} s.",
+        f"## Table 1b: correlation of true and recovered rewards ({demos})\n\n"
+        + result.tables["table1b_default"],
+        f"## Table 1b with sampled demonstrations ({rep.sampled_episodes} x "
+        f"{rep.sampled_max_steps} steps)\n\n" + result.tables["table1b_sampled"],
+        "## Table 1a / 4: feature expectation matching (actual, Eq. 10)\n\n"
+        + result.tables["table1a"],
+    ]
+    if "table2" in result.tables:
+        sections.append(f"## Table 2: expert vs observer, clean MDP ({rep.table2_adversary} "
+                        "adversary)\n\n" + result.tables["table2"])
+    sections.append("## Theorem diagnostics (SAMM-IRL, default setting)\n\n"
+                    + result.tables["theory"])
+    return "\n\n".join(sections) + "\n"
