@@ -19,7 +19,8 @@ class CriticAdversary(Adversary):
             It ranks fake states by their own value and ignores the true state.
         ``"q"`` (true state in the critic): show
             argmin_{s_hat in B(s)} sum_a pi(a | s_hat) Q(s, a), the one-step greedy version of
-            the optimal-adversary Bellman operator (Eq. 6); it needs the policy.
+            the optimal-adversary Bellman operator (Eq. 6); it needs the policy. With
+            ``reward_on="believed"`` the immediate reward R(s_hat) enters the score too.
 
     Tables come from :meth:`attack`'s ``values`` / ``q``; when absent they are the clean
     values of ``policy`` for ``reward`` (the agent's critic trained without attack).
@@ -52,6 +53,12 @@ class CriticAdversary(Adversary):
                                                              "critic (mode 'q')")).q
             pi_shown = policy[samdp.perturb_set]  # [S, J, A]
             score = (pi_shown * q.to(samdp.prob).unsqueeze(1)).sum(-1)
+            if reward_on == "believed":
+                # Q(s, a) holds R(s); with the reward on the shown state the backup of Eq. 6
+                # earns R(o) instead: swap it in.
+                r = require(reward, "the reward (reward_on='believed')", "critic (mode 'q')")
+                r = r.to(samdp.prob)
+                score = score + r[samdp.perturb_set] - r.unsqueeze(1)
         return choose(samdp, first_best(score, samdp.perturb_mask, largest=False))
 
     def __repr__(self) -> str:

@@ -79,14 +79,19 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
 
 def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
                    ) -> list[Tensor]:
-    """Starting logits: the clean-MDP greedy policy, uniform, then random normal ones."""
+    """Starting logits: the clean-MDP greedy policy, near-uniform, then random normal ones.
+
+    The second start is uniform up to logits of scale 0.01: at the exact uniform policy
+    every shown state looks alike, every adversary is tied (a kink of the RSO objective)
+    and an ascent from there can stall.
+    """
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
     S, A = samdp.num_states, samdp.num_actions
     gen = torch.Generator().manual_seed(int(seed))
     starts = [3.0 * value_iteration(samdp, reward).policy]
     if restarts > 1:
-        starts.append(torch.zeros(S, A, dtype=torch.float64))
+        starts.append(0.01 * torch.randn(S, A, generator=gen, dtype=torch.float64))
     while len(starts) < restarts:
         starts.append(torch.randn(S, A, generator=gen, dtype=torch.float64))
     return [s.to(samdp.device) for s in starts[:restarts]]

@@ -70,7 +70,12 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
 
     starts = initial_logits(samdp, reward, restarts, seed)
     if init is not None:
+        # a small jitter breaks exact ties between adversaries (kinks of J) at the start
+        gen = torch.Generator().manual_seed(int(seed) + 1)
+        jitter = 0.01 * torch.randn(samdp.num_states, samdp.num_actions, generator=gen,
+                                    dtype=torch.float64)
         starts[-1] = torch.log(torch.as_tensor(init, dtype=torch.float64).clamp_min(1e-12))
+        starts[-1] = starts[-1] + jitter.to(starts[-1].device)
     best, finals = None, []
     for theta0 in starts:
         theta, J, v, hist = softmax_ascent(objective, theta0, steps=steps, tol=tol)

@@ -75,6 +75,9 @@ class TabularSAMDP:
     def __post_init__(self) -> None:
         object.__setattr__(self, "prob", _as_float64(self.prob, "prob"))
         object.__setattr__(self, "initial", _as_float64(self.initial, "initial"))
+        if self.initial.dim() != 1:
+            raise ValueError(f"initial must be a [S] distribution, got shape "
+                             f"{tuple(self.initial.shape)}")
         if self.terminal is None:
             object.__setattr__(self, "terminal",
                                torch.zeros(self.initial.shape[0], dtype=torch.bool,
@@ -114,9 +117,13 @@ class TabularSAMDP:
                 f"initial must be a probability distribution (non-negative, sum 1); "
                 f"it sums to {float(self.initial.sum()):.10g}"
             )
-        if not (isinstance(self.gamma, (int, float)) and 0.0 <= float(self.gamma) < 1.0):
+        try:
+            gamma = float(self.gamma)
+        except (TypeError, ValueError, RuntimeError):
+            gamma = float("nan")
+        if isinstance(self.gamma, (bool, str, bytes)) or not 0.0 <= gamma < 1.0:
             raise ValueError(f"gamma must be a number in [0, 1), got {self.gamma!r}")
-        object.__setattr__(self, "gamma", float(self.gamma))
+        object.__setattr__(self, "gamma", gamma)
         ps, pm = self.perturb_set, self.perturb_mask
         if ps.dim() != 2 or ps.shape[0] != S or ps.dtype != torch.long:
             raise ValueError(f"perturb_set must be long [S={S}, J], got {tuple(ps.shape)} "

@@ -1,0 +1,323 @@
+"""Tests for :mod:`neural_samm.rl`: value iteration, best response and RSO vs brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import oracles as O
+import pytest
+import torch
+
+from neural_samm.adversaries import make_adversary
+from neural_samm.rl import best_response, evaluate, rso_optimize, value_iteration
+from neural_samm.samdp import GridWorld, TabularSAMDP
+
+ATOL = 1e-8
+
+
+def _build(P, p0, gamma, B, term=None):
+    return TabularSAMDP.from_dense(torch.from_numpy(P), torch.from_numpy(p0), gamma, B,
+                                   terminal=None if term is None else torch.from_numpy(term))
+
+
+def _grid(rows, cols, **kw):
+    spec = dict(rows=rows, cols=cols, goal=(rows - 1, cols - 1), danger=((0, cols - 1),),
+                initial=((0, 0, 0.7), (rows - 1, 0, 0.3)), gamma=0.9)
+    spec.update(kw)
+    return GridWorld(**spec)
+
+
+def _grid_reward(g: GridWorld) -> np.ndarray:
+    R = np.full(g.num_states, -0.05)
+    R[g.goal_state] = 1.0
+    for d in g.danger:
+        R[g.state(*d)] = -1.0
+    return R
+
+
+def _np(m: TabularSAMDP):
+    return (m.dense_transitions().numpy(), m.initial.numpy(), m.gamma,
+            m.perturbation_sets(), m.terminal.numpy())
+
+
+# ---------------------------------------------------------------- 8. value iteration
+
+
+def _vi_cases():
+    cases = []
+    for spec in (dict(rows=2, cols=2), dict(rows=2, cols=3, slip=0.2),
+                 dict(rows=2, cols=3, terminal_goal=True, slip=0.1)):
+        g = _grid(**spec)
+        cases.append((g.build(), _grid_reward(g)))
+    for seed, terminal in ((0, False), (1, True), (2, False)):
+        rng = np.random.default_rng(800 + seed)
+        P, p0, gamma, B, term = O.random_problem(rng, 5, 3, outcomes=3, terminal=terminal)
+        cases.append((_build(P, p0, gamma, B, term), rng.normal(size=5)))
+    return cases
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_value_iteration_matches_brute_force(case):
+    m, R = _vi_cases()[case]
+    P, p0, gamma, _, term = _np(m)
+    S, A = m.num_states, m.num_actions
+    V_all, _ = O.deterministic_policy_values(P, np.eye(S), R, gamma, term)
+    V_star = V_all.max(0)
+    vi = value_iteration(m, torch.from_numpy(R))
+    np.testing.assert_allclose(vi.values.numpy(), V_star, atol=ATOL, rtol=0)
+    assert vi.value == pytest.approx(p0 @ V_star, abs=ATOL)
+    pol = vi.policy.numpy()
+    assert np.all((pol == 0) | (pol == 1)) and np.all(pol.sum(1) == 1)
+    np.testing.assert_allclose(O.evaluate(P, pol, np.eye(S), R, gamma, term), V_star,
+                               atol=ATOL, rtol=0)
+    # the wrapper ``evaluate`` gives the same numbers
+    np.testing.assert_allclose(evaluate(m, vi.policy, torch.from_numpy(R)).v.numpy(), V_star,
+                               atol=ATOL, rtol=0)
+    assert A ** S == V_all.shape[0]
+
+
+def test_value_iteration_hand_worked_corridor():
+    """1 x 3 corridor, goal at the right end (absorbing, R=1), others R=0, gamma=0.5:
+    V(goal) = 2, V(middle) = 0.5 * 2 = 1, V(left) = 0.5; optimal action 'right' (3)."""
+    g = GridWorld(rows=1, cols=3, goal=(0, 2), initial=((0, 0, 1.0),), gamma=0.5)
+    vi = value_iteration(g.build(), torch.tensor([0.0, 0.0, 1.0]))
+    assert vi.values.tolist() == pytest.approx([0.5, 1.0, 2.0], abs=1e-9)
+    assert vi.policy.argmax(1)[:2].tolist() == [3, 3]
+    assert vi.value == pytest.approx(0.5, abs=1e-9)
+
+
+# ---------------------------------------------------------------- 9. best response
+
+
+def _grid_kernels(g: GridWorld, m: TabularSAMDP, R: np.ndarray):
+    vi = value_iteration(m, torch.from_numpy(R))
+    ctx = dict(policy=vi.policy, reward=torch.from_numpy(R))
+    return {kind: make_adversary(kind, grid=g).kernel(m, **ctx).numpy()
+            for kind in ("uniform", "rs", "critic")}
+
+
+def _check_best_response(m, R, K, reward_on, *, restarts=4):
+    P, p0, gamma, _, term = _np(m)
+    V_all, _ = O.deterministic_policy_values(P, K, R, gamma, term, reward_on)
+    best_det = float((V_all @ p0).max())
+    br = best_response(m, torch.from_numpy(R), torch.from_numpy(K), reward_on=reward_on,
+                       restarts=restarts, seed=0)
+    pol = br.policy.numpy()
+    np.testing.assert_allclose(pol.sum(1), 1.0, atol=1e-12)
+    V = O.evaluate(P, pol, K, R, gamma, term, reward_on)
+    assert br.value == pytest.approx(p0 @ V, abs=1e-8)
+    np.testing.assert_allclose(br.values.numpy(), V, atol=1e-8, rtol=0)
+    assert br.value >= best_det - 1e-6, (br.value, best_det)
+    assert br.value == pytest.approx(max(br.restarts), abs=1e-12)
+    return br, best_det
+
+
+@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("shape", [(2, 2), (2, 3)])
+def test_best_response_beats_deterministic_on_small_grids(shape, reward_on):
+    g = _grid(*shape, slip=0.1 if shape == (2, 3) else 0.0)
+    m = g.build()
+    R = _grid_reward(g)
+    for K in _grid_kernels(g, m, R).values():
+        _check_best_response(m, R, K, reward_on)
+
+
+def test_best_response_beats_deterministic_on_3x3():
+    g = _grid(3, 3, danger=((1, 1),), perturb_goal=False)
+    m = g.build()
+    R = _grid_reward(g)
+    kernels = _grid_kernels(g, m, R)
+    # uniform: a stochastic kernel where the best observation policy is stochastic
+    br, best_det = _check_best_response(m, R, kernels["uniform"], "true")
+    assert br.value > best_det + 1e-3
+
+
+@pytest.mark.parametrize("kind", ["rs", "critic"])
+@pytest.mark.parametrize("reward_on", ["true", "believed"])
+def test_best_response_beats_deterministic_on_3x3_kinds(kind, reward_on):
+    g = _grid(3, 3, danger=((1, 1),), slip=0.1)
+    m = g.build()
+    R = _grid_reward(g)
+    _check_best_response(m, R, _grid_kernels(g, m, R)[kind], reward_on)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_best_response_beats_deterministic_on_random_samdps(seed):
+    rng = np.random.default_rng(900 + seed)
+    S, A = int(rng.integers(4, 7)), int(rng.integers(2, 4))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, max_b=3,
+                                             terminal=bool(seed % 2))
+    m = _build(P, p0, gamma, B, term)
+    R = rng.normal(size=S)
+    stochastic = O.random_kernel(rng, B)
+    deterministic = O.deterministic_kernel([rng.choice(b) for b in B], S)
+    for K in (stochastic, deterministic):
+        for reward_on in ("true", "believed"):
+            _check_best_response(m, R, K, reward_on)
+
+
+# ---------------------------------------------------------------- 11. no adversary
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_best_response_without_adversary_equals_value_iteration(case):
+    m, R = _vi_cases()[case]
+    vi = value_iteration(m, torch.from_numpy(R))
+    br = best_response(m, torch.from_numpy(R), None, restarts=2)
+    assert br.value == pytest.approx(vi.value, abs=1e-6)
+    P, p0, gamma, _, term = _np(m)
+    V = O.evaluate(P, br.policy.numpy(), np.eye(m.num_states), R, gamma, term)
+    assert p0 @ V == pytest.approx(vi.value, abs=1e-6)
+
+
+# ---------------------------------------------------------------- 10. RSO
+
+
+def _check_rso(m, R, reward_on, method, **kw):
+    P, p0, gamma, B, term = _np(m)
+    res = rso_optimize(m, torch.from_numpy(R), method=method, reward_on=reward_on, seed=0, **kw)
+    pol = res.policy.numpy()
+    np.testing.assert_allclose(pol.sum(1), 1.0, atol=1e-12)
+    V_worst = O.worst_case_values(P, pol, R, gamma, B, term, reward_on)
+    assert res.value == pytest.approx(p0 @ V_worst, abs=ATOL)
+    np.testing.assert_allclose(res.values.numpy(), V_worst, atol=ATOL, rtol=0)
+    K = O.deterministic_kernel(res.adversary.shown.numpy(), m.num_states)
+    np.testing.assert_allclose(O.evaluate(P, pol, K, R, gamma, term, reward_on), V_worst,
+                               atol=ATOL, rtol=0)
+    return res
+
+
+def _rso_cases():
+    cases = []
+    g = _grid(2, 2)
+    cases.append((g.build(), _grid_reward(g)))
+    g = _grid(2, 2, perturb_goal=False, slip=0.2, initial=((0, 0, 0.5), (0, 1, 0.5)))
+    cases.append((g.build(), _grid_reward(g)))
+    for seed in range(3):
+        rng = np.random.default_rng(1000 + seed)
+        P, p0, gamma, B, term = O.random_problem(rng, 4, 2, outcomes=2, max_b=3,
+                                                 terminal=seed == 1)
+        cases.append((_build(P, p0, gamma, B, term), rng.normal(size=4)))
+    return cases
+
+
+@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("case", range(5))
+def test_rso_danskin_beats_every_deterministic_policy(case, reward_on):
+    m, R = _rso_cases()[case]
+    P, p0, gamma, B, term = _np(m)
+    det, _ = O.deterministic_rso_values(P, R, gamma, B, p0, term, reward_on)
+    res = _check_rso(m, R, reward_on, "danskin", restarts=3, steps=300)
+    assert res.value >= det.max() - 1e-6, (res.value, det.max())
+    assert res.value == pytest.approx(max(res.restarts), abs=1e-8)
+    # weak duality with nu = identity (s is in every B(s) here): J_RSO <= clean optimum
+    if all(s in b for s, b in enumerate(B)) and reward_on == "true":
+        assert res.value <= value_iteration(m, torch.from_numpy(R)).value + 1e-9
+
+
+@pytest.mark.parametrize("case", range(5))
+def test_rso_alternating_reports_its_best_iterate(case):
+    """Algorithm 2 keeps the best iterate: its value is max(history), history[0] is the
+    uniform start's RSO value, and the value is the exact worst case of its policy."""
+    m, R = _rso_cases()[case]
+    P, p0, gamma, B, term = _np(m)
+    res = _check_rso(m, R, "true", "alternating", restarts=2, steps=200, rounds=6)
+    S, A = m.num_states, m.num_actions
+    uniform = np.full((S, A), 1.0 / A)
+    assert res.history[0] == pytest.approx(
+        p0 @ O.worst_case_values(P, uniform, R, gamma, B, term), abs=ATOL)
+    assert res.value == pytest.approx(max(res.history), abs=1e-12)
+
+
+def _example(gamma, both):
+    """The notes' example (see test_adversaries.example_samdp), P0 uniform on s1, s2."""
+    P = np.zeros((5, 2, 5))
+    P[0, 0, 3] = P[0, 1, 2] = 1.0
+    P[1, 1, 4] = P[1, 0, 2] = 1.0
+    P[2:, :, 2] = 1.0
+    B = [[0, 1], [1, 0] if both else [1], [2], [3], [4]]
+    return _build(P, np.array([0.5, 0.5, 0, 0, 0]), gamma, B), np.array([0, 0, 0, 1.0, 1.0])
+
+
+EXAMPLE_INIT = torch.tensor([[0.9, 0.1], [0.2, 0.8], [0.5, 0.5], [0.5, 0.5], [0.5, 0.5]],
+                            dtype=torch.float64)
+
+
+@pytest.mark.parametrize("method,both", [("danskin", False), ("danskin", True),
+                                         ("alternating", False)])
+def test_rso_no_optimal_policy_example_reaches_closed_form(both, method):
+    """J(p, q) = gamma / 2 * (min(p, q) + (1 - q)) (or + min(1 - p, 1 - q)): max gamma / 2."""
+    gamma = 0.9
+    m, R = _example(gamma, both)
+    res = _check_rso(m, R, "true", method, restarts=3, steps=300, init=EXAMPLE_INIT)
+    assert res.value == pytest.approx(gamma / 2, abs=1e-6)
+    p, q = float(res.policy[0, 0]), float(res.policy[1, 0])
+    closed = gamma / 2 * (min(p, q) + (min(1 - p, 1 - q) if both else 1 - q))
+    assert res.value == pytest.approx(closed, abs=1e-9)
+
+
+def test_rso_alternating_oscillates_on_the_symmetric_example():
+    """B(s1) = B(s2) = {s1, s2}, start p = 0.9, q = 0.2 (J = 0.45 * (0.2 + 0.1) = 0.135).
+
+    nu* then swaps the two observations; the best response to a swap is (p, q) = (0, 1),
+    whose nu* is the identity, whose best response is (1, 0), and so on: every later
+    iterate has J = 0 and Algorithm 2 never settles, so the best iterate is the start.
+    (Danskin ascent reaches gamma / 2 on the same problem.)
+    """
+    gamma = 0.9
+    m, R = _example(gamma, True)
+    res = _check_rso(m, R, "true", "alternating", restarts=2, steps=200, rounds=6,
+                     init=EXAMPLE_INIT)
+    assert res.history[0] == pytest.approx(0.135, abs=1e-9)
+    assert len(res.history) == 7
+    np.testing.assert_allclose(res.history[1:], 0.0, atol=1e-9)
+    assert res.value == pytest.approx(0.135, abs=1e-9)
+    np.testing.assert_allclose(res.policy.numpy(), EXAMPLE_INIT.numpy(), atol=1e-12)
+
+
+def _aliasing_example(gamma):
+    """A chain whose RSO optimum needs a stochastic policy.
+
+    s0 (start): a1 -> s1, a2 -> D;  s1: a2 -> G, a1 -> D;  G (R=1) and D (R=0) -> Z
+    (absorbing, R=0). B(s1) = {s1, s0}: the adversary may show s0 at s1.
+    With p = pi(a1|s0), q = pi(a1|s1): J = V(s0) = gamma^2 p min(1-p, 1-q), maximised at
+    p = 1/2, q <= 1/2 with J = gamma^2 / 4; every deterministic policy has J = 0.
+    """
+    P = np.zeros((5, 2, 5))
+    P[0, 0, 1] = P[0, 1, 3] = 1.0
+    P[1, 1, 2] = P[1, 0, 3] = 1.0
+    P[2:, :, 4] = 1.0
+    B = [[0], [1, 0], [2], [3], [4]]
+    return _build(P, np.array([1.0, 0, 0, 0, 0]), gamma, B), np.array([0, 0, 1.0, 0, 0])
+
+
+@pytest.mark.parametrize("method", ["danskin", "alternating"])
+def test_rso_needs_a_stochastic_policy(method):
+    gamma = 0.8
+    m, R = _aliasing_example(gamma)
+    P, p0, _, B, term = _np(m)
+    det, _ = O.deterministic_rso_values(P, R, gamma, B, p0, term)
+    assert det.max() == pytest.approx(0.0, abs=1e-12)
+    init = torch.tensor([[0.9, 0.1], [0.1, 0.9], [0.5, 0.5], [0.5, 0.5], [0.5, 0.5]],
+                        dtype=torch.float64)
+    res = _check_rso(m, R, "true", method, restarts=3, steps=300, init=init)
+    assert res.value == pytest.approx(gamma**2 / 4, abs=1e-6)
+    assert float(res.policy[0, 0]) == pytest.approx(0.5, abs=2e-3)
+    assert float(res.policy[1, 0]) <= 0.5 + 2e-3
+
+
+def test_rso_rejects_unknown_method():
+    m, R = _aliasing_example(0.8)
+    with pytest.raises(ValueError, match="method must be one of"):
+        rso_optimize(m, torch.from_numpy(R), method="minimax")
+    with pytest.raises(ValueError, match="restarts must be >= 1"):
+        best_response(m, torch.from_numpy(R), None, restarts=0)
+
+
+def test_rso_danskin_single_start_from_uniform_reaches_deterministic_optimum():
+    m, R = _rso_cases()[2]
+    P, p0, gamma, B, term = _np(m)
+    det, _ = O.deterministic_rso_values(P, R, gamma, B, p0, term)
+    assert det.max() == pytest.approx(8.421388568515166, abs=1e-9)
+    uniform = torch.full((4, 2), 0.5, dtype=torch.float64)
+    res = _check_rso(m, R, "true", "danskin", restarts=1, steps=300, init=uniform)
+    assert res.value >= det.max() - 1e-6, res.value
