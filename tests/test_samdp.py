@@ -416,3 +416,24 @@ def test_iterative_operators_on_a_larger_grid():
     d = O.occupancy(P, pi, K, p0, g.gamma, term)
     np.testing.assert_allclose(occupancy(m, torch.from_numpy(pi), kernel).numpy(), d,
                                atol=ATOL, rtol=0)
+
+
+@pytest.mark.parametrize("spec", [dict(slip=0.0), dict(slip=0.2, terminal_goal=True),
+                                  dict(slip=0.1, perturb_radius=2)])
+def test_successor_form_equals_dense_transitions(spec):
+    """samdp.successors() lists each successor once; scattered back it is the dense P
+    (zero rows from terminal states)."""
+    g = random_grid(4, 5, 2, seed=3, **spec)
+    m = g.build()
+    succ, P = m.successors()
+    S, A = m.num_states, m.num_actions
+    back = torch.zeros(S, A, S, dtype=torch.float64).scatter_add_(
+        2, succ.unsqueeze(1).expand(S, A, succ.shape[1]).contiguous(), P)
+    ref = m.dense_transitions() * (~m.terminal).view(-1, 1, 1).to(torch.float64)
+    assert torch.allclose(back, ref, atol=0, rtol=0)
+    # each listed successor is reachable and no state has a successor listed twice
+    # (padding repeats the first entry with zero probability)
+    for s in range(S):
+        listed = succ[s][P[s].sum(0) > 0].tolist()
+        assert len(listed) == len(set(listed))
+        assert set(listed) == set(ref[s].nonzero()[:, 1].tolist())

@@ -35,7 +35,9 @@ class OptimalAdversaryResult:
         shown: ``[S]`` long, nu*(s), the state shown at each true state.
         values: ``[S]`` V_{pi o nu*}(s), the agent's values under the optimal attack.
         value: E_{s ~ P0} V_{pi o nu*}(s), the RSO objective of Eq. 8 at pi.
-        iterations: Bellman backups used.
+        iterations: full Bellman backups of T^pi (value iteration) or policy-iteration
+            rounds.
+        sweeps: all sweeps over the states, evaluation sweeps included.
     """
 
     sparse: PerturbationKernel
@@ -43,6 +45,7 @@ class OptimalAdversaryResult:
     values: Tensor
     value: float
     iterations: int
+    sweeps: int = 0
 
     @property
     def kernel(self) -> Tensor:
@@ -104,18 +107,63 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     if solver == "policy_iteration" or (
             solver == "auto" and samdp.num_states <= POLICY_ITERATION_MAX_STATES):
         return _policy_iteration(samdp, policy, r, backup, max_iter=max_iter)
-    for it in range(1, max_iter + 1):
-        v_new = backup(v).masked_fill(invalid, inf).min(1).values
-        delta = float((v_new - v).abs().max())
-        v = v_new
-        if _tolerance_reached(delta, gamma, tol):
-            break
-    else:
-        raise RuntimeError(f"optimal adversary did not reach tol={tol} in {max_iter} backups")
+    v, it, sweeps = _value_iteration(samdp, pi_shown, r, v, tol=tol, max_iter=max_iter)
     j = first_best(backup(v), samdp.perturb_mask, largest=False, tie_tol=1e-11)
     kernel = choose(samdp, j)
     return OptimalAdversaryResult(sparse=kernel, shown=kernel.index[:, 0], values=v,
-                                  value=float(samdp.initial @ v), iterations=it)
+                                  value=float(samdp.initial @ v), iterations=it,
+                                  sweeps=sweeps)
+
+
+#: rows per chunk of the value-iteration backup: temporaries stay small (cache-friendly,
+#: and below glibc's mmap threshold, so no fresh pages are faulted in every backup)
+_CHUNK_ELEMENTS = 1 << 20
+#: evaluation sweeps with the adversary held fixed between two full backups (modified
+#: policy iteration; each costs about a fifth of a full backup)
+_EVALUATION_SWEEPS = 20
+
+
+def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor, *,
+                     tol: float, max_iter: int) -> tuple[Tensor, int, int]:
+    """Fixed point of T^pi (Eq. 6) by modified policy iteration, in row chunks.
+
+    Alternates one full backup of T^pi (which also picks the minimising shown state j)
+    with ``_EVALUATION_SWEEPS`` backups of the fixed adversary j. Stops when a full backup
+    moves V by at most ``tol * (1 - gamma) / gamma`` (so ||V - V*|| <= tol). Returns
+    (V, full backups, all sweeps).
+    """
+    S, J, _ = pi_shown.shape
+    gamma = samdp.gamma
+    succ, P = samdp.successors()  # [S, K], [S, A, K]
+    K = succ.shape[1]
+    # W[s, j, k] = sum_a pi(a | B(s)_j) P(succ[s, k] | s, a): fixed while pi is
+    W = torch.bmm(pi_shown, P)
+    # invalid entries of B(s) can never be the minimum
+    r_pen = r.masked_fill(~samdp.perturb_mask, float("inf")).unsqueeze(2).contiguous()
+    step = max(1, _CHUNK_ELEMENTS // (J * K + K))
+    chunks = [(lo, min(S, lo + step)) for lo in range(0, S, step)]
+    v_new = torch.empty_like(v)
+    j = torch.zeros(S, dtype=torch.long, device=v.device)
+    sweeps = 0
+    for it in range(1, max_iter + 1):
+        for lo, hi in chunks:  # a full backup of T^pi, remembering the minimising j
+            total = torch.baddbmm(r_pen[lo:hi], W[lo:hi], v[succ[lo:hi]].unsqueeze(2),
+                                  alpha=gamma).squeeze(2)
+            v_new[lo:hi], j[lo:hi] = total.min(1)
+        delta = float((v_new - v).abs().max())
+        v, v_new = v_new, v
+        sweeps += 1
+        if _tolerance_reached(delta, gamma, tol):
+            return v, it, sweeps
+        # modified policy iteration: cheap evaluation sweeps with the adversary held at j
+        w_j = W.gather(1, j.view(S, 1, 1).expand(S, 1, K)).squeeze(1)  # [S, K]
+        r_j = r_pen.squeeze(2).gather(1, j.unsqueeze(1)).squeeze(1)
+        for _ in range(_EVALUATION_SWEEPS):
+            for lo, hi in chunks:
+                v_new[lo:hi] = r_j[lo:hi] + gamma * (w_j[lo:hi] * v[succ[lo:hi]]).sum(1)
+            v, v_new = v_new, v
+        sweeps += _EVALUATION_SWEEPS
+    raise RuntimeError(f"optimal adversary did not reach tol={tol} in {max_iter} backups")
 
 
 def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
@@ -141,7 +189,7 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
         raise RuntimeError(f"adversary policy iteration did not settle in {max_iter} rounds")
     kernel = choose(samdp, j)
     return OptimalAdversaryResult(sparse=kernel, shown=kernel.index[:, 0], values=v,
-                                  value=float(samdp.initial @ v), iterations=it)
+                                  value=float(samdp.initial @ v), iterations=it, sweeps=it)
 
 
 class OptimalAdversary(Adversary):

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-from ..samdp.operators import DENSE_MAX_STATES
+from ..samdp.operators import DENSE_MAX_STATES, Sweeper
 
 
 class LinearModel:
@@ -32,26 +32,24 @@ class LinearModel:
         if self.dense:
             self.P = samdp.dense_transitions() * self.live.view(-1, 1, 1)  # [S, A, S]
             self.eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
-        S = samdp.num_states
-        self.flat_next = samdp.next_state.reshape(S, -1)
+        self.flat_next, self.succ_prob = samdp.successors()  # [S, K], [S, A, K]
 
     def _flat_weights(self, policy_eff: Tensor) -> Tensor:
-        w = policy_eff.unsqueeze(-1) * self.samdp.prob * self.live.view(-1, 1, 1)
-        return w.reshape(self.samdp.num_states, -1)
+        return torch.bmm(policy_eff.unsqueeze(1), self.succ_prob).squeeze(1)
 
     def values(self, policy_eff: Tensor, reward_eff: Tensor, v0: Tensor | None = None) -> Tensor:
         """``[S]`` V solving V = R + gamma P_pi V."""
         if self.dense:
             P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
             return torch.linalg.solve(self.eye - self.gamma * P_pi, reward_eff)
-        w = self._flat_weights(policy_eff)
-        v = reward_eff.clone() if v0 is None else v0.clone()
+        sweeper = Sweeper(self._flat_weights(policy_eff), self.flat_next, self.gamma)
+        v = reward_eff if v0 is None else v0
         for _ in range(100_000):
-            v_new = reward_eff + self.gamma * (w * v[self.flat_next]).sum(1)
+            v_new = sweeper.backup(v, reward_eff)
             delta = float((v_new - v).abs().max())
             v = v_new
             if delta * self.gamma <= self.tol * (1 - self.gamma):
-                return v
+                return v.clone()
         raise RuntimeError("policy evaluation did not converge")
 
     def values_and_occupancy(self, policy_eff: Tensor, reward_eff: Tensor
@@ -75,16 +73,14 @@ class LinearModel:
         if self.dense:
             P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
             return torch.linalg.solve(self.eye - self.gamma * P_pi.T, p0)
-        w = self._flat_weights(policy_eff)
-        flat = self.flat_next.reshape(-1)
-        d = p0.clone() if d0 is None else d0.clone()
+        sweeper = Sweeper(self._flat_weights(policy_eff), self.flat_next, self.gamma)
+        d = p0 if d0 is None else d0
         for _ in range(100_000):
-            pushed = torch.zeros_like(d).index_add_(0, flat, (w * d.unsqueeze(1)).reshape(-1))
-            d_new = p0 + self.gamma * pushed
+            d_new = sweeper.push(d, p0)
             delta = float((d_new - d).abs().sum())
             d = d_new
             if delta * self.gamma <= self.tol * (1 - self.gamma):
-                return d
+                return d.clone()
         raise RuntimeError("occupancy did not converge")
 
 

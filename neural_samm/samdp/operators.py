@@ -42,7 +42,7 @@ __all__ = [
 
 REWARD_ON = ("believed", "true")
 #: problems with at most this many states use dense direct solves where ``dense=None``
-DENSE_MAX_STATES = 1500
+DENSE_MAX_STATES = 400
 
 
 @dataclass(frozen=True)
@@ -112,16 +112,54 @@ def effective_reward(samdp: TabularSAMDP, reward: Tensor, kernel: PerturbationKe
 
 def expected_next_value(samdp: TabularSAMDP, v: Tensor) -> Tensor:
     """``[S, A]``: sum_{s'} P(s' | s, a) V(s'), zero from terminal states."""
-    ev = (samdp.prob * v[samdp.next_state]).sum(-1)
-    return ev.masked_fill(samdp.terminal.unsqueeze(1), 0.0)
+    succ, P = samdp.successors()
+    return torch.bmm(P, v[succ].unsqueeze(2)).squeeze(2)
 
 
 def _flat_dynamics(samdp: TabularSAMDP, policy_eff: Tensor) -> tuple[Tensor, Tensor]:
-    """Per-state successor weights under a true-state policy: ``([S, A*M], [S, A*M])``."""
-    w = policy_eff.unsqueeze(-1) * samdp.prob
-    w = w.masked_fill(samdp.terminal.view(-1, 1, 1), 0.0)
-    S = samdp.num_states
-    return w.reshape(S, -1), samdp.next_state.reshape(S, -1)
+    """Successor weights under a true-state policy: ``(w [S, K], succ [S, K])`` with
+    w[s, k] = sum_a pi(a|s) P(succ[s, k] | s, a) (zero from terminal states)."""
+    succ, P = samdp.successors()
+    return torch.bmm(policy_eff.unsqueeze(1), P).squeeze(1), succ
+
+
+#: rows per chunk of an iterative sweep: temporaries stay small and cache-friendly (and
+#: below glibc's mmap threshold, so a sweep does not fault in fresh pages)
+CHUNK_ELEMENTS = 1 << 20
+
+
+class Sweeper:
+    """Chunked sweeps over successor weights ``w [S, K]`` and indices ``succ [S, K]``.
+
+    ``backup(v, r)`` returns r + gamma * sum_k w[s, k] v[succ[s, k]] (policy evaluation);
+    ``push(d, p0)`` returns p0 + gamma * (scatter of d[s] w[s, k] onto succ[s, k])
+    (occupancy). Both write into preallocated buffers, alternating two of them.
+    """
+
+    def __init__(self, w: Tensor, succ: Tensor, gamma: float):
+        S, K = w.shape
+        self.w, self.succ, self.gamma = w, succ, gamma
+        step = max(1, CHUNK_ELEMENTS // max(K, 1))
+        self.chunks = [(lo, min(S, lo + step)) for lo in range(0, S, step)]
+        self._bufs = [torch.empty(S, dtype=w.dtype, device=w.device) for _ in range(2)]
+        self._flip = 0
+
+    def _out(self) -> Tensor:
+        self._flip ^= 1
+        return self._bufs[self._flip]
+
+    def backup(self, v: Tensor, r: Tensor) -> Tensor:
+        out = self._out()
+        for lo, hi in self.chunks:
+            out[lo:hi] = (self.w[lo:hi] * v[self.succ[lo:hi]]).sum(1)
+        return out.mul_(self.gamma).add_(r)
+
+    def push(self, d: Tensor, p0: Tensor) -> Tensor:
+        out = self._out().zero_()
+        for lo, hi in self.chunks:
+            out.index_add_(0, self.succ[lo:hi].reshape(-1),
+                           (self.w[lo:hi] * d[lo:hi].unsqueeze(1)).reshape(-1))
+        return out.mul_(self.gamma).add_(p0)
 
 
 def _tolerance_reached(delta: float, gamma: float, tol: float) -> bool:
@@ -152,17 +190,18 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     r = effective_reward(samdp, reward, kernel, reward_on)
-    w, idx = _flat_dynamics(samdp, kernel.believe(policy))
-    v = r.clone()
     gamma = samdp.gamma
+    sweeper = Sweeper(*_flat_dynamics(samdp, kernel.believe(policy)), gamma)
+    v = r
     for it in range(1, max_iter + 1):
-        v_new = r + gamma * (w * v[idx]).sum(1)
+        v_new = sweeper.backup(v, r)
         delta = float((v_new - v).abs().max())
         v = v_new
         if _tolerance_reached(delta, gamma, tol):
             break
     else:
         raise RuntimeError(f"policy_evaluation did not reach tol={tol} in {max_iter} backups")
+    v = v.clone()
     q = r.unsqueeze(1) + gamma * expected_next_value(samdp, v)
     return PolicyValues(v=v, q=q, value=float(samdp.initial @ v), iterations=it)
 
@@ -191,18 +230,16 @@ def occupancy(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None, *,
     """
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
-    w, idx = _flat_dynamics(samdp, kernel.believe(policy))
-    p0 = samdp.initial
-    d = p0.clone()
     gamma = samdp.gamma
-    flat_idx = idx.reshape(-1)
+    sweeper = Sweeper(*_flat_dynamics(samdp, kernel.believe(policy)), gamma)
+    p0 = samdp.initial
+    d = p0
     for _ in range(max_iter):
-        pushed = torch.zeros_like(d).index_add_(0, flat_idx, (w * d.unsqueeze(1)).reshape(-1))
-        d_new = p0 + gamma * pushed
+        d_new = sweeper.push(d, p0)
         delta = float((d_new - d).abs().sum())
         d = d_new
         if _tolerance_reached(delta, gamma, tol):
-            return d
+            return d.clone()
     raise RuntimeError(f"occupancy did not reach tol={tol} in {max_iter} iterations")
 
 

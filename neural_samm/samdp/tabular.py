@@ -71,6 +71,7 @@ class TabularSAMDP:
     perturb_set: Tensor
     perturb_mask: Tensor
     terminal: Tensor = field(default=None)  # type: ignore[assignment]
+    _successors: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "prob", _as_float64(self.prob, "prob"))
@@ -191,6 +192,32 @@ class TabularSAMDP:
     @property
     def device(self) -> torch.device:
         return self.next_state.device
+
+    def successors(self) -> tuple[Tensor, Tensor]:
+        """The transition table with each state's successors listed once (cached).
+
+        Returns ``(succ [S, K], P [S, A, K])``: ``succ[s, k]`` are the distinct successors of
+        s over all actions and outcomes (padded by repeating one) and ``P[s, a, k]`` the
+        probability of reaching ``succ[s, k]`` from (s, a), zero from terminal states. A
+        slippery grid has K = 4 successors where the padded table has A * M = 16 entries,
+        so a backup gathers 4x fewer values.
+        """
+        if self._successors is None:
+            S, A, M = self.next_state.shape
+            flat = self.next_state.reshape(S, A * M)
+            srt, order = flat.sort(1)
+            new = torch.ones_like(srt, dtype=torch.bool)
+            new[:, 1:] = srt[:, 1:] != srt[:, :-1]
+            rank_sorted = new.long().cumsum(1) - 1  # [S, A*M] rank of each sorted entry
+            K = int(rank_sorted[:, -1].max()) + 1
+            rank = torch.empty_like(rank_sorted).scatter_(1, order, rank_sorted)
+            succ = srt[:, :1].expand(S, K).clone()
+            succ.scatter_(1, rank_sorted, srt)
+            live = (~self.terminal).to(self.prob).view(S, 1, 1)
+            P = torch.zeros(S, A, K, dtype=self.prob.dtype, device=self.device)
+            P.scatter_add_(2, rank.view(S, A, M), self.prob * live)
+            object.__setattr__(self, "_successors", (succ, P))
+        return self._successors
 
     def dense_transitions(self) -> Tensor:
         """``[S, A, S]`` dense P(s' | s, a) (small S only; used by test oracles)."""
