@@ -36,6 +36,7 @@ from ..eval import (
     diagnostics_row,
     feature_matching_table,
     format_markdown,
+    iteration_bound,
     perturbation_radius,
     policy_metrics,
     table2,
@@ -230,17 +231,28 @@ def _table_1a(cells: list[dict], names, true_w) -> str:
     return "\n\n".join(parts)
 
 
-def _table_diagnostics(cells: list[dict]) -> str:
+def _table_diagnostics(cells: list[dict], k: int, gamma: float) -> str:
+    """Per run: Theorem 3's contraction (Eq. 28), Lemma 1 (Eq. 13), Theorem 4 (Eq. 47).
+
+    Theorem 4 bounds the iterations needed to reach ||mu_E - mu|| <= eps in *actual*
+    feature expectations; it is finite only for eps > 2 eps0, so at the measured final gap
+    it is usually infinite (the bound is vacuous on this grid).
+    """
     rows = []
     for c in cells:
         d = c.get("diagnostics") or {}
         if c["setting"] != "default" or c["method"] != "samm" or not d:
             continue
+        actual_gap = float(torch.tensor(c["actual_mu_expert"]).sub(
+            torch.tensor(c["actual_mu_learner"])).norm())
+        bound = iteration_bound(k, gamma, max(actual_gap, 1e-12), d["eps0"])
         rows.append({"adversary": c["adversary"], "seed": c["seed"],
                      "max ratio (Eq. 28)": d["max_projection_ratio"],
                      "Eq. 28 holds": d["contraction_holds"], "eps0 (Eq. 13)": d["eps0"],
                      "max ||mu - mu~||": d["max_believed_gap"],
-                     "Lemma 1 holds": d["lemma1_holds"]})
+                     "Lemma 1 holds": d["lemma1_holds"],
+                     "final ||mu_E - mu|| (actual)": actual_gap,
+                     "Thm 4 T at that eps (Eq. 47)": bound.explicit})
     return format_markdown(rows, floatfmt=".3f")
 
 
@@ -286,7 +298,7 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
         "table1b_default": _table_1b(summaries["default"], cfg.reproduce.methods),
         "table1b_sampled": _table_1b(summaries["sampled"], cfg.reproduce.methods),
         "table1a": _table_1a(cells, names, torch.tensor(cfg.true_weights)),
-        "theory": _table_diagnostics(cells),
+        "theory": _table_diagnostics(cells, len(names), cfg.env.gamma),
     }
     t2 = next((c["table2"] for c in cells if "table2" in c and c["seed"] == cfg.seed), None)
     if t2 is not None:
