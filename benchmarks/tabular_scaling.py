@@ -63,7 +63,10 @@ THROUGHPUT_DEFINITION = (
     "S * A * J * iterations / seconds, with S states, A = 4 actions, J = perturb_set.shape[1] "
     "(5 for radius 1, padding included) and iterations = the backups the result object "
     "reports: PolicyValues.iterations for policy_evaluation, OptimalAdversaryResult."
-    "iterations (value-iteration backups of Eq. 6) for optimal_adversary_vi and for rso_step "
+    "sweeps for optimal_adversary_vi and for rso_step (every sweep over the states of the "
+    "modified policy iteration: the full backups of Eq. 6, reported as full_backups, plus "
+    "the cheaper evaluation sweeps with the adversary held fixed; each counted as one "
+    "S * A * J pass) "
     "(whose seconds also include the occupancy solve and the gradient, whose iterations the "
     "library does not report). It is null where the iterations are policy-iteration rounds "
     "(each a dense O(S^3) solve, not a backup). It is a normalised rate for comparing sizes, "
@@ -257,8 +260,8 @@ def run_measurement(n: int, what: str, repeats: int, *, warmup: bool = True) -> 
         solver = "value_iteration" if what.endswith("vi") else "auto"
         out, runs, mem = timed(
             lambda: solve_optimal_adversary(samdp, policy, reward, solver=solver), repeats)
-        rec.update(solver=solver, iterations=out.iterations, value=out.value,
-                   iterations_kind=_adversary_iterations_kind(S, solver))
+        rec.update(solver=solver, iterations=out.sweeps, full_backups=out.iterations,
+                   value=out.value, iterations_kind=_adversary_iterations_kind(S, solver))
     elif what == "rso_step":
         t = time.perf_counter()
         model = LinearModel(samdp)
@@ -273,7 +276,7 @@ def run_measurement(n: int, what: str, repeats: int, *, warmup: bool = True) -> 
 
         (adv, _), runs, mem = timed(step, repeats)
         best = min(range(len(runs)), key=lambda i: runs[i]["wall"])
-        rec.update(iterations=adv.iterations, value=adv.value,
+        rec.update(iterations=adv.sweeps, full_backups=adv.iterations, value=adv.value,
                    iterations_kind=_adversary_iterations_kind(S, "auto") + " (adversary only)",
                    phase_seconds=phase_runs[best])
     else:
