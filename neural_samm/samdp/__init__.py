@@ -1,7 +1,8 @@
-"""The problem: tabular SA-MDPs, their exact operators, and grid worlds."""
+"""The problem: tabular SA-MDPs, their exact operators, grid worlds and object worlds."""
 
 from .grid import ACTION_NAMES, MOVES, OBSERVATION_MODES, GridWorld, paper_grid, random_grid
 from .kernel import PerturbationKernel
+from .objectworld import OBJECT_REWARD_TERMS, ObjectWorld, random_objectworld
 from .operators import (
     REWARD_ON,
     FeatureExpectations,
@@ -19,10 +20,12 @@ from .tabular import TabularSAMDP
 __all__ = [
     "ACTION_NAMES",
     "MOVES",
+    "OBJECT_REWARD_TERMS",
     "OBSERVATION_MODES",
     "REWARD_ON",
     "FeatureExpectations",
     "GridWorld",
+    "ObjectWorld",
     "PerturbationKernel",
     "PolicyValues",
     "TabularSAMDP",
@@ -35,4 +38,5 @@ __all__ = [
     "policy_evaluation",
     "policy_evaluation_dense",
     "random_grid",
+    "random_objectworld",
 ]
