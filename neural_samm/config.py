@@ -24,7 +24,7 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
       terminal_goal: false    # does the episode end at the goal?
       reward_on: believed     # one of REWARD_ON: believed | true
     features:
-      kind: paper_grid        # one of FEATURE_KINDS: paper_grid | one_hot
+      kind: paper_grid        # one of FEATURE_KINDS: paper_grid | one_hot | rbf
     true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]  # paper_grid: 5 weights; one_hot: rows*cols
     adversary:
       kind: uniform           # one of ADVERSARY_KINDS: none | uniform | rs | critic | optimal
@@ -134,8 +134,8 @@ __all__ = [
 
 #: Environment kinds (``env.kind``).
 ENV_KINDS: tuple[str, ...] = ("grid",)
-#: Reward feature maps (``features.kind``).
-FEATURE_KINDS: tuple[str, ...] = ("paper_grid", "one_hot")
+#: Reward feature maps (``features.kind``); learned encoders are not wired into configs yet.
+FEATURE_KINDS: tuple[str, ...] = ("paper_grid", "one_hot", "rbf")
 #: Adversaries (``adversary.kind``).
 ADVERSARY_KINDS: tuple[str, ...] = ("none", "uniform", "rs", "critic", "optimal")
 #: Solvers for the expert's policy (``expert.solver``).
@@ -168,6 +168,7 @@ FEATURE_DIMS: Mapping[str, Callable[[EnvConfig | None], int | None]] = MappingPr
     {
         "paper_grid": lambda env: PAPER_GRID_NUM_FEATURES,
         "one_hot": lambda env: None if env is None else env.rows * env.cols,
+        "rbf": lambda env: 9,  # the default 3 x 3 lattice of centres
     }
 )
 

@@ -84,7 +84,7 @@ def test_null_sections_mean_defaults():
 
 def test_choice_constants():
     assert ENV_KINDS == ("grid",)
-    assert FEATURE_KINDS == ("paper_grid", "one_hot")
+    assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf")
     assert ADVERSARY_KINDS == ("none", "uniform", "rs", "critic", "optimal")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
     assert IRL_METHODS == ("samm", "max_margin")
@@ -328,7 +328,7 @@ def test_section_not_a_mapping():
         ({"adversary": {"kind": "random"}},
          "adversary.kind: 'random' is not one of none, uniform, rs, critic, optimal"),
         ({"features": {"kind": "onehot"}},
-         "features.kind: 'onehot' is not one of paper_grid, one_hot"),
+         "features.kind: 'onehot' is not one of paper_grid, one_hot, rbf"),
         ({"expert": {"solver": "q"}},
          "expert.solver: 'q' is not one of exact, sarsa, modified_sarsa"),
         ({"irl": {"method": "maxent"}}, "irl.method: 'maxent' is not one of samm, max_margin"),

@@ -16,7 +16,12 @@ from neural_samm.jobs.reproduce import reproduce
 
 def test_config_kinds_match_the_registries():
     assert config.ADVERSARY_KINDS == adversaries.ADVERSARY_KINDS
-    assert config.FEATURE_KINDS == features.FEATURE_KINDS
+    # every feature kind a config accepts is buildable, with the size the config assumes
+    assert set(config.FEATURE_KINDS) <= set(features.FEATURE_KINDS)
+    cfg = parse_config({})
+    grid = build_problem(cfg).grid
+    for kind in config.FEATURE_KINDS:
+        assert make_features(kind, grid).dim == config.feature_dim(kind, cfg.env)
 
 
 def test_shipped_config_is_the_embedded_default():

@@ -1,0 +1,193 @@
+"""Neural SAMM-IRL: Algorithm 3 over a learned encoder phi_theta, optionally trained jointly.
+
+Believed feature expectations over embeddings are linear in the feature table:
+
+    mu~_pi(theta) = sum_s d_pi(s) sum_o nu(o | s) phi_theta(obs(o)) = b_pi . phi_theta(obs)
+
+with b_pi(o) = sum_s d_pi(s) nu(o | s), the discounted frequency with which o is *shown*.
+So the loop keeps, for the expert and every learner policy, its shown-state occupancy b
+(exact, or the discounted counts of the demonstrations), and recomputes every mu~ from the
+current encoder.
+
+Joint training (``joint=True``): a first pass of ``iterations`` QP steps in which, after
+each QP step and with w fixed, the encoder takes a few Adam steps on
+
+    maximise   min_j w . (mu~_E(theta) - mu~_j(theta))  -  2 H L(theta) delta
+
+the max-margin separation of the expert from the learners minus the perturbation
+degradation bound (the robust separability condition: a margin survives an adversary of
+radius delta only if it exceeds 2 H L delta, H = 1 / (1 - gamma) the effective horizon and
+L the encoder's certified Lipschitz bound, Lemma 1). The w of each joint iterate belongs
+to the encoder of its time, so a second pass refits SAMM-IRL on the final, frozen encoder;
+its result is the one reported. ``docs/neural.md`` explains the objective.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..features import FeatureMap
+from ..samdp import PerturbationKernel, TabularSAMDP, occupancy
+from .max_margin import max_margin_step, projection_step
+from .samm import IRLIteration, IRLResult, samm_irl
+from .solvers import InnerSolver, make_inner_solver
+
+__all__ = ["NeuralIRLResult", "neural_samm_irl", "shown_occupancy"]
+
+
+def shown_occupancy(samdp: TabularSAMDP, policy: Tensor,
+                    kernel: PerturbationKernel) -> Tensor:
+    """``[S]`` b(o) = sum_s d(s) nu(o | s): discounted frequency of each shown state."""
+    d = occupancy(samdp, policy, kernel)
+    return torch.zeros_like(d).index_add_(0, kernel.index.reshape(-1),
+                                          (d.unsqueeze(1) * kernel.weight).reshape(-1))
+
+
+@dataclass(frozen=True)
+class NeuralIRLResult:
+    """A neural SAMM-IRL run: the loop's :class:`IRLResult` (with the final encoder's
+    features), the final feature table ``features [S, k]``, and the joint objective per
+    iteration (``joint_objective``; empty without joint training)."""
+
+    result: IRLResult
+    features: Tensor
+    joint_objective: tuple[float, ...]
+
+    @property
+    def w(self) -> Tensor:
+        return self.result.w
+
+    @property
+    def recovered_reward(self) -> Tensor:
+        """``[S]`` r(s) = w . phi_theta(obs(s))."""
+        return self.features @ self.result.w
+
+
+def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tensor,
+                    expert_shown: Tensor, *, adversary_kernel=None, inner: str = "best_response",
+                    solver: InnerSolver | None = None, qp: str = "projection",
+                    select: str = "closest", reward_on: str = "believed",
+                    iterations: int = 30, tol: float = 1e-6, joint: bool = False,
+                    joint_steps: int = 20, joint_lr: float = 1e-2, delta: float = 1.0,
+                    seed: int = 0, progress: Callable[[IRLIteration], None] | None = None
+                    ) -> NeuralIRLResult:
+    """Neural SAMM-IRL (Algorithm 3 over phi_theta; see the module docs).
+
+    Args:
+        samdp: the SA-MDP.
+        encoder: a learned :class:`FeatureMap` (trained in place when ``joint``).
+        observations: ``[S, *obs]`` the observation of every state (``grid.observe``).
+        expert_shown: ``[S]`` the expert's shown-state occupancy b_E (exact:
+            :func:`shown_occupancy`; from demonstrations: discounted counts of the observed
+            states divided by the number of episodes).
+        adversary_kernel: the expert's fixed adversary nu.
+        inner, solver, qp, select, reward_on, iterations, tol, seed: as in
+            :func:`~neural_samm.irl.samm_irl`.
+        joint: train the encoder after each QP step.
+        joint_steps, joint_lr: Adam steps and learning rate of each joint update.
+        delta: the adversary's perturbation radius in observation units (Lemma 1).
+        progress: called with each new iterate.
+    """
+    kernel = samdp.as_kernel(adversary_kernel)
+    solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed)
+    b_E = torch.as_tensor(expert_shown, dtype=torch.float64)
+    if b_E.shape != (samdp.num_states,):
+        raise ValueError(f"expert_shown must be [S]={samdp.num_states}, got {tuple(b_E.shape)}")
+    horizon = 1.0 / (1.0 - samdp.gamma)
+
+    def table() -> Tensor:
+        with torch.no_grad():
+            return encoder(observations).to(torch.float64)
+
+    if not joint:
+        phi = table()
+        result = samm_irl(samdp, phi, b_E @ phi, adversary_kernel=kernel, inner=inner,
+                          solver=solve, qp=qp, select=select, reward_on=reward_on,
+                          iterations=iterations, tol=tol, seed=seed, method="neural_samm",
+                          progress=progress)
+        return NeuralIRLResult(result=result, features=phi, joint_objective=())
+    gen = torch.Generator().manual_seed(int(seed))
+    S, A = samdp.num_states, samdp.num_actions
+    policy = torch.softmax(torch.randn(S, A, generator=gen, dtype=torch.float64), 1)
+    shown = [shown_occupancy(samdp, policy, kernel)]
+    policies = [policy]
+    joint_log: list[float] = []
+    mu_bar = None
+    for i in range(1, iterations + 1):
+        phi = table()
+        mus = torch.stack(shown) @ phi
+        mu_E = b_E @ phi
+        if qp == "max_margin":
+            step = max_margin_step(mu_E, mus, solver="nnls", tol=tol)
+            if step.converged:
+                break
+            w, margin = step.w, step.margin
+        else:
+            mu_bar = mus[0] if i == 1 else projection_step(mu_E, mu_bar, mus[-1])[1]
+            w = mu_E - mu_bar
+            margin = float(w.norm())
+            if margin < tol:
+                break
+            w = w / margin
+        joint_log.append(_joint_update(encoder, observations, b_E, torch.stack(shown), w,
+                                       horizon=horizon, delta=delta, steps=joint_steps,
+                                       lr=joint_lr))
+        phi = table()
+        result = solve(phi @ w, kernel, policies[-1])
+        policies.append(result.policy)
+        shown.append(shown_occupancy(samdp, result.policy, kernel))
+    # the w of each iterate belongs to the encoder of its time: refit on the final one
+    phi = table()
+    result = samm_irl(samdp, phi, b_E @ phi, adversary_kernel=kernel, inner=inner,
+                      solver=solve, qp=qp, select=select, reward_on=reward_on,
+                      iterations=iterations, tol=tol, seed=seed, method="neural_samm",
+                      progress=progress)
+    return NeuralIRLResult(result=result, features=phi, joint_objective=tuple(joint_log))
+
+
+def _joint_update(encoder: FeatureMap, observations: Tensor, b_E: Tensor, shown: Tensor,
+                  w: Tensor, *, horizon: float, delta: float, steps: int, lr: float) -> float:
+    """Adam steps on min_j w.(mu~_E - mu~_j) - 2 H L delta; returns the final objective."""
+    params = [p for p in encoder.parameters() if p.requires_grad]
+    if not params:
+        raise ValueError("joint training needs an encoder with trainable parameters")
+    opt = torch.optim.Adam(params, lr=lr)
+    gaps = (b_E.unsqueeze(0) - shown).float()  # [n, S]
+    wf = w.float()
+    def robust_margin() -> Tensor:
+        margin = (gaps @ encoder(observations) @ wf).min()
+        return margin - 2.0 * horizon * _differentiable_lipschitz(encoder) * delta
+
+    encoder.train()
+    for _ in range(steps):
+        objective = robust_margin()
+        opt.zero_grad()
+        (-objective).backward()
+        opt.step()
+    encoder.eval()
+    with torch.no_grad():
+        return float(robust_margin())
+
+
+def _differentiable_lipschitz(encoder: FeatureMap) -> Tensor:
+    """A differentiable certified Lipschitz bound of an MLP encoder.
+
+    The product of the exact spectral norms of its Linear layers times 1/4 (the sigmoid
+    head; ReLU is 1-Lipschitz) times the largest fixed input scale. Encoders with other
+    layers (convolutions) contribute no penalty here: their bound is not differentiable in
+    closed form.
+    """
+    if any(isinstance(m, torch.nn.modules.conv._ConvNd) for m in encoder.modules()):
+        return torch.tensor(0.0)
+    bound = torch.tensor(0.25)
+    scale = getattr(encoder, "input_scale", None)
+    if isinstance(scale, Tensor):  # a fixed input scaling s: ||W_1 diag(s)|| <= ||W_1|| max|s|
+        bound = bound * scale.abs().max()
+    for m in encoder.modules():
+        if isinstance(m, torch.nn.Linear):
+            bound = bound * torch.linalg.matrix_norm(m.weight, ord=2)
+    return bound
