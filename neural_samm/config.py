@@ -80,15 +80,12 @@ last value. An unquoted ``true`` given for a choice field whose allowed values i
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import difflib
 import math
 import numbers
 import os
 import re
-import stat
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +93,8 @@ from types import MappingProxyType
 from typing import Any
 
 import yaml
+
+from .atomic import atomic_write
 
 __all__ = [
     "ADVERSARY_KINDS",
@@ -981,21 +980,4 @@ def dump_config(cfg: ExperimentConfig, path: str | os.PathLike[str]) -> Path:
     text = yaml.safe_dump(
         config_to_dict(cfg), sort_keys=False, default_flow_style=None, allow_unicode=True
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        mode = stat.S_IMODE(os.stat(path).st_mode)
-    except FileNotFoundError:
-        mode = 0o644
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda fh: fh.write(text))

@@ -29,10 +29,8 @@ atomically; :func:`load_demonstrations` reads it with ``torch.load(..., weights_
 
 from __future__ import annotations
 
-import contextlib
 import os
 import pickle
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +38,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from ..atomic import atomic_write
 from ..samdp import REWARD_ON, PerturbationKernel, TabularSAMDP
 
 __all__ = [
@@ -446,19 +445,7 @@ def save_demonstrations(demos: Demonstrations, path: str | os.PathLike[str]) -> 
     payload = {n: getattr(demos, n).detach().cpu() for n in DEMONSTRATION_FIELDS}
     payload["gamma"] = torch.tensor(demos.gamma, dtype=torch.float64)
     payload["version"] = torch.tensor(_FILE_VERSION, dtype=torch.long)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(payload, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda fh: torch.save(payload, fh), binary=True)
 
 
 def load_demonstrations(path: str | os.PathLike[str], *,

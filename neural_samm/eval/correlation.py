@@ -19,6 +19,8 @@ import torch
 from scipy import stats
 from torch import Tensor
 
+from ._checks import as_vector
+
 __all__ = ["Correlation", "reward_correlation"]
 
 
@@ -41,15 +43,7 @@ class Correlation:
 
 
 def _vector(x, name: str) -> Tensor:
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(x)
-    try:
-        x = torch.as_tensor(x, dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise TypeError(f"{name} must be a tensor or array of numbers: {e}") from e
-    if x.dim() != 1:
-        raise ValueError(f"{name} must be a state reward [S], got shape {tuple(x.shape)}")
-    return x
+    return as_vector(x, name, "a state reward [S]")
 
 
 def _state_mask(states, num_states: int) -> Tensor:

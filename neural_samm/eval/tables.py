@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._checks import as_vector
+
 __all__ = [
     "FEATURE_TABLE_COLUMNS",
     "TOTAL_ROW",
@@ -32,15 +34,7 @@ TOTAL_ROW = "total"
 
 
 def _vector(x, name: str) -> Tensor:
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(x)
-    try:
-        x = torch.as_tensor(x, dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise TypeError(f"{name} must be a tensor or array of numbers: {e}") from e
-    if x.dim() != 1:
-        raise ValueError(f"{name} must be a feature vector [k], got shape {tuple(x.shape)}")
-    return x.cpu()
+    return as_vector(x, name, "a feature vector [k]")
 
 
 def feature_matching_table(names: Sequence[str], expert_mu, learner_mu, true_w,

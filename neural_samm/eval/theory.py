@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import TabularSAMDP
+from ._checks import as_vector
 
 __all__ = [
     "IterationBound",
@@ -81,18 +82,10 @@ def _nonneg(x, name: str) -> float:
 
 
 def _vec(x, name: str) -> Tensor:
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(x)
-    try:
-        x = torch.as_tensor(x, dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise TypeError(f"{name} must be a tensor or array of numbers: {e}") from e
-    if x.dim() != 1:
-        raise ValueError(f"{name} must be a feature-expectation vector [k], "
-                         f"got shape {tuple(x.shape)}")
+    x = as_vector(x, name, "a feature-expectation vector [k]")
     if not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} has non-finite entries")
-    return x.cpu()
+    return x
 
 
 def _same_shape(**vectors: Tensor) -> None:

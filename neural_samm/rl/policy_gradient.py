@@ -25,7 +25,8 @@ from .linear import LinearModel, observation_gradient
 from .result import PolicyResult
 from .value_iteration import value_iteration
 
-__all__ = ["ascent_direction", "best_response", "initial_logits", "softmax_ascent"]
+__all__ = ["ascent_direction", "best_of_starts", "best_response", "initial_logits",
+           "softmax_ascent"]
 
 #: (theta) -> (objective J, ascent direction on theta, state values)
 Objective = Callable[[Tensor], tuple[float, Tensor, Tensor]]
@@ -77,13 +78,14 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
     return theta, J, values, history
 
 
-def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
-                   ) -> list[Tensor]:
+def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int, *,
+                   init: Tensor | None = None, jitter: float = 0.0) -> list[Tensor]:
     """Starting logits: the clean-MDP greedy policy, near-uniform, then random normal ones.
 
     The second start is uniform up to logits of scale 0.01: at the exact uniform policy
     every shown state looks alike, every adversary is tied (a kink of the RSO objective)
-    and an ascent from there can stall.
+    and an ascent from there can stall. A warm-start policy ``init`` replaces the last
+    start, its logits jittered by ``jitter`` (to break such ties).
     """
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
@@ -94,7 +96,26 @@ def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
         starts.append(0.01 * torch.randn(S, A, generator=gen, dtype=torch.float64))
     while len(starts) < restarts:
         starts.append(torch.randn(S, A, generator=gen, dtype=torch.float64))
-    return [s.to(samdp.device) for s in starts[:restarts]]
+    starts = starts[:restarts]
+    if init is not None:
+        logits = torch.log(torch.as_tensor(init, dtype=torch.float64).cpu().clamp_min(1e-12))
+        if jitter:
+            noise = torch.Generator().manual_seed(int(seed) + 1)
+            logits = logits + jitter * torch.randn(S, A, generator=noise, dtype=torch.float64)
+        starts[-1] = logits
+    return [s.to(samdp.device) for s in starts]
+
+
+def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, tol: float):
+    """Run :func:`softmax_ascent` from every start; returns the best
+    ``(theta, J, values, history)`` and the final J of every start."""
+    best, finals = None, []
+    for theta0 in starts:
+        theta, J, v, hist = softmax_ascent(objective, theta0, steps=steps, tol=tol)
+        finals.append(J)
+        if best is None or J > best[1]:
+            best = (theta, J, v, hist)
+    return (*best, finals)
 
 
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
@@ -133,16 +154,7 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         grad, d_obs = observation_gradient(kernel, d, model.q_values(v, r))
         return float(samdp.initial @ v), ascent_direction(pi, grad, d_obs), v
 
-    starts = initial_logits(samdp, r, restarts, seed)
-    if init is not None:
-        starts[-1] = torch.log(torch.as_tensor(init, dtype=torch.float64).clamp_min(1e-12))
-    best = None
-    finals = []
-    for theta0 in starts:
-        theta, J, v, hist = softmax_ascent(objective, theta0, steps=steps, tol=tol)
-        finals.append(J)
-        if best is None or J > best[1]:
-            best = (theta, J, v, hist)
-    theta, J, v, hist = best
+    starts = initial_logits(samdp, r, restarts, seed, init=init)
+    theta, J, v, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
     return PolicyResult(policy=torch.softmax(theta, 1), value=J, values=v,
                         method="best_response", history=tuple(hist), restarts=tuple(finals))

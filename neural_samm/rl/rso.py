@@ -24,7 +24,7 @@ from torch import Tensor
 from ..adversaries import solve_optimal_adversary
 from ..samdp import TabularSAMDP, effective_reward
 from .linear import LinearModel, observation_gradient
-from .policy_gradient import ascent_direction, best_response, initial_logits, softmax_ascent
+from .policy_gradient import ascent_direction, best_of_starts, best_response, initial_logits
 from .result import PolicyResult
 
 __all__ = ["RSO_METHODS", "rso_optimize"]
@@ -68,21 +68,9 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         grad, d_obs = observation_gradient(kernel, d, model.q_values(adv.values, r))
         return adv.value, ascent_direction(pi, grad, d_obs), adv.values
 
-    starts = initial_logits(samdp, reward, restarts, seed)
-    if init is not None:
-        # a small jitter breaks exact ties between adversaries (kinks of J) at the start
-        gen = torch.Generator().manual_seed(int(seed) + 1)
-        jitter = 0.01 * torch.randn(samdp.num_states, samdp.num_actions, generator=gen,
-                                    dtype=torch.float64)
-        starts[-1] = torch.log(torch.as_tensor(init, dtype=torch.float64).clamp_min(1e-12))
-        starts[-1] = starts[-1] + jitter.to(starts[-1].device)
-    best, finals = None, []
-    for theta0 in starts:
-        theta, J, v, hist = softmax_ascent(objective, theta0, steps=steps, tol=tol)
-        finals.append(J)
-        if best is None or J > best[1]:
-            best = (theta, J, v, hist)
-    theta, J, v, hist = best
+    # a small jitter of the warm start breaks exact ties between adversaries (kinks of J)
+    starts = initial_logits(samdp, reward, restarts, seed, init=init, jitter=0.01)
+    theta, _, _, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
     policy = torch.softmax(theta, 1)
     adv = solve_optimal_adversary(samdp, policy, reward, reward_on=reward_on)
     return PolicyResult(policy=policy, value=adv.value, values=adv.values,
