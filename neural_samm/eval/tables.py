@@ -13,7 +13,6 @@ import numbers
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-import torch
 from torch import Tensor
 
 from ._checks import as_vector
@@ -207,14 +206,9 @@ def format_mean_std(values, floatfmt: str = ".2f", *, ddof: int = 1) -> str:
         >>> format_mean_std([0.8, 1.0])
         '0.90 ± 0.14'
     """
-    if isinstance(values, np.ndarray):
-        values = torch.from_numpy(values)
-    try:
-        x = torch.as_tensor(values, dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError) as e:
-        raise TypeError(f"values must be a sequence of numbers: {e}") from e
-    if x.dim() != 1 or x.numel() == 0:
-        raise ValueError(f"values must be a non-empty 1-D sequence, got shape {tuple(x.shape)}")
+    x = as_vector(values, "values", "a non-empty 1-D sequence")
+    if x.numel() == 0:
+        raise ValueError("values must be a non-empty 1-D sequence, got shape (0,)")
     if isinstance(ddof, bool) or not isinstance(ddof, int) or ddof < 0:
         raise ValueError(f"ddof must be an int >= 0, got {ddof!r}")
     mean = float(x.mean())
