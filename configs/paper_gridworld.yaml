@@ -17,8 +17,23 @@ env:
   perturb_goal: false
   terminal_goal: false
   reward_on: believed       # the paper's Appendix A.4; see ../shared notes "Keep the reward..."
+  objects: []               # env.kind objectworld only: [[row, col, colour], ...]
+  n_colours: 2
 features:
   kind: paper_grid          # goal reached, horizontal/vertical direction, danger, near boundary
+  true_kind: auto           # the true reward's features: here paper_grid
+  # the keys below apply to kind: learned (docs/neural.md)
+  encoder: mlp              # mlp (coords | one_hot) or cnn (image)
+  obs: auto                 # auto: coords for mlp, image for cnn
+  dim: 8
+  hidden: [64, 64]
+  spectral_norm: false
+  pretrain: none            # none | autoencoder | dynamics
+  pretrain_steps: 300
+  pretrain_episodes: 200
+  joint: false              # train the encoder inside SAMM-IRL (robust margin objective)
+  joint_steps: 20
+  joint_lr: 0.01
 true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]   # w* of Table 4
 adversary:
   kind: uniform             # used by `neural-samm irl`; `reproduce` sweeps reproduce.adversaries
@@ -44,3 +59,19 @@ reproduce:
   sampled_episodes: 500     # Table 3: 500 episodes, 100 steps per trajectory
   sampled_max_steps: 100
   table2_adversary: uniform
+ablate:                     # neural-samm ablate: feature sets x adversaries x seeds x methods
+  feature_sets:
+    - paper_grid
+    - paper_grid[-goal]
+    - paper_grid[-horizontal]
+    - paper_grid[-vertical]
+    - paper_grid[-danger]
+    - paper_grid[-boundary]
+    - one_hot
+    - {kind: learned}
+    - {kind: learned, pretrain: autoencoder}
+    - {kind: learned, spectral_norm: true}
+    - {kind: learned, pretrain: autoencoder, spectral_norm: true}
+  adversaries: [uniform, rs, critic]
+  methods: [samm, max_margin]
+  seeds: 3

@@ -4,6 +4,7 @@
     neural-samm reproduce [--config FILE] [--out DIR] [--workers N] [key=value ...]
     neural-samm irl --config FILE [--out DIR] [key=value ...]
     neural-samm experts [--config FILE] [key=value ...]
+    neural-samm ablate [--config FILE] [--out DIR] [--workers N] [--backend process|ray] [k=v]
 
 Every job takes ``key.sub=value`` overrides after the config (e.g. ``irl.iterations=5``)
 and writes its run directory under ``runs/<name>/`` unless ``--out`` says otherwise.
@@ -63,6 +64,19 @@ def _irl(args) -> int:
     return 0
 
 
+def _ablate(args) -> int:
+    from .jobs.ablate import ablate, format_ablation_report
+
+    cfg = _config(args)
+    out = _out(args, cfg)
+    print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
+    result = ablate(cfg, out, workers=args.workers, backend=args.backend,
+                    progress=not args.quiet)
+    print(format_ablation_report(cfg, result))
+    print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
+    return 1 if result.failures else 0
+
+
 def _experts(args) -> int:
     from .jobs import build_problem, expert_table, format_expert_table
 
@@ -84,16 +98,20 @@ def build_parser() -> argparse.ArgumentParser:
     jobs = [("demo", "the paper reproduction on its embedded config (make demo)"),
             ("reproduce", "Tables 1a, 1b and 2 of the paper, every adversary and method"),
             ("irl", "one IRL experiment; writes metrics.json"),
-            ("experts", "the exact expert of every adversary kind and its values")]
+            ("experts", "the exact expert of every adversary kind and its values"),
+            ("ablate", "feature sets x adversaries x seeds x methods: which features IRL needs")]
     for name, helptext in jobs:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--config", help="YAML experiment config (default: the embedded "
                                         "paper config, = configs/paper_gridworld.yaml)")
         p.add_argument("--out", help="run directory (default: runs/<name>)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
-        if name in ("demo", "reproduce"):
+        if name in ("demo", "reproduce", "ablate"):
             p.add_argument("--workers", type=int, default=None,
                            help="processes (default: number of cores)")
+        if name == "ablate":
+            p.add_argument("--backend", choices=("process", "ray"), default="process",
+                           help="local process pool (default) or a Ray cluster")
         p.add_argument("overrides", nargs="*", metavar="key=value",
                        help="config overrides, e.g. irl.iterations=5")
     return parser
@@ -102,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
-    handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts}
+    handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
+                "ablate": _ablate}
     try:
         return handlers[args.command](args)
     except ConfigError as e:

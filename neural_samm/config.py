@@ -98,6 +98,7 @@ from .atomic import atomic_write
 
 __all__ = [
     "ADVERSARY_KINDS",
+    "DEFAULT_FEATURE_SETS",
     "ENV_KINDS",
     "EXPERT_SOLVERS",
     "FEATURE_DIMS",
@@ -108,16 +109,23 @@ __all__ = [
     "IRL_METHODS",
     "IRL_QP",
     "IRL_SELECT",
+    "LEARNED_ENCODER_OBS",
+    "OBJECTWORLD_MIN_SIDE",
+    "OBSERVATION_KINDS",
     "PAPER_GRID_NUM_FEATURES",
     "PAPER_TRUE_WEIGHTS",
+    "PRETRAIN_OBJECTIVES",
     "REWARD_ON",
     "SECTIONS",
+    "TRUE_FEATURE_KINDS",
+    "AblateConfig",
     "AdversaryConfig",
     "ConfigError",
     "DemosConfig",
     "EnvConfig",
     "ExperimentConfig",
     "ExpertConfig",
+    "FeatureSet",
     "FeaturesConfig",
     "IRLConfig",
     "ReproduceConfig",
@@ -131,10 +139,20 @@ __all__ = [
 # --------------------------------------------------------------------------- allowed values
 # A new kind is one more entry in the tuple (plus its implementation elsewhere).
 
-#: Environment kinds (``env.kind``).
-ENV_KINDS: tuple[str, ...] = ("grid",)
-#: Reward feature maps (``features.kind``); learned encoders are not wired into configs yet.
-FEATURE_KINDS: tuple[str, ...] = ("paper_grid", "one_hot", "rbf")
+#: Environment kinds (``env.kind``): the paper's grid, or a grid with coloured objects whose
+#: reward the paper's features cannot express (``neural_samm.samdp.ObjectWorld``).
+ENV_KINDS: tuple[str, ...] = ("grid", "objectworld")
+#: Reward feature maps (``features.kind``); handcrafted kinds also take a subset in brackets.
+FEATURE_KINDS: tuple[str, ...] = ("paper_grid", "one_hot", "rbf", "learned")
+#: Handcrafted feature kinds a true reward can be defined on (``features.true_kind``).
+TRUE_FEATURE_KINDS: tuple[str, ...] = ("auto", "paper_grid", "one_hot", "rbf")
+#: Learned encoders and the observation modes each reads (first: the default).
+LEARNED_ENCODER_OBS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {"mlp": ("coords", "one_hot"), "cnn": ("image",)})
+#: Observation modes of a grid state.
+OBSERVATION_KINDS: tuple[str, ...] = ("coords", "one_hot", "image")
+#: Self-supervised pretraining objectives (``features.pretrain``).
+PRETRAIN_OBJECTIVES: tuple[str, ...] = ("none", "autoencoder", "dynamics")
 #: Adversaries (``adversary.kind``).
 ADVERSARY_KINDS: tuple[str, ...] = ("none", "uniform", "rs", "critic", "optimal")
 #: Solvers for the expert's policy (``expert.solver``).
@@ -157,6 +175,8 @@ REWARD_ON: tuple[str, ...] = ("believed", "true")
 PAPER_GRID_NUM_FEATURES = 5
 #: The paper's true reward weights w* (Table 4), in ``paper_grid`` feature order.
 PAPER_TRUE_WEIGHTS: tuple[float, ...] = (0.68, 0.34, 0.34, -0.51, -0.17)
+#: Smallest side of an objectworld (``neural_samm.samdp.ObjectWorld``).
+OBJECTWORLD_MIN_SIDE = 5
 #: Tolerance on ``sum(p for r, c, p in env.initial) == 1``.
 INITIAL_SUM_TOL = 1e-6
 
@@ -379,6 +399,8 @@ class EnvConfig(_Validated):
     perturb_goal: bool = False
     terminal_goal: bool = False
     reward_on: str = "believed"
+    objects: tuple[tuple[int, int, int], ...] = ()
+    n_colours: int = 2
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
@@ -423,9 +445,12 @@ class EnvConfig(_Validated):
         perturb_goal = _check_bool(issues, "env.perturb_goal", self.perturb_goal)
         terminal_goal = _check_bool(issues, "env.terminal_goal", self.terminal_goal)
         reward_on = _check_choice(issues, "env.reward_on", self.reward_on, REWARD_ON)
+        objects, n_colours = self._validate_objects(issues, kind, grid)
         if not issues:
             _set(
                 self,
+                objects=objects,
+                n_colours=n_colours,
                 kind=kind,
                 rows=rows,
                 cols=cols,
@@ -440,6 +465,46 @@ class EnvConfig(_Validated):
                 reward_on=reward_on,
             )
         return issues
+
+    def _validate_objects(self, issues: list[str], kind: str | None,
+                          grid: tuple[int, int] | None) -> tuple[tuple, int | None]:
+        n_colours = _check_int(issues, "env.n_colours", self.n_colours, minimum=2)
+        items = _as_list(self.objects)
+        if items is None:
+            issues.append(f"env.objects: expected a list of [row, col, colour], got "
+                          f"{_describe(self.objects)}")
+            return (), n_colours
+        if kind != "objectworld":
+            if items or n_colours != 2:
+                key = "env.objects" if items else "env.n_colours"
+                issues.append(f"{key}: only used with env.kind objectworld; env.kind is "
+                              f"{kind!r}")
+            return (), n_colours
+        if grid is not None and min(grid) < OBJECTWORLD_MIN_SIDE:
+            issues.append(f"env.rows/env.cols: an objectworld needs both >= "
+                          f"{OBJECTWORLD_MIN_SIDE}, got {grid[0]}x{grid[1]}")
+        if not items:
+            issues.append("env.objects: an objectworld needs at least one [row, col, colour]")
+        out, seen = [], {}
+        for i, item in enumerate(items):
+            path = f"env.objects[{i}]"
+            entry = _as_list(item)
+            if entry is None or len(entry) != 3:
+                issues.append(f"{path}: expected [row, col, colour], got {_describe(item)}")
+                continue
+            cell = _check_cell(issues, path, entry[:2], grid)
+            colour = _check_int(issues, f"{path}[2]", entry[2], minimum=0)
+            if colour is not None and n_colours is not None and colour >= n_colours:
+                issues.append(f"{path}[2]: colour {colour} must be < env.n_colours "
+                              f"({n_colours})")
+            if cell is None or colour is None:
+                continue
+            if cell in seen:
+                issues.append(f"{path}: {list(cell)} duplicates env.objects[{seen[cell]}]; "
+                              "one object per cell")
+            seen[cell] = i
+            out.append((cell[0], cell[1], colour))
+        return tuple(out), n_colours
 
     def _validate_initial(
         self,
@@ -497,16 +562,116 @@ class EnvConfig(_Validated):
 
 @dataclass(frozen=True)
 class FeaturesConfig(_Validated):
-    """``features``: the reward feature map phi(s) (``paper_grid``: the paper's 5 features)."""
+    """``features``: the learner's reward feature map phi(s) (``paper_grid``: the paper's 5).
+
+    ``kind`` is a handcrafted map (``paper_grid``, ``one_hot``, ``rbf``, optionally with a
+    subset: ``paper_grid[-danger]`` drops a feature, ``paper_grid[goal,danger]`` keeps those)
+    or ``learned``: an encoder over observations (``encoder``, ``obs``, ``dim``, ``hidden``,
+    ``spectral_norm``), frozen at its seeded random initialisation (``pretrain: none``) or
+    pretrained self-supervised on ``pretrain_episodes`` uniform-random exploration episodes
+    of 30 steps (``autoencoder`` | ``dynamics``, ``pretrain_steps`` Adam steps), and
+    optionally trained jointly inside SAMM-IRL (``joint``: ``joint_steps`` Adam steps of
+    learning rate ``joint_lr`` after each QP step; ``docs/neural.md``). The encoder's seed is
+    the run's seed. The learned-only keys must stay at their defaults for handcrafted kinds.
+
+    ``true_kind`` names the handcrafted features the expert's true reward
+    ``phi_true . true_weights`` is built on; ``auto`` means ``kind`` itself for a plain
+    handcrafted kind and ``paper_grid`` otherwise (subsets and learned maps are what the
+    learner sees, not how the truth is defined). On an ``objectworld`` env the truth is the
+    object rule and ``true_kind`` must be ``auto``.
+    """
 
     kind: str = "paper_grid"
+    true_kind: str = "auto"
+    encoder: str = "mlp"
+    obs: str = "auto"
+    dim: int = 8
+    hidden: tuple[int, ...] = (64, 64)
+    spectral_norm: bool = False
+    pretrain: str = "none"
+    pretrain_steps: int = 300
+    pretrain_episodes: int = 200
+    joint: bool = False
+    joint_steps: int = 20
+    joint_lr: float = 0.01
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
-        kind = _check_choice(issues, "features.kind", self.kind, FEATURE_KINDS)
+        values: dict[str, Any] = {}
+        kind = _check_str(issues, "features.kind", self.kind)
+        if kind is not None:
+            base, _, rest = kind.partition("[")
+            base = base.strip()
+            if base not in FEATURE_KINDS:
+                _check_choice(issues, "features.kind", base, FEATURE_KINDS)
+            elif rest and (base == "learned" or not rest.rstrip().endswith("]")):
+                issues.append(f"features.kind: {kind!r}: a subset [names] or [-names] "
+                              "applies to handcrafted kinds only and must end with ']'")
+            values["kind"] = kind.strip()
+        values["true_kind"] = _check_choice(issues, "features.true_kind", self.true_kind,
+                                            TRUE_FEATURE_KINDS)
+        values["encoder"] = _check_choice(issues, "features.encoder", self.encoder,
+                                          tuple(LEARNED_ENCODER_OBS))
+        obs = _check_choice(issues, "features.obs", self.obs,
+                            ("auto", *OBSERVATION_KINDS))
+        encoder = values["encoder"]
+        if obs is not None and encoder is not None and obs != "auto" \
+                and obs not in LEARNED_ENCODER_OBS[encoder]:
+            issues.append(f"features.obs: encoder {encoder!r} reads "
+                          f"{' or '.join(LEARNED_ENCODER_OBS[encoder])}; got {obs!r}")
+        values["obs"] = obs
+        values["dim"] = _check_int(issues, "features.dim", self.dim, minimum=1)
+        hidden = _as_list(self.hidden)
+        if not hidden:
+            issues.append(f"features.hidden: expected a non-empty list of layer widths, got "
+                          f"{_describe(self.hidden)}")
+        else:
+            values["hidden"] = tuple(_check_int(issues, f"features.hidden[{i}]", h, minimum=1)
+                                     for i, h in enumerate(hidden))
+        values["spectral_norm"] = _check_bool(issues, "features.spectral_norm",
+                                              self.spectral_norm)
+        values["pretrain"] = _check_choice(issues, "features.pretrain", self.pretrain,
+                                           PRETRAIN_OBJECTIVES)
+        for key in ("pretrain_steps", "pretrain_episodes", "joint_steps"):
+            values[key] = _check_int(issues, f"features.{key}", getattr(self, key), minimum=1)
+        values["joint"] = _check_bool(issues, "features.joint", self.joint)
+        values["joint_lr"] = _check_float(issues, "features.joint_lr", self.joint_lr, low=0.0,
+                                          low_open=True)
+        if not issues and values["kind"] != "learned":
+            defaults = FeaturesConfig.__dataclass_fields__
+            for key in _LEARNED_KEYS:
+                if values[key] != defaults[key].default:
+                    issues.append(f"features.{key}: only used with kind learned; features.kind "
+                                  f"is {values['kind']!r}")
         if not issues:
-            _set(self, kind=kind)
+            _set(self, **values)
         return issues
+
+    @property
+    def learned(self) -> bool:
+        return self.kind == "learned"
+
+    @property
+    def observation(self) -> str:
+        """The observation mode the encoder reads (``obs`` with ``auto`` resolved)."""
+        return LEARNED_ENCODER_OBS[self.encoder][0] if self.obs == "auto" else self.obs
+
+    def base_kind(self) -> str:
+        """``kind`` without its subset brackets."""
+        return self.kind.partition("[")[0].strip()
+
+    def resolved_true_kind(self, env: EnvConfig | None = None) -> str:
+        """The handcrafted kind of the true reward (``true_kind`` with ``auto`` resolved;
+        ``objectworld`` on an objectworld env)."""
+        if env is not None and env.kind == "objectworld":
+            return "objectworld"
+        if self.true_kind != "auto":
+            return self.true_kind
+        return self.kind if self.kind in TRUE_FEATURE_KINDS else "paper_grid"
+
+
+_LEARNED_KEYS = ("encoder", "obs", "dim", "hidden", "spectral_norm", "pretrain",
+                 "pretrain_steps", "pretrain_episodes", "joint", "joint_steps", "joint_lr")
 
 
 @dataclass(frozen=True)
@@ -664,14 +829,135 @@ class ReproduceConfig(_Validated):
         return issues
 
 
+@dataclass(frozen=True)
+class FeatureSet:
+    """One named learner feature map of an ablation (``ablate.feature_sets`` entry)."""
+
+    name: str
+    features: FeaturesConfig
+
+    def _plain(self) -> dict[str, Any]:
+        defaults = FeaturesConfig()
+        out: dict[str, Any] = {"name": self.name}
+        for f in dataclasses.fields(FeaturesConfig):
+            value = getattr(self.features, f.name)
+            if f.name == "kind" or value != getattr(defaults, f.name):
+                out[f.name] = _plain(value)
+        return out
+
+
+def _feature_set(issues: list[str], i: int, item: Any) -> FeatureSet | None:
+    path = f"ablate.feature_sets[{i}]"
+    if isinstance(item, FeatureSet):
+        return item
+    if isinstance(item, str):
+        item = {"kind": item}
+    if not isinstance(item, Mapping):
+        issues.append(f"{path}: expected a feature kind such as 'paper_grid[-danger]' or a "
+                      f"mapping of features keys (plus an optional name), got {_describe(item)}")
+        return None
+    raw = dict(item)
+    name = raw.pop("name", None)
+    allowed = tuple(f.name for f in dataclasses.fields(FeaturesConfig))
+    issues += [e.replace("ablate.feature_sets.", f"{path}.", 1)
+               for e in _unknown_keys("ablate.feature_sets", raw, ("name", *allowed))]
+    try:
+        features = FeaturesConfig(**{k: v for k, v in raw.items() if k in allowed})
+    except ConfigError as exc:
+        issues += [e.replace("features.", f"{path}.", 1) for e in exc.errors]
+        return None
+    if name is None:
+        name = features.kind if features.kind != "learned" else _learned_name(features)
+    name = _check_str(issues, f"{path}.name", name)
+    return None if name is None else FeatureSet(name, features)
+
+
+def _learned_name(f: FeaturesConfig) -> str:
+    parts = [f"learned_{f.encoder}_{f.observation}"]
+    if f.pretrain != "none":
+        parts.append(f.pretrain)
+    if f.spectral_norm:
+        parts.append("sn")
+    if f.joint:
+        parts.append("joint")
+    return "_".join(parts)
+
+
+#: The default ablation: each paper feature left out, all five, one-hot, and an MLP on
+#: coords with and without autoencoder pretraining, with and without spectral norm.
+DEFAULT_FEATURE_SETS: tuple[str | dict[str, Any], ...] = (
+    "paper_grid",
+    *(f"paper_grid[-{n}]" for n in ("goal", "horizontal", "vertical", "danger", "boundary")),
+    "one_hot",
+    {"kind": "learned"},
+    {"kind": "learned", "pretrain": "autoencoder"},
+    {"kind": "learned", "spectral_norm": True},
+    {"kind": "learned", "pretrain": "autoencoder", "spectral_norm": True},
+)
+
+
+def _default_feature_sets() -> tuple[FeatureSet, ...]:
+    issues: list[str] = []
+    out = tuple(_feature_set(issues, i, x) for i, x in enumerate(DEFAULT_FEATURE_SETS))
+    assert not issues, issues
+    return out
+
+
+@dataclass(frozen=True)
+class AblateConfig(_Validated):
+    """``ablate``: the feature-ablation grid (``neural-samm ablate``).
+
+    Every ``feature_sets`` x ``adversaries`` x ``seeds`` x ``methods`` cell runs the
+    config's pipeline with the learner's ``features`` section replaced by the feature set
+    (the true reward stays on the config's own ``features.true_kind``). A feature set is a
+    kind string (``"paper_grid[-danger]"``, ``"one_hot"``) or a mapping of ``features``
+    keys with an optional ``name`` (default: the kind, or ``learned_<encoder>_<obs>`` plus
+    ``_<pretrain>``, ``_sn``, ``_joint``).
+    """
+
+    feature_sets: tuple[FeatureSet, ...] = field(default_factory=_default_feature_sets)
+    adversaries: tuple[str, ...] = ("uniform", "rs", "critic")
+    methods: tuple[str, ...] = ("samm", "max_margin")
+    seeds: int = 3
+
+    def _validate(self) -> list[str]:
+        issues: list[str] = []
+        values: dict[str, Any] = {}
+        items = _as_list(self.feature_sets)
+        if not items:
+            issues.append("ablate.feature_sets: must be a non-empty list of feature sets")
+        else:
+            sets = [_feature_set(issues, i, x) for i, x in enumerate(items)]
+            names = [fs.name for fs in sets if fs is not None]
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                issues.append(f"ablate.feature_sets: names must be unique; repeated: "
+                              f"{', '.join(dup)} (give each entry a name)")
+            values["feature_sets"] = tuple(sets)
+        for key, allowed in (("adversaries", ADVERSARY_KINDS), ("methods", IRL_METHODS)):
+            items = _as_list(getattr(self, key))
+            if not items:
+                issues.append(f"ablate.{key}: must be a non-empty list of {', '.join(allowed)}")
+                continue
+            checked = [_check_choice(issues, f"ablate.{key}[{i}]", v, allowed)
+                       for i, v in enumerate(items)]
+            if len(set(checked)) != len(checked):
+                issues.append(f"ablate.{key}: lists an entry twice: {checked}")
+            values[key] = tuple(checked)
+        values["seeds"] = _check_int(issues, "ablate.seeds", self.seeds, minimum=1)
+        if not issues:
+            _set(self, **values)
+        return issues
+
+
 def _validate_top(
     name: Any,
     seed: Any,
     true_weights: Any,
     env: EnvConfig | None,
-    features_kind: str | None,
+    features: FeaturesConfig | None,
 ) -> tuple[list[str], dict[str, Any]]:
-    """Check the top-level scalars; ``env``/``features_kind`` are ``None`` when invalid."""
+    """Check the top-level scalars; ``env``/``features`` are ``None`` when invalid."""
     issues: list[str] = []
     values: dict[str, Any] = {
         "name": _check_str(issues, "name", name),
@@ -684,14 +970,25 @@ def _validate_top(
     if not items:
         issues.append("true_weights: must not be empty")
     weights = [_check_float(issues, f"true_weights[{i}]", w) for i, w in enumerate(items)]
-    dim = None if features_kind is None else feature_dim(features_kind, env)
+    true_kind = None if features is None else features.resolved_true_kind(env)
+    if true_kind == "objectworld":
+        if tuple(weights) != PAPER_TRUE_WEIGHTS:
+            issues.append("true_weights: not used on an objectworld (its true reward is the "
+                          "object rule of neural_samm.samdp.ObjectWorld); leave it out")
+        if features is not None and features.true_kind != "auto":
+            issues.append(f"features.true_kind: must be auto on an objectworld, got "
+                          f"{features.true_kind!r}")
+        true_kind = None
+    dim = None if true_kind is None else feature_dim(true_kind, env)
     if dim is not None and len(items) != dim:
         how = ""
-        if features_kind == "one_hot" and env is not None:
+        if true_kind == "one_hot" and env is not None:
             how = f" (rows*cols = {env.rows}*{env.cols})"
+        which = (f"features.kind {true_kind!r} has" if features.kind == true_kind else
+                 f"the true reward's features (features.true_kind) {true_kind!r} have")
         issues.append(
-            f"true_weights: has {len(items)} weights but features.kind {features_kind!r} has "
-            f"{dim} features{how}; must have length {dim}"
+            f"true_weights: has {len(items)} weights but {which} {dim} features{how}; "
+            f"must have length {dim}"
         )
     values["true_weights"] = tuple(weights)
     return issues, values
@@ -715,6 +1012,7 @@ class ExperimentConfig(_Validated):
     demos: DemosConfig = field(default_factory=DemosConfig)
     irl: IRLConfig = field(default_factory=IRLConfig)
     reproduce: ReproduceConfig = field(default_factory=ReproduceConfig)
+    ablate: AblateConfig = field(default_factory=AblateConfig)
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
@@ -724,11 +1022,16 @@ class ExperimentConfig(_Validated):
                 got = _describe(value)
                 issues.append(f"{key}: expected an instance of {cls.__name__}, got {got}")
         env = self.env if isinstance(self.env, EnvConfig) else None
-        features = self.features.kind if isinstance(self.features, FeaturesConfig) else None
+        features = self.features if isinstance(self.features, FeaturesConfig) else None
         top_issues, values = _validate_top(
             self.name, self.seed, self.true_weights, env, features
         )
         issues += top_issues
+        if features is not None and features.joint and isinstance(self.irl, IRLConfig) \
+                and self.irl.adversary_mode != "fixed":
+            issues.append("features.joint: joint encoder training runs with "
+                          "irl.adversary_mode fixed only; got "
+                          f"{self.irl.adversary_mode!r}")
         if not issues:
             _set(self, **values)
         return issues
@@ -744,6 +1047,7 @@ SECTIONS: Mapping[str, type] = MappingProxyType(
         "demos": DemosConfig,
         "irl": IRLConfig,
         "reproduce": ReproduceConfig,
+        "ablate": AblateConfig,
     }
 )
 
@@ -923,7 +1227,7 @@ def parse_config(
             top.get("seed", 0),
             top.get("true_weights", PAPER_TRUE_WEIGHTS),
             sections["env"],
-            None if features is None else features.kind,
+            features,
         )
         issues += top_issues
     raise ConfigError(issues, source)
@@ -946,6 +1250,8 @@ def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> 
 
 
 def _plain(value: Any) -> Any:
+    if isinstance(value, FeatureSet):
+        return value._plain()
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         out = {}
         for f in dataclasses.fields(value):

@@ -83,8 +83,8 @@ def test_null_sections_mean_defaults():
 
 
 def test_choice_constants():
-    assert ENV_KINDS == ("grid",)
-    assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf")
+    assert ENV_KINDS == ("grid", "objectworld")
+    assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf", "learned")
     assert ADVERSARY_KINDS == ("none", "uniform", "rs", "critic", "optimal")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
     assert IRL_METHODS == ("samm", "max_margin")
@@ -162,7 +162,7 @@ def test_config_to_dict_shape():
     plain = config_to_dict(ExperimentConfig())
     assert list(plain) == [
         "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl",
-        "reproduce",
+        "reproduce", "ablate",
     ]
     assert plain["demos"] == {"exact": True}
     assert plain["env"]["danger"] == [[1, 1], [1, 3], [3, 2]]
@@ -567,3 +567,107 @@ def test_reproduce_section_defaults_and_errors():
         parse_config({"reproduce": {"seeds": 0}})
     with pytest.raises(ConfigError, match=r"irl\.adversary_mode: 'adaptiv' is not one of fixed"):
         parse_config({"irl": {"adversary_mode": "adaptiv"}})
+
+
+# --------------------------------------------------------------------------- learned features
+
+
+def test_learned_features_section():
+    cfg = parse_config({"features": {"kind": "learned", "encoder": "cnn", "dim": 4,
+                                     "spectral_norm": True, "pretrain": "dynamics",
+                                     "joint": True}})
+    f = cfg.features
+    assert (f.kind, f.encoder, f.observation, f.dim) == ("learned", "cnn", "image", 4)
+    assert f.resolved_true_kind(cfg.env) == "paper_grid"
+    assert len(cfg.true_weights) == 5  # the truth stays on the paper's five features
+    assert parse_config(config_to_dict(cfg)) == cfg
+    assert parse_config({"features": {"kind": "learned"}}).features.observation == "coords"
+    sub = parse_config({"features": {"kind": "paper_grid[-danger]"}}).features
+    assert sub.resolved_true_kind() == "paper_grid" and sub.base_kind() == "paper_grid"
+
+
+@pytest.mark.parametrize("features, text", [
+    ({"kind": "learned", "encoder": "cnn", "obs": "coords"},
+     "features.obs: encoder 'cnn' reads image; got 'coords'"),
+    ({"kind": "learned", "pretrain": "contrastive"}, "features.pretrain: 'contrastive' is not"),
+    ({"kind": "paper_grid", "dim": 4}, "features.dim: only used with kind learned"),
+    ({"kind": "learned[goal]"}, "applies to handcrafted kinds only"),
+    ({"kind": "learnt"}, "did you mean 'learned'"),
+    ({"kind": "learned", "hidden": []}, "features.hidden: expected a non-empty list"),
+    ({"kind": "learned", "joint_lr": 0}, "features.joint_lr"),
+])
+def test_learned_features_errors(features, text):
+    with pytest.raises(ConfigError) as exc:
+        parse_config({"features": features})
+    assert text in str(exc.value)
+
+
+def test_true_kind_sets_the_true_weights_length():
+    cfg = parse_config({"features": {"kind": "one_hot", "true_kind": "paper_grid"}})
+    assert cfg.features.resolved_true_kind() == "paper_grid"
+    with pytest.raises(ConfigError, match=r"features.true_kind\) 'rbf' have 9 features"):
+        parse_config({"features": {"kind": "learned", "true_kind": "rbf"}})
+
+
+def test_joint_needs_a_fixed_adversary():
+    with pytest.raises(ConfigError, match="irl.adversary_mode fixed only"):
+        parse_config({"features": {"kind": "learned", "joint": True},
+                      "irl": {"adversary_mode": "adaptive"}})
+
+
+def _objectworld(**env):
+    base = {"kind": "objectworld", "rows": 6, "cols": 6, "goal": [5, 5], "danger": [],
+            "initial": [[0, 0, 1.0]], "objects": [[2, 2, 0], [4, 1, 1]]}
+    base.update(env)
+    return {"env": base}
+
+
+def test_objectworld_env():
+    cfg = parse_config(_objectworld())
+    assert cfg.env.objects == ((2, 2, 0), (4, 1, 1))
+    assert cfg.features.resolved_true_kind(cfg.env) == "objectworld"
+    assert parse_config(config_to_dict(cfg)) == cfg
+
+
+@pytest.mark.parametrize("raw, text", [
+    (_objectworld(objects=[[2, 2, 2]]), "env.objects[0][2]: colour 2 must be < env.n_colours"),
+    (_objectworld(objects=[[2, 2, 0], [2, 2, 1]]), "env.objects[1]: [2, 2] duplicates"),
+    (_objectworld(objects=[[9, 2, 0]]), "env.objects[0]: [9, 2] is outside the 6x6 grid"),
+    (_objectworld(objects=[]), "env.objects: an objectworld needs at least one"),
+    (_objectworld(rows=4, goal=[3, 3]), "an objectworld needs both >= 5"),
+    ({"env": {"objects": [[0, 1, 0]]}}, "env.objects: only used with env.kind objectworld"),
+    ({**_objectworld(), "true_weights": [1, 0, 0, 0, 0]}, "true_weights: not used on an"),
+])
+def test_objectworld_errors(raw, text):
+    with pytest.raises(ConfigError) as exc:
+        parse_config(raw)
+    assert text in str(exc.value)
+
+
+def test_ablate_section():
+    cfg = parse_config({"ablate": {"feature_sets": [
+        "paper_grid[-danger]", {"name": "ae", "kind": "learned", "pretrain": "autoencoder"},
+        {"kind": "learned", "spectral_norm": True}], "adversaries": ["uniform"], "seeds": 1}})
+    sets = cfg.ablate.feature_sets
+    assert [fs.name for fs in sets] == ["paper_grid[-danger]", "ae", "learned_mlp_coords_sn"]
+    assert sets[1].features.pretrain == "autoencoder"
+    assert parse_config(config_to_dict(cfg)) == cfg
+    default = ExperimentConfig().ablate
+    assert len(default.feature_sets) == 11 and default.seeds == 3
+
+
+@pytest.mark.parametrize("ablate, text", [
+    ({"feature_sets": []}, "ablate.feature_sets: must be a non-empty list"),
+    ({"feature_sets": ["one_hot", "one_hot"]}, "names must be unique; repeated: one_hot"),
+    ({"feature_sets": [{"kind": "learned", "dimm": 3}]},
+     "ablate.feature_sets[0].dimm: unknown key"),
+    ({"feature_sets": [{"kind": "learned", "pretrain": "x"}]},
+     "ablate.feature_sets[0].pretrain: 'x' is not"),
+    ({"feature_sets": [3]}, "ablate.feature_sets[0]: expected a feature kind"),
+    ({"adversaries": ["uniform", "bogus"]}, "ablate.adversaries[1]: 'bogus' is not"),
+    ({"seeds": 0}, "ablate.seeds"),
+])
+def test_ablate_errors(ablate, text):
+    with pytest.raises(ConfigError) as exc:
+        parse_config({"ablate": ablate})
+    assert text in str(exc.value)

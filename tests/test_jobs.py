@@ -21,7 +21,8 @@ def test_config_kinds_match_the_registries():
     cfg = parse_config({})
     grid = build_problem(cfg).grid
     for kind in config.FEATURE_KINDS:
-        assert make_features(kind, grid).dim == config.feature_dim(kind, cfg.env)
+        if kind != "learned":  # a learned map's size is features.dim
+            assert make_features(kind, grid).dim == config.feature_dim(kind, cfg.env)
 
 
 def test_shipped_config_is_the_embedded_default():

@@ -54,7 +54,8 @@ def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
         raise ValueError(f"learned features: encoder {encoder!r} reads obs "
                          f"{' or '.join(modes)}; got {obs!r}")
     if encoder == "cnn":
-        enc = CNNEncoder(rows=grid.rows, cols=grid.cols, dim=dim, channels=channels,
+        enc = CNNEncoder(in_channels=getattr(grid, "image_channels", 3), rows=grid.rows,
+                         cols=grid.cols, dim=dim, channels=channels,
                          spectral_norm=spectral_norm, seed=seed)
     elif obs == "coords":
         enc = MLPEncoder(2, dim, hidden=hidden, obs_mode="coords", spectral_norm=spectral_norm,

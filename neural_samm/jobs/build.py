@@ -1,4 +1,10 @@
-"""Objects from a config: the grid, its SA-MDP, features, true reward and adversary."""
+"""Objects from a config: the grid, its SA-MDP, the learner's features, the true reward.
+
+The learner's feature map (``features``) and the features the true reward is defined on
+(``features.true_kind``, or the object rule of an objectworld) are kept apart, so a
+learner can see a subset, one-hot cells or a learned encoder while the expert's reward
+stays the paper's ``phi w*``.
+"""
 
 from __future__ import annotations
 
@@ -8,20 +14,30 @@ import torch
 from torch import Tensor
 
 from ..adversaries import Adversary, make_adversary
-from ..config import EnvConfig, ExperimentConfig
+from ..config import EnvConfig, ExperimentConfig, FeaturesConfig
+from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
-from ..samdp import GridWorld, TabularSAMDP
+from ..features.pretrain import pretrain
+from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
 
-__all__ = ["Problem", "build_problem", "grid_from_config"]
+__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "grid_from_config",
+           "learner_features"]
+
+#: Length of each uniform-random exploration episode used for pretraining.
+EXPLORATION_STEPS = 30
 
 
 def grid_from_config(env: EnvConfig) -> GridWorld:
-    """The :class:`GridWorld` of an ``env`` config section."""
-    return GridWorld(rows=env.rows, cols=env.cols, goal=tuple(env.goal),
-                     danger=tuple(tuple(d) for d in env.danger),
-                     initial=tuple(tuple(i) for i in env.initial), slip=env.slip,
-                     gamma=env.gamma, perturb_radius=env.perturb_radius,
-                     perturb_goal=env.perturb_goal, terminal_goal=env.terminal_goal)
+    """The :class:`GridWorld` (or :class:`ObjectWorld`) of an ``env`` config section."""
+    spec = dict(rows=env.rows, cols=env.cols, goal=tuple(env.goal),
+                danger=tuple(tuple(d) for d in env.danger),
+                initial=tuple(tuple(i) for i in env.initial), slip=env.slip,
+                gamma=env.gamma, perturb_radius=env.perturb_radius,
+                perturb_goal=env.perturb_goal, terminal_goal=env.terminal_goal)
+    if env.kind == "objectworld":
+        return ObjectWorld(**spec, objects=tuple(tuple(o) for o in env.objects),
+                           n_colours=env.n_colours)
+    return GridWorld(**spec)
 
 
 @dataclass(frozen=True)
@@ -29,36 +45,87 @@ class Problem:
     """Everything a job needs about the world.
 
     Attributes:
-        grid: the spec.
+        grid: the spec (a :class:`GridWorld` or :class:`ObjectWorld`).
         samdp: its tabular SA-MDP.
-        feature_map: phi.
-        features: ``[S, k]`` phi of every state.
-        true_weights: ``[k]`` w*.
-        true_reward: ``[S]`` R = phi w*.
+        feature_map: the learner's phi (handcrafted, a subset, or a learned encoder).
+        features: ``[S, k]`` the learner's phi of every state.
+        true_features: ``[S, k*]`` the features the true reward is defined on.
+        true_weights: ``[k*]`` w*.
+        true_reward: ``[S]`` R = true_features w*.
         reward_on: ``"believed"`` or ``"true"``.
+        features_config: the ``features`` section (``joint`` training happens in IRL).
+        observations: ``[S, *obs]`` every state's observation in the learner's mode.
     """
 
     grid: GridWorld
     samdp: TabularSAMDP
     feature_map: FeatureMap
     features: Tensor
+    true_features: Tensor
     true_weights: Tensor
     true_reward: Tensor
     reward_on: str
+    features_config: FeaturesConfig
+    observations: Tensor
 
     def adversary(self, kind: str) -> Adversary:
         """The adversary of a config name on this grid."""
         return make_adversary(kind, grid=self.grid)
 
 
-def build_problem(cfg: ExperimentConfig) -> Problem:
-    """Build the world of an experiment config."""
-    grid = grid_from_config(cfg.env)
-    feature_map = make_features(cfg.features.kind, grid)
-    phi = feature_table(feature_map, grid)
+def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, *,
+                     seed: int) -> FeatureMap:
+    """The learner's feature map of a ``features`` section.
+
+    A learned encoder is seeded with ``seed``; with ``pretrain`` it is trained on
+    ``pretrain_episodes`` uniform-random episodes of :data:`EXPLORATION_STEPS` steps from P0
+    (observations, next observations and actions of every step), then put in eval mode.
+    """
+    if not cfg.learned:
+        return make_features(cfg.kind, grid)
+    encoder = make_features("learned", grid, encoder=cfg.encoder, obs=cfg.observation,
+                            dim=cfg.dim, spectral_norm=cfg.spectral_norm, seed=seed,
+                            hidden=cfg.hidden)
+    if cfg.pretrain != "none":
+        uniform = torch.full((samdp.num_states, samdp.num_actions), 1.0 / samdp.num_actions,
+                             dtype=torch.float64)
+        demos = sample_demonstrations(samdp, uniform, None, episodes=cfg.pretrain_episodes,
+                                      max_steps=EXPLORATION_STEPS, seed=seed)
+        step = demos.valid[:, :-1] & demos.valid[:, 1:]
+        mode = encoder.obs_mode
+        pretrain(encoder, cfg.pretrain, grid.observe(demos.state[:, :-1][step], mode),
+                 next_obs=grid.observe(demos.state[:, 1:][step], mode),
+                 actions=demos.action[:, :-1][step], num_actions=samdp.num_actions,
+                 steps=cfg.pretrain_steps, seed=seed)
+    return encoder
+
+
+def _true_reward(cfg: ExperimentConfig, grid: GridWorld) -> tuple[Tensor, Tensor]:
+    if isinstance(grid, ObjectWorld):
+        return grid.ideal_features(), grid.true_reward_weights()
+    kind = cfg.features.resolved_true_kind(cfg.env)
+    phi = feature_table(make_features(kind, grid), grid)
     w = torch.tensor(cfg.true_weights, dtype=torch.float64)
     if w.shape != (phi.shape[1],):
-        raise ValueError(f"true_weights has {w.numel()} entries; features "
-                         f"'{cfg.features.kind}' has {phi.shape[1]}")
-    return Problem(grid=grid, samdp=grid.build(), feature_map=feature_map, features=phi,
-                   true_weights=w, true_reward=phi @ w, reward_on=cfg.env.reward_on)
+        raise ValueError(f"true_weights has {w.numel()} entries; the true reward's features "
+                         f"'{kind}' have {phi.shape[1]}")
+    return phi, w
+
+
+def build_problem(cfg: ExperimentConfig, *, seed: int | None = None) -> Problem:
+    """Build the world of an experiment config.
+
+    ``seed`` (default ``cfg.seed``) seeds a learned encoder and its pretraining data; the
+    handcrafted parts do not depend on it.
+    """
+    grid = grid_from_config(cfg.env)
+    samdp = grid.build()
+    feature_map = learner_features(cfg.features, grid, samdp,
+                                   seed=cfg.seed if seed is None else seed)
+    phi = feature_table(feature_map, grid)
+    true_phi, w = _true_reward(cfg, grid)
+    obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
+    return Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
+                   true_features=true_phi, true_weights=w, true_reward=true_phi @ w,
+                   reward_on=cfg.env.reward_on, features_config=cfg.features,
+                   observations=obs)

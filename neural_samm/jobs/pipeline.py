@@ -8,6 +8,7 @@ same states (``env.reward_on``).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -15,14 +16,16 @@ from torch import Tensor
 
 from ..config import DemosConfig, IRLConfig
 from ..data import empirical_feature_expectations, sample_demonstrations
-from ..eval import reward_correlation
+from ..eval import perturbation_radius, reward_correlation
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
+from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import evaluate
 from ..samdp import feature_expectations
 from .build import Problem
 from .experts import Expert, train_expert
 
-__all__ = ["Outcome", "expert_feature_expectations", "run_experiment", "run_method"]
+__all__ = ["Outcome", "expert_feature_expectations", "expert_shown_occupancy", "run_experiment",
+           "run_method"]
 
 
 @dataclass(frozen=True)
@@ -83,17 +86,62 @@ def expert_feature_expectations(problem: Problem, expert: Expert, demos: DemosCo
     return empirical_feature_expectations(recorded, problem.features)[1]
 
 
+def expert_shown_occupancy(problem: Problem, expert: Expert, demos: DemosConfig, *,
+                           seed: int) -> Tensor:
+    """``[S]`` b_E(o) = sum_s d_E(s) nu(o | s), the expert's discounted shown-state frequency.
+
+    mu~_E = b_E . phi for any feature table phi, which is what joint encoder training needs.
+    Exact for ``demos.exact``; else the discounted counts of the observed states of the same
+    demonstrations :func:`expert_feature_expectations` records (same seed), per episode.
+    """
+    policy = expert.result.policy
+    if demos.exact:
+        return shown_occupancy(problem.samdp, policy, expert.kernel)
+    recorded = sample_demonstrations(problem.samdp, policy, expert.kernel,
+                                     episodes=demos.episodes, max_steps=demos.max_steps,
+                                     seed=seed)
+    eye = torch.eye(problem.samdp.num_states, dtype=torch.float64)
+    return empirical_feature_expectations(recorded, eye)[1]
+
+
+def _joint_samm(problem: Problem, expert: Expert, irl: IRLConfig, demos: DemosConfig, solver,
+                *, seed: int, progress):
+    """SAMM-IRL with the encoder trained jointly (``features.joint``; irl/neural.py)."""
+    f = problem.features_config
+    encoder = copy.deepcopy(problem.feature_map)  # trained here; the problem's stays as built
+    b_E = expert_shown_occupancy(problem, expert, demos, seed=seed)
+    flat = problem.observations.reshape(problem.samdp.num_states, -1)
+    delta = perturbation_radius(problem.samdp, expert.kernel, flat)
+    out = neural_samm_irl(problem.samdp, encoder, problem.observations, b_E,
+                          adversary_kernel=expert.kernel, inner=irl.inner, solver=solver,
+                          qp=irl.qp, select=irl.select, reward_on=problem.reward_on,
+                          iterations=irl.iterations, tol=irl.tol, joint=True,
+                          joint_steps=f.joint_steps, joint_lr=f.joint_lr, delta=delta,
+                          seed=seed, progress=progress)
+    return out.result, out.features
+
+
 def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None) -> Outcome:
-    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it."""
+    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it.
+
+    The learner works on ``problem.features``; with ``features.joint`` SAMM-IRL also trains
+    a copy of the encoder (``problem.feature_map``) and the reward is recovered on the
+    trained encoder's table. Max-Margin IRL always uses the table as given.
+    """
     kwargs = dict(qp=irl.qp, select=irl.select, iterations=irl.iterations, tol=irl.tol,
                   seed=seed, reward_on=problem.reward_on, progress=progress,
                   expectations="exact" if demos.exact else "sampled",
                   episodes=demos.episodes or 500, max_steps=demos.max_steps or 100)
+    features = problem.features
     if method == "samm":
         solver = make_inner_solver(problem.samdp, irl.inner, solver=irl.solver,
                                    reward_on=problem.reward_on, restarts=irl.inner_restarts,
                                    steps=irl.inner_steps, seed=seed)
+    if method == "samm" and problem.features_config.joint:
+        result, features = _joint_samm(problem, expert, irl, demos, solver, seed=seed,
+                                       progress=progress)
+    elif method == "samm":
         result = samm_irl(problem.samdp, problem.features, expert_mu,
                           adversary_kernel=expert.kernel, inner=irl.inner, solver=solver,
                           adversary=problem.adversary(expert.adversary),
@@ -105,7 +153,7 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
     else:
         raise ValueError(f"irl.method must be samm or max_margin; got {method!r}")
     w = result.w
-    recovered = problem.features @ w
+    recovered = features @ w
     corr = reward_correlation(problem.true_reward, recovered)
     learner_value = evaluate(problem.samdp, result.policy, problem.true_reward, expert.kernel,
                              reward_on=problem.reward_on).value

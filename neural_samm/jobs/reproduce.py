@@ -22,13 +22,10 @@ import math
 import os
 import statistics
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_all_start_methods, get_context
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
 from ..config import DemosConfig, ExperimentConfig, dump_config
 from ..dashboards import RunWriter
@@ -47,6 +44,7 @@ from .build import Problem, build_problem
 from .experts import train_expert
 from .io import write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method
+from .pool import run_cells
 
 __all__ = ["PAPER_TABLE_1B", "ReproduceResult", "reproduce"]
 
@@ -256,11 +254,6 @@ def _table_diagnostics(cells: list[dict], k: int, gamma: float) -> str:
     return format_markdown(rows, floatfmt=".3f")
 
 
-def _mp_context():
-    """fork where the platform has it (no ``__main__`` guard needed), else spawn."""
-    return get_context("fork" if "fork" in get_all_start_methods() else "spawn")
-
-
 def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | None = None,
               progress: bool = True) -> ReproduceResult:
     """Run the reproduction grid (see the module docs) and write the run directory.
@@ -276,22 +269,15 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
-    jobs = [(adv, seed) for adv in cfg.reproduce.adversaries
+    jobs = [(cfg, adv, seed, str(out)) for adv in cfg.reproduce.adversaries
             for seed in range(cfg.seed, cfg.seed + cfg.reproduce.seeds)]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    bar = tqdm(total=len(jobs), desc="reproduce", unit="cell", disable=not progress)
-    cells: list[dict] = []
-    if workers == 1:
-        for adv, seed in jobs:
-            cells += _cell(cfg, adv, seed, str(out))
-            bar.update()
-    else:
-        with ProcessPoolExecutor(workers, mp_context=_mp_context()) as pool:
-            futures = [pool.submit(_cell, cfg, adv, seed, str(out)) for adv, seed in jobs]
-            for fut in futures:
-                cells += fut.result()
-                bar.update()
-    bar.close()
+    results = run_cells(_cell, jobs, workers=workers, desc="reproduce", progress=progress)
+    failed = [r for r in results if not r.ok]
+    if failed:
+        _, adv, seed, _ = failed[0].args
+        raise RuntimeError(f"{len(failed)} of {len(jobs)} reproduction cells failed; the "
+                           f"first ({adv}, seed {seed}):\n{failed[0].error}")
+    cells: list[dict] = [record for r in results for record in r.value]
     summaries = {s: _summary(cells, s) for s in SETTINGS}
     names = build_problem(cfg).feature_map.names
     tables = {

@@ -1,0 +1,112 @@
+"""Run independent cells of a sweep in parallel, with a progress bar and per-cell errors.
+
+``backend="process"``: a local process pool (fork where the platform has it, so no
+``__main__`` guard is needed); ``workers=1`` runs in this process. ``backend="ray"``: Ray
+tasks on the cluster of ``ray.init()`` (an existing connection, or a local one started
+here); ``pip install 'neural-samm[ray]'``. A cell that raises is reported with its error and
+traceback; the others still run.
+"""
+
+from __future__ import annotations
+
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_all_start_methods, get_context
+from typing import Any
+
+from tqdm import tqdm
+
+__all__ = ["BACKENDS", "CellResult", "mp_context", "run_cells"]
+
+BACKENDS = ("process", "ray")
+
+
+@dataclass(frozen=True)
+class CellResult:
+    """One cell: its arguments, its return value, or its error (``None`` when it ran)."""
+
+    args: tuple
+    value: Any = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def mp_context():
+    """fork where the platform has it (no ``__main__`` guard needed), else spawn."""
+    return get_context("fork" if "fork" in get_all_start_methods() else "spawn")
+
+
+def _guarded(fn: Callable, args: tuple) -> CellResult:
+    try:
+        return CellResult(args, fn(*args))
+    except Exception as exc:  # a failing cell must not stop the sweep
+        return CellResult(args, error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("backend 'ray' needs Ray: pip install 'neural-samm[ray]' "
+                           "(or pip install ray)") from exc
+    return ray
+
+
+def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None,
+              backend: str = "process", desc: str = "cells", progress: bool = True
+              ) -> list[CellResult]:
+    """``fn(*args)`` for every ``args`` of ``jobs``; results in the order of ``jobs``.
+
+    Args:
+        fn: a module-level (picklable) function.
+        jobs: argument tuples.
+        workers: processes (default ``os.cpu_count()``); with Ray, the CPUs of a local
+            cluster started here (an existing cluster is used as it is).
+        backend: ``process`` or ``ray``.
+        desc: the progress bar's label.
+        progress: show the progress bar.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
+    jobs = [tuple(j) for j in jobs]
+    workers = max(1, min(workers or os.cpu_count() or 1, max(len(jobs), 1)))
+    results: list[CellResult | None] = [None] * len(jobs)
+    bar = tqdm(total=len(jobs), desc=desc, unit="cell", disable=not progress)
+    failed = 0
+
+    def done(i: int, res: CellResult) -> None:
+        nonlocal failed
+        results[i] = res
+        failed += not res.ok
+        bar.update()
+        if failed:
+            bar.set_postfix(failed=failed)
+
+    try:
+        if backend == "ray":
+            ray = _ray()
+            if not ray.is_initialized():
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            remote = ray.remote(_guarded)
+            refs = {remote.remote(fn, args): i for i, args in enumerate(jobs)}
+            pending = list(refs)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                done(refs[ready[0]], ray.get(ready[0]))
+        elif workers == 1:
+            for i, args in enumerate(jobs):
+                done(i, _guarded(fn, args))
+        else:
+            with ProcessPoolExecutor(workers, mp_context=mp_context()) as pool:
+                futures = {pool.submit(_guarded, fn, args): i for i, args in enumerate(jobs)}
+                for fut in as_completed(futures):
+                    done(futures[fut], fut.result())
+    finally:
+        bar.close()
+    return results  # type: ignore[return-value]

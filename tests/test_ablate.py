@@ -1,0 +1,193 @@
+"""The feature-ablation job, the cell pool, and learned features wired through configs."""
+
+import csv
+import json
+
+import pytest
+import torch
+from scipy.stats import spearmanr
+
+from neural_samm.cli import main
+from neural_samm.config import load_config, parse_config
+from neural_samm.jobs import ablate as ablate_module
+from neural_samm.jobs import build_problem
+from neural_samm.jobs.ablate import ablate, cell_config
+from neural_samm.jobs.pipeline import run_experiment
+from neural_samm.jobs.pool import run_cells
+from neural_samm.samdp import ObjectWorld
+
+
+def _square_or_fail(x):
+    if x == 3:
+        raise ValueError("three is not allowed")
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_run_cells_keeps_order_and_reports_failures(workers):
+    results = run_cells(_square_or_fail, [(i,) for i in range(6)], workers=workers,
+                        progress=False)
+    assert [r.args for r in results] == [(i,) for i in range(6)]
+    assert [r.value for r in results if r.ok] == [0, 1, 4, 16, 25]
+    failed = [r for r in results if not r.ok]
+    assert len(failed) == 1 and failed[0].args == (3,)
+    assert failed[0].error.startswith("ValueError: three is not allowed")
+    assert "Traceback" in failed[0].error
+
+
+def test_run_cells_rejects_an_unknown_backend():
+    with pytest.raises(ValueError, match="backend must be one of process, ray"):
+        run_cells(_square_or_fail, [(1,)], backend="dask")
+
+
+def _two_cells(**ablate):
+    spec = {"feature_sets": ["paper_grid", "paper_grid[-danger]"], "adversaries": ["uniform"],
+            "methods": ["samm"], "seeds": 1, **ablate}
+    return parse_config({"name": "two", "irl": {"iterations": 6}, "ablate": spec})
+
+
+def test_two_cell_ablation_matches_single_runs(tmp_path):
+    """Each cell's numbers equal a direct run of the pipeline on that feature set; the
+    summary, CSV, Markdown and HParams all carry them."""
+    cfg = _two_cells()
+    result = ablate(cfg, tmp_path / "run", workers=2, progress=False)
+    assert not result.failures
+    for fs in cfg.ablate.feature_sets:
+        cell = cell_config(cfg, fs)
+        direct = run_experiment(build_problem(cell, seed=0), "uniform", "samm", cell.irl,
+                                cell.demos, seed=0)
+        entry = result.summary[fs.name]["samm"]["uniform"]
+        assert entry["n"] == 1 and entry["failed"] == 0
+        assert entry["scc_mean"] == pytest.approx(direct.scc, abs=1e-9)
+        assert entry["pcc_mean"] == pytest.approx(direct.pcc, abs=1e-9)
+    out = tmp_path / "run"
+    assert json.loads((out / "summary.json").read_text()) == result.summary
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [(r["feature_set"], r["method"], r["adversary"]) for r in rows] == [
+        ("paper_grid", "samm", "uniform"), ("paper_grid[-danger]", "samm", "uniform")]
+    assert float(rows[1]["scc_mean"]) == pytest.approx(
+        result.summary["paper_grid[-danger]"]["samm"]["uniform"]["scc_mean"])
+    md = (out / "results.md").read_text()
+    scc = result.summary["paper_grid"]["samm"]["uniform"]["scc_mean"]
+    assert "| paper_grid " in md and f"{scc:.2f} ± 0.00" in md
+    # the HParams plugin: one run per cell with its hyper-parameters and final metrics
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    run = out / "tb" / "paper_grid[-danger]" / "uniform" / "samm" / "seed0"
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")
+    assert content
+    hp = {}
+    for raw in content.values():
+        data = plugin_data_pb2.HParamsPluginData.FromString(raw)
+        if data.HasField("session_start_info"):
+            hp = {k: v.string_value or v.number_value
+                  for k, v in data.session_start_info.hparams.items()}
+    assert hp["feature_set"] == "paper_grid[-danger]" and hp["method"] == "samm"
+    assert acc.Scalars("hparam/scc")[0].value == pytest.approx(
+        result.summary["paper_grid[-danger]"]["samm"]["uniform"]["scc_mean"], abs=1e-6)
+
+
+def test_a_failing_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch, capsys):
+    real = ablate_module.run_method
+
+    def flaky(problem, *args, **kwargs):
+        if problem.features.shape[1] == 4:  # the paper_grid[-danger] cell
+            raise RuntimeError("solver exploded")
+        return real(problem, *args, **kwargs)
+
+    monkeypatch.setattr(ablate_module, "run_method", flaky)
+    cfg = _two_cells()
+    result = ablate(cfg, tmp_path / "run", workers=1, progress=False)
+    assert [f["feature_set"] for f in result.failures] == ["paper_grid[-danger]"]
+    assert result.failures[0]["error"].startswith("RuntimeError: solver exploded")
+    assert result.summary["paper_grid"]["samm"]["uniform"]["n"] == 1
+    assert result.summary["paper_grid[-danger]"]["samm"]["uniform"]["failed"] == 1
+    saved = json.loads((tmp_path / "run" / "failures.json").read_text())
+    assert saved[0]["seed"] == 0
+    assert "(1 failed)" in (tmp_path / "run" / "results.md").read_text()
+
+
+def test_ablate_cli_rejects_a_bad_feature_name_before_running(tmp_path, capsys):
+    rc = main(["ablate", "--out", str(tmp_path / "run"), "--quiet",
+               "ablate.feature_sets=[paper_grid, 'paper_grid[-dangr]']"])
+    assert rc == 2 and not (tmp_path / "run").exists()
+    err = capsys.readouterr().err
+    assert "ablate.feature_sets[1].kind" in err and "unknown feature 'dangr'" in err
+
+
+def test_shipped_ablation_configs_load():
+    paper = load_config("configs/ablation_paper_grid.yaml")
+    assert len(paper.ablate.feature_sets) == 14
+    world = load_config("configs/ablation_objectworld.yaml")
+    problem = build_problem(cell_config(world, world.ablate.feature_sets[0]))
+    assert isinstance(problem.grid, ObjectWorld)
+    # the truth is the object rule; the learner sees the paper's five features
+    assert torch.equal(problem.true_reward, problem.grid.true_reward())
+    assert problem.features.shape == (100, 5)
+
+
+def test_learned_features_keep_the_true_reward_on_paper_features():
+    learned = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=1)
+    paper = build_problem(parse_config({}))
+    assert torch.equal(learned.true_reward, paper.true_reward)
+    assert learned.features.shape == (25, 6)
+    assert 0.0 <= float(learned.features.min()) and float(learned.features.max()) <= 1.0
+    again = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=1)
+    assert torch.equal(learned.features, again.features)  # the seed fixes the encoder
+    other = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=2)
+    assert not torch.equal(learned.features, other.features)
+
+
+def test_pretraining_changes_the_encoder():
+    frozen = build_problem(parse_config({"features": {"kind": "learned"}}), seed=0)
+    pre = build_problem(parse_config({"features": {"kind": "learned",
+                                                   "pretrain": "autoencoder"}}), seed=0)
+    assert not torch.allclose(frozen.features, pre.features)
+    # an autoencoder keeps states apart: pretrained features separate more cells
+    def distinct(phi):
+        return len({tuple(round(x, 3) for x in row) for row in phi.tolist()})
+    assert distinct(pre.features) >= distinct(frozen.features)
+
+
+def test_learned_encoder_on_the_paper_grid_is_close_to_handcrafted():
+    """SAMM-IRL with an MLP encoder on coords (seed 0, frozen) recovers the reward under the
+    RS adversary within 0.1 SCC of the paper's five features; under the uniform adversary
+    the gap measured is 0.13 (the README's learned-features table)."""
+    def scc(features, adversary):
+        cfg = parse_config({"features": features})
+        return run_experiment(build_problem(cfg, seed=0), adversary, "samm", cfg.irl,
+                              cfg.demos, seed=0).scc
+
+    hand, learned = scc({"kind": "paper_grid"}, "rs"), scc({"kind": "learned"}, "rs")
+    assert learned > 0.7 and hand - learned < 0.1
+    gap = scc({"kind": "paper_grid"}, "uniform") - scc({"kind": "learned"}, "uniform")
+    assert 0.0 < gap < 0.2
+
+
+def test_joint_training_runs_through_the_pipeline():
+    """features.joint: the reward is recovered on the jointly trained encoder's table."""
+    cfg = parse_config({"features": {"kind": "learned", "joint": True, "joint_steps": 5},
+                        "irl": {"iterations": 4}})
+    problem = build_problem(cfg, seed=0)
+    before = problem.features.clone()
+    out = run_experiment(problem, "uniform", "samm", cfg.irl, cfg.demos, seed=0)
+    assert torch.equal(problem.features, before)  # the problem's encoder is left as built
+    rho = spearmanr(out.recovered_reward.numpy(), problem.true_reward.numpy()).statistic
+    assert out.scc == pytest.approx(rho, abs=1e-9)
+    assert out.recovered_reward.shape == (25,)
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_cells():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        results = run_cells(_square_or_fail, [(i,) for i in range(5)], backend="ray",
+                            progress=False)
+    finally:
+        ray.shutdown()
+    assert [r.value for r in results if r.ok] == [0, 1, 4, 16]
+    assert [r.args for r in results if not r.ok] == [(3,)]
