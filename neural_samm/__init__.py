@@ -12,3 +12,7 @@ See ``docs/equations.md`` for where each equation of the paper lives.
 """
 
 __version__ = "0.1.0"
+
+from .samdp.registration import register_envs as _register_envs
+
+_register_envs()  # gymnasium.make("neural_samm/Grid-v0", ...)

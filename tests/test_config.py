@@ -610,7 +610,7 @@ def test_true_kind_sets_the_true_weights_length():
 
 
 def test_joint_needs_a_fixed_adversary():
-    with pytest.raises(ConfigError, match="irl.adversary_mode fixed only"):
+    with pytest.raises(ConfigError, match=r"irl\.adversary_mode fixed only"):
         parse_config({"features": {"kind": "learned", "joint": True},
                       "irl": {"adversary_mode": "adaptive"}})
 

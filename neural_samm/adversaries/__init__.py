@@ -1,10 +1,36 @@
-"""Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal."""
+"""Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal.
+
+The environment attacks (:mod:`.env_attacks`: the TorchRL ``ObservationAttack`` transform
+and its strategies; :mod:`.gym_wrappers`: ``ObservationAttackWrapper``) are exported here
+too, imported lazily so tabular users do not pay for importing TorchRL.
+"""
+
+import importlib
 
 from .base import Adversary
 from .critic import CRITIC_MODES, CriticAdversary
 from .optimal import OptimalAdversary, OptimalAdversaryResult, solve_optimal_adversary
 from .registry import ADVERSARY_KINDS, make_adversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
+
+#: environment-attack names, imported on first use (they import torchrl / gymnasium)
+_LAZY = {
+    **dict.fromkeys(
+        ("ENV_ATTACK_KINDS", "PGD_OBJECTIVES", "CriticAttack", "EnvAttack", "EpsBallAttack",
+         "GoalDistanceAttack", "GridAttack", "NoAttack", "ObservationAttack", "OptimalAttack",
+         "PGDAttack", "Perturbation", "UniformSetAttack", "make_env_attack",
+         "observation_attack_factory"), ".env_attacks"),
+    "ObservationAttackWrapper": ".gym_wrappers",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ADVERSARY_KINDS",
@@ -18,4 +44,5 @@ __all__ = [
     "RandomAdversary",
     "make_adversary",
     "solve_optimal_adversary",
+    *_LAZY,
 ]

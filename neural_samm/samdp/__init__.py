@@ -1,4 +1,7 @@
-"""The problem: tabular SA-MDPs, their exact operators, grid worlds and object worlds."""
+"""The problem: tabular SA-MDPs, their exact operators, grid worlds and object worlds, and
+gymnasium / TorchRL environments over grid worlds."""
+
+import importlib
 
 from .grid import ACTION_NAMES, MOVES, OBSERVATION_MODES, GridWorld, paper_grid, random_grid
 from .kernel import PerturbationKernel
@@ -15,15 +18,31 @@ from .operators import (
     policy_evaluation,
     policy_evaluation_dense,
 )
+from .registration import ENV_ID, register_envs
 from .tabular import TabularSAMDP
+
+#: environment classes, imported on first use (they import TorchRL / gymnasium)
+_LAZY = {"GridEnv": ".torch_env", "GridGymEnv": ".gym_env"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ACTION_NAMES",
+    "ENV_ID",
     "MOVES",
     "OBJECT_REWARD_TERMS",
     "OBSERVATION_MODES",
     "REWARD_ON",
     "FeatureExpectations",
+    "GridEnv",
+    "GridGymEnv",
     "GridWorld",
     "ObjectWorld",
     "PerturbationKernel",
@@ -39,4 +58,5 @@ __all__ = [
     "policy_evaluation_dense",
     "random_grid",
     "random_objectworld",
+    "register_envs",
 ]
