@@ -26,6 +26,10 @@ ablate:
     - {kind: learned, encoder: cnn}                      # CNN on the image, frozen
     - {kind: learned, encoder: cnn, pretrain: autoencoder}
     - {kind: learned, encoder: cnn, spectral_norm: true}
+    - {kind: learned, encoder: local, dim: 8}                          # frozen
+    - {kind: learned, encoder: local, dim: 8, pretrain: neighbourhood}
+    - {kind: learned, encoder: local, dim: 8, pretrain: presence}
+    - {kind: learned, encoder: local, dim: 4, pretrain: presence}
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3

@@ -23,14 +23,15 @@ features:
   kind: paper_grid          # goal reached, horizontal/vertical direction, danger, near boundary
   true_kind: auto           # the true reward's features: here paper_grid
   # the keys below apply to kind: learned (docs/neural.md)
-  encoder: mlp              # mlp (coords | one_hot) or cnn (image)
+  encoder: mlp              # mlp (coords | one_hot), cnn or local (image)
   obs: auto                 # auto: coords for mlp, image for cnn
   dim: 8
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: none            # none | autoencoder | dynamics
+  pretrain: none            # none | autoencoder | dynamics | neighbourhood | presence
   pretrain_steps: 300
   pretrain_episodes: 200
+  pretrain_radius: 3        # image window of neighbourhood / presence
   joint: false              # train the encoder inside SAMM-IRL (robust margin objective)
   joint_steps: 20
   joint_lr: 0.01
@@ -75,3 +76,15 @@ ablate:                     # neural-samm ablate: feature sets x adversaries x s
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3
+dqn:                        # neural-samm train-expert: a deep expert trained against adversary.kind
+  preset: auto              # auto | grid | cartpole (neural_samm.rl.DQNConfig presets)
+  frames: null              # null: the preset's
+  checkpoint_every: null    # null: the preset's
+  num_envs: 16              # batched grid sub-environments
+  obs: coords               # coords | image
+  max_steps: 100
+  eps: 0.1                  # CartPole attacks: L-inf radius in raw observation units
+  pgd_steps: 10
+  eval_episodes: 200
+  demo_episodes: 256
+  demo_max_steps: 100

@@ -7,7 +7,7 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
     name: paper_grid          # default: the file's stem (``paper_grid.yaml``), else "experiment"
     seed: 0                   # integer >= 0
     env:
-      kind: grid              # one of ENV_KINDS
+      kind: grid              # one of ENV_KINDS: grid | objectworld | cartpole
       rows: 5                 # integer >= 2
       cols: 5                 # integer >= 2
       goal: [4, 4]            # [row, col] inside the grid
@@ -23,15 +23,31 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
       perturb_goal: false     # may the adversary perturb an observation of the goal?
       terminal_goal: false    # does the episode end at the goal?
       reward_on: believed     # one of REWARD_ON: believed | true
-    features:
-      kind: paper_grid        # one of FEATURE_KINDS: paper_grid | one_hot | rbf
-    true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]  # paper_grid: 5 weights; one_hot: rows*cols
+      objects: []             # objectworld only: [[row, col, colour], ...] (true reward rule)
+      n_colours: 2            # objectworld only, >= 2
+    features:                 # the learner's phi
+      kind: paper_grid        # paper_grid | one_hot | rbf (optionally [names] / [-names]) | learned
+      true_kind: auto         # features of the true reward: auto (kind itself, else paper_grid)
+      encoder: mlp            # learned only: mlp (coords | one_hot) | cnn | local (image)
+      obs: auto               # learned only: auto | coords | one_hot | image
+      dim: 8                  # learned only: number of features
+      hidden: [64, 64]        # learned only: MLP widths
+      spectral_norm: false    # learned only
+      pretrain: none          # none | autoencoder | dynamics | neighbourhood | presence
+      pretrain_steps: 300
+      pretrain_episodes: 200
+      pretrain_radius: 3      # window of neighbourhood / presence
+      joint: false            # learned only: train the encoder inside SAMM-IRL
+      joint_steps: 20
+      joint_lr: 0.01
+    true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]  # one per feature of features.true_kind
     adversary:
       kind: uniform           # one of ADVERSARY_KINDS: none | uniform | rs | critic | optimal
     expert:
       solver: exact           # one of EXPERT_SOLVERS: exact | sarsa | modified_sarsa
     demos:
       exact: true             # or: {episodes: 500, max_steps: 100} (optionally with exact: false)
+                              # or: {source: models/<name>} (a train-expert model directory)
     irl:
       method: samm            # one of IRL_METHODS: samm | max_margin
       iterations: 30          # integer >= 1
@@ -50,6 +66,34 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
       sampled_episodes: 500   # demonstrations of the sampled setting (Table 3 sizes)
       sampled_max_steps: 100
       table2_adversary: uniform
+    ablate:                   # the feature ablation (neural-samm ablate)
+      feature_sets:           # kind strings, or features mappings with an optional name
+        - paper_grid
+        - paper_grid[-goal]
+        - paper_grid[-horizontal]
+        - paper_grid[-vertical]
+        - paper_grid[-danger]
+        - paper_grid[-boundary]
+        - one_hot
+        - {kind: learned}
+        - {kind: learned, pretrain: autoencoder}
+        - {kind: learned, spectral_norm: true}
+        - {kind: learned, pretrain: autoencoder, spectral_norm: true}
+      adversaries: [uniform, rs, critic]
+      methods: [samm, max_margin]
+      seeds: 3
+    dqn:                      # deep experts (neural-samm train-expert)
+      preset: auto            # auto | grid | cartpole
+      frames: null            # null: the preset's
+      checkpoint_every: null
+      num_envs: 16
+      obs: coords             # coords | image
+      max_steps: 100
+      eps: 0.1                # CartPole attack radius (L-inf, raw units)
+      pgd_steps: 10
+      eval_episodes: 200
+      demo_episodes: 256
+      demo_max_steps: 100
 
 The public API:
 
@@ -99,6 +143,8 @@ from .atomic import atomic_write
 __all__ = [
     "ADVERSARY_KINDS",
     "DEFAULT_FEATURE_SETS",
+    "DQN_GRID_OBS",
+    "DQN_PRESETS",
     "ENV_KINDS",
     "EXPERT_SOLVERS",
     "FEATURE_DIMS",
@@ -121,6 +167,7 @@ __all__ = [
     "AblateConfig",
     "AdversaryConfig",
     "ConfigError",
+    "DQNSectionConfig",
     "DemosConfig",
     "EnvConfig",
     "ExperimentConfig",
@@ -139,20 +186,26 @@ __all__ = [
 # --------------------------------------------------------------------------- allowed values
 # A new kind is one more entry in the tuple (plus its implementation elsewhere).
 
-#: Environment kinds (``env.kind``): the paper's grid, or a grid with coloured objects whose
-#: reward the paper's features cannot express (``neural_samm.samdp.ObjectWorld``).
-ENV_KINDS: tuple[str, ...] = ("grid", "objectworld")
+#: Environment kinds (``env.kind``): the paper's grid, a grid with coloured objects whose
+#: reward the paper's features cannot express (``neural_samm.samdp.ObjectWorld``), or
+#: gymnasium's CartPole-v1 (deep experts only: ``neural-samm train-expert``).
+ENV_KINDS: tuple[str, ...] = ("grid", "objectworld", "cartpole")
 #: Reward feature maps (``features.kind``); handcrafted kinds also take a subset in brackets.
 FEATURE_KINDS: tuple[str, ...] = ("paper_grid", "one_hot", "rbf", "learned")
 #: Handcrafted feature kinds a true reward can be defined on (``features.true_kind``).
 TRUE_FEATURE_KINDS: tuple[str, ...] = ("auto", "paper_grid", "one_hot", "rbf")
 #: Learned encoders and the observation modes each reads (first: the default).
 LEARNED_ENCODER_OBS: Mapping[str, tuple[str, ...]] = MappingProxyType(
-    {"mlp": ("coords", "one_hot"), "cnn": ("image",)})
+    {"mlp": ("coords", "one_hot"), "cnn": ("image",), "local": ("image",)})
 #: Observation modes of a grid state.
 OBSERVATION_KINDS: tuple[str, ...] = ("coords", "one_hot", "image")
+#: Hyper-parameter presets of deep experts (``dqn.preset``).
+DQN_PRESETS: tuple[str, ...] = ("auto", "grid", "cartpole")
+#: Observations a deep grid expert can read (``dqn.obs``).
+DQN_GRID_OBS: tuple[str, ...] = ("coords", "image")
 #: Self-supervised pretraining objectives (``features.pretrain``).
-PRETRAIN_OBJECTIVES: tuple[str, ...] = ("none", "autoencoder", "dynamics")
+PRETRAIN_OBJECTIVES: tuple[str, ...] = ("none", "autoencoder", "dynamics", "neighbourhood",
+                                         "presence")
 #: Adversaries (``adversary.kind``).
 ADVERSARY_KINDS: tuple[str, ...] = ("none", "uniform", "rs", "critic", "optimal")
 #: Solvers for the expert's policy (``expert.solver``).
@@ -446,6 +499,14 @@ class EnvConfig(_Validated):
         terminal_goal = _check_bool(issues, "env.terminal_goal", self.terminal_goal)
         reward_on = _check_choice(issues, "env.reward_on", self.reward_on, REWARD_ON)
         objects, n_colours = self._validate_objects(issues, kind, grid)
+        if kind == "cartpole":
+            defaults = EnvConfig.__dataclass_fields__
+            changed = [k for k in ("rows", "cols", "goal", "danger", "initial", "slip",
+                                   "perturb_radius", "perturb_goal", "terminal_goal")
+                       if _plain(getattr(self, k)) != _plain(defaults[k].default)]
+            if changed:
+                issues.append(f"env.{changed[0]}: grid keys are not used with env.kind "
+                              f"cartpole (given: {', '.join(changed)})")
         if not issues:
             _set(
                 self,
@@ -569,7 +630,9 @@ class FeaturesConfig(_Validated):
     or ``learned``: an encoder over observations (``encoder``, ``obs``, ``dim``, ``hidden``,
     ``spectral_norm``), frozen at its seeded random initialisation (``pretrain: none``) or
     pretrained self-supervised on ``pretrain_episodes`` uniform-random exploration episodes
-    of 30 steps (``autoencoder`` | ``dynamics``, ``pretrain_steps`` Adam steps), and
+    of 30 steps (``autoencoder`` | ``dynamics`` | ``neighbourhood`` | ``presence``, the last
+    two reading image windows of ``pretrain_radius`` cells; ``pretrain_steps`` Adam steps),
+    and
     optionally trained jointly inside SAMM-IRL (``joint``: ``joint_steps`` Adam steps of
     learning rate ``joint_lr`` after each QP step; ``docs/neural.md``). The encoder's seed is
     the run's seed. The learned-only keys must stay at their defaults for handcrafted kinds.
@@ -591,6 +654,7 @@ class FeaturesConfig(_Validated):
     pretrain: str = "none"
     pretrain_steps: int = 300
     pretrain_episodes: int = 200
+    pretrain_radius: int = 3
     joint: bool = False
     joint_steps: int = 20
     joint_lr: float = 0.01
@@ -632,11 +696,15 @@ class FeaturesConfig(_Validated):
                                               self.spectral_norm)
         values["pretrain"] = _check_choice(issues, "features.pretrain", self.pretrain,
                                            PRETRAIN_OBJECTIVES)
+        values["pretrain_radius"] = _check_int(issues, "features.pretrain_radius",
+                                               self.pretrain_radius, minimum=0)
         for key in ("pretrain_steps", "pretrain_episodes", "joint_steps"):
             values[key] = _check_int(issues, f"features.{key}", getattr(self, key), minimum=1)
         values["joint"] = _check_bool(issues, "features.joint", self.joint)
         values["joint_lr"] = _check_float(issues, "features.joint_lr", self.joint_lr, low=0.0,
                                           low_open=True)
+        if not issues and values["encoder"] == "local" and values["spectral_norm"]:
+            issues.append("features.spectral_norm: encoder 'local' has no spectral-norm option")
         if not issues and values["kind"] != "learned":
             defaults = FeaturesConfig.__dataclass_fields__
             for key in _LEARNED_KEYS:
@@ -671,7 +739,8 @@ class FeaturesConfig(_Validated):
 
 
 _LEARNED_KEYS = ("encoder", "obs", "dim", "hidden", "spectral_norm", "pretrain",
-                 "pretrain_steps", "pretrain_episodes", "joint", "joint_steps", "joint_lr")
+                 "pretrain_steps", "pretrain_episodes", "pretrain_radius", "joint",
+                 "joint_steps", "joint_lr")
 
 
 @dataclass(frozen=True)
@@ -706,6 +775,11 @@ class ExpertConfig(_Validated):
 class DemosConfig(_Validated):
     """``demos``: how the expert's feature expectations are obtained.
 
+    ``source``: a model directory written by ``neural-samm train-expert`` (its
+    ``demos.pt`` and ``adversary_kernel.pt``, e.g. ``models/grid_critic_dqn``): the IRL job
+    starts from those recorded demonstrations and that adversary instead of training an
+    expert.
+
     Either exactly (``exact=True``, the default) or from ``episodes`` sampled trajectories of
     at most ``max_steps`` steps each (``exact=False``, both counts required). ``exact=None``
     (the constructor's default) is inferred: ``False`` when ``episodes`` or ``max_steps`` is
@@ -715,9 +789,18 @@ class DemosConfig(_Validated):
     exact: bool | None = None
     episodes: int | None = None
     max_steps: int | None = None
+    source: str | None = None
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
+        if self.source is not None:
+            source = _check_str(issues, "demos.source", self.source)
+            if self.exact is True or self.episodes is not None or self.max_steps is not None:
+                issues.append("demos.source: recorded demonstrations replace exact and sampled "
+                              "ones; leave out demos.exact, demos.episodes and demos.max_steps")
+            if not issues:
+                _set(self, exact=False, source=source)
+            return issues
         sampled = self.episodes is not None or self.max_steps is not None
         exact = self.exact
         if exact is None:
@@ -830,6 +913,60 @@ class ReproduceConfig(_Validated):
 
 
 @dataclass(frozen=True)
+class DQNSectionConfig(_Validated):
+    """``dqn``: a deep expert trained against the adversary (``neural-samm train-expert``).
+
+    ``preset`` picks :class:`neural_samm.rl.DQNConfig`'s ``grid`` or ``cartpole``
+    hyper-parameters (``auto``: by ``env.kind``); ``frames`` and ``checkpoint_every``
+    override the preset's (``null``: keep). On grids the expert sees ``obs``
+    (``coords`` | ``image``) in ``num_envs`` batched sub-environments, episodes of at most
+    ``max_steps`` steps, and collects the true reward ``phi_true(s) . true_weights``. The
+    adversary is ``adversary.kind``: on grids uniform / rs / critic over B(s) (critic reads
+    the learner's live Q-network); on CartPole ``uniform`` is uniform noise and ``critic``
+    PGD on the live Q-network (``pgd_steps`` steps), both in the L-inf ball of radius
+    ``eps`` in raw observation units. The trained expert is evaluated on
+    ``eval_episodes`` episodes and records ``demo_episodes`` demonstrations of at most
+    ``demo_max_steps`` steps through its adversary.
+    """
+
+    preset: str = "auto"
+    frames: int | None = None
+    checkpoint_every: int | None = None
+    num_envs: int = 16
+    obs: str = "coords"
+    max_steps: int = 100
+    eps: float = 0.1
+    pgd_steps: int = 10
+    eval_episodes: int = 200
+    demo_episodes: int = 256
+    demo_max_steps: int = 100
+
+    def _validate(self) -> list[str]:
+        issues: list[str] = []
+        values: dict[str, Any] = {
+            "preset": _check_choice(issues, "dqn.preset", self.preset, DQN_PRESETS),
+            "obs": _check_choice(issues, "dqn.obs", self.obs, DQN_GRID_OBS),
+            "eps": _check_float(issues, "dqn.eps", self.eps, low=0.0),
+        }
+        for key in ("frames", "checkpoint_every"):
+            value = getattr(self, key)
+            values[key] = None if value is None else _check_int(issues, f"dqn.{key}", value,
+                                                                  minimum=1)
+        for key in ("num_envs", "max_steps", "pgd_steps", "eval_episodes", "demo_episodes",
+                    "demo_max_steps"):
+            values[key] = _check_int(issues, f"dqn.{key}", getattr(self, key), minimum=1)
+        if not issues:
+            _set(self, **values)
+        return issues
+
+    def resolved_preset(self, env: EnvConfig) -> str:
+        """``preset`` with ``auto`` resolved by the env kind."""
+        if self.preset != "auto":
+            return self.preset
+        return "cartpole" if env.kind == "cartpole" else "grid"
+
+
+@dataclass(frozen=True)
 class FeatureSet:
     """One named learner feature map of an ablation (``ablate.feature_sets`` entry)."""
 
@@ -874,6 +1011,8 @@ def _feature_set(issues: list[str], i: int, item: Any) -> FeatureSet | None:
 
 def _learned_name(f: FeaturesConfig) -> str:
     parts = [f"learned_{f.encoder}_{f.observation}"]
+    if f.dim != 8:
+        parts.append(f"d{f.dim}")
     if f.pretrain != "none":
         parts.append(f.pretrain)
     if f.spectral_norm:
@@ -1013,6 +1152,7 @@ class ExperimentConfig(_Validated):
     irl: IRLConfig = field(default_factory=IRLConfig)
     reproduce: ReproduceConfig = field(default_factory=ReproduceConfig)
     ablate: AblateConfig = field(default_factory=AblateConfig)
+    dqn: DQNSectionConfig = field(default_factory=DQNSectionConfig)
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
@@ -1048,6 +1188,7 @@ SECTIONS: Mapping[str, type] = MappingProxyType(
         "irl": IRLConfig,
         "reproduce": ReproduceConfig,
         "ablate": AblateConfig,
+        "dqn": DQNSectionConfig,
     }
 )
 

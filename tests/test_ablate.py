@@ -120,7 +120,7 @@ def test_ablate_cli_rejects_a_bad_feature_name_before_running(tmp_path, capsys):
 
 def test_shipped_ablation_configs_load():
     paper = load_config("configs/ablation_paper_grid.yaml")
-    assert len(paper.ablate.feature_sets) == 14
+    assert len(paper.ablate.feature_sets) == 17
     world = load_config("configs/ablation_objectworld.yaml")
     problem = build_problem(cell_config(world, world.ablate.feature_sets[0]))
     assert isinstance(problem.grid, ObjectWorld)

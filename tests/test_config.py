@@ -83,7 +83,7 @@ def test_null_sections_mean_defaults():
 
 
 def test_choice_constants():
-    assert ENV_KINDS == ("grid", "objectworld")
+    assert ENV_KINDS == ("grid", "objectworld", "cartpole")
     assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf", "learned")
     assert ADVERSARY_KINDS == ("none", "uniform", "rs", "critic", "optimal")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
@@ -162,7 +162,7 @@ def test_config_to_dict_shape():
     plain = config_to_dict(ExperimentConfig())
     assert list(plain) == [
         "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl",
-        "reproduce", "ablate",
+        "reproduce", "ablate", "dqn",
     ]
     assert plain["demos"] == {"exact": True}
     assert plain["env"]["danger"] == [[1, 1], [1, 3], [3, 2]]
@@ -671,3 +671,16 @@ def test_ablate_errors(ablate, text):
     with pytest.raises(ConfigError) as exc:
         parse_config({"ablate": ablate})
     assert text in str(exc.value)
+
+
+def test_local_encoder_and_presence_pretraining_in_configs():
+    cfg = parse_config({"features": {"kind": "learned", "encoder": "local", "dim": 4,
+                                     "pretrain": "presence", "pretrain_radius": 2}})
+    f = cfg.features
+    assert (f.encoder, f.observation, f.pretrain, f.pretrain_radius) == (
+        "local", "image", "presence", 2)
+    with pytest.raises(ConfigError, match="encoder 'local' has no spectral-norm option"):
+        parse_config({"features": {"kind": "learned", "encoder": "local",
+                                   "spectral_norm": True}})
+    with pytest.raises(ConfigError, match=r"features\.pretrain_radius"):
+        parse_config({"features": {"kind": "learned", "pretrain_radius": -1}})

@@ -54,6 +54,7 @@ CASES = {
     "cnn_image": (("learned",), {"encoder": "cnn", "dim": 6}, "continuous"),
     "cnn_image_sn": (("learned",), {"encoder": "cnn", "spectral_norm": True}, "continuous"),
     "subset_mlp": (("learned[z1,z4,z0]",), {"seed": 3}, "continuous"),
+    "local_image": (("learned",), {"encoder": "local", "dim": 4}, "continuous"),
 }
 
 

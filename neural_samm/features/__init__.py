@@ -1,10 +1,12 @@
 """Feature maps phi: observations -> [0, 1]^k: handcrafted, RBF, subsets and learned."""
 
 from .base import FeatureMap, feature_table
+from .box_rbf import CARTPOLE_BOUNDS, BoxRBFFeatures
 from .grid import PAPER_FEATURE_NAMES, OneHotFeatures, PaperGridFeatures
 from .learned import (
     SIGMOID_LIPSCHITZ,
     CNNEncoder,
+    LocalCNNEncoder,
     MLPEncoder,
     averaged_activation_bound,
     conv_operator_norm_bound,
@@ -23,16 +25,19 @@ from .subset import (
 )
 
 __all__ = [
+    "CARTPOLE_BOUNDS",
     "FEATURE_ALIASES",
     "FEATURE_KINDS",
     "LEARNED_DEFAULT_DIM",
     "LEARNED_ENCODERS",
     "PAPER_FEATURE_NAMES",
     "SIGMOID_LIPSCHITZ",
+    "BoxRBFFeatures",
     "CNNEncoder",
     "FeatureMap",
     "FeatureSpec",
     "FeatureSubset",
+    "LocalCNNEncoder",
     "MLPEncoder",
     "OneHotFeatures",
     "PaperGridFeatures",

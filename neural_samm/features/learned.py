@@ -42,7 +42,8 @@ from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
 from .base import FeatureMap
 
-__all__ = ["SIGMOID_LIPSCHITZ", "CNNEncoder", "MLPEncoder", "averaged_activation_bound",
+__all__ = ["SIGMOID_LIPSCHITZ", "CNNEncoder", "LocalCNNEncoder", "MLPEncoder",
+           "averaged_activation_bound",
            "conv_operator_norm_bound", "effective_weight"]
 
 #: Lipschitz constant of the logistic sigmoid (its largest slope, at 0).
@@ -384,3 +385,71 @@ class CNNEncoder(_Encoder):
         channels = tuple(c.out_channels for c in self.convs)
         return (f"{super().extra_repr()}, image=({self.in_channels}, {self.rows}, "
                 f"{self.cols}), channels={channels}, spectral_norm={self.spectral_norm}")
+
+
+class LocalCNNEncoder(FeatureMap):
+    """phi(img) = sigmoid(W h(agent cell) + b), h = relu(conv_n ... relu(conv_1 img)).
+
+    A translation-equivariant "what surrounds the agent" encoder: the first conv is
+    ``kernel x kernel`` (zero padding, size kept; ``kernel = 7`` sees 3 cells around each
+    pixel, the radius of an objectworld's object terms), the others 1 x 1 (channel mixing),
+    each followed by a ReLU; the readout takes the feature vector at the agent's cell,
+    ``h_agent = sum_p img[agent, p] h(p)`` (channel 0 is the agent's one-hot), and a Linear
+    maps it to k features. Unlike :class:`CNNEncoder` (a Linear over the whole flattened map,
+    i.e. a separate weight per cell), every cell is described by the same function of its
+    neighbourhood. Accepts ``[..., in_channels, rows, cols]``.
+
+    No Lipschitz bound is certified (:meth:`lipschitz_bound` is None): the agent-gated
+    readout is bilinear in the image, so it has no global Lipschitz constant on R^n.
+    """
+
+    obs_mode = "image"
+
+    def __init__(self, *, in_channels: int = 3, rows: int, cols: int, dim: int,
+                 channels: Sequence[int] = (16,), kernel: int = 7, seed: int = 0):
+        if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+            raise ValueError(f"LocalCNNEncoder: dim must be an int >= 1, got {dim!r}")
+        super().__init__(tuple(f"z{i}" for i in range(dim)))
+        for name, v in (("in_channels", in_channels), ("rows", rows), ("cols", cols),
+                        ("kernel", kernel)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"LocalCNNEncoder: {name} must be an int >= 1, got {v!r}")
+        if kernel % 2 == 0:
+            raise ValueError(f"LocalCNNEncoder: kernel must be odd, got {kernel}")
+        channels = tuple(channels)
+        if not channels or any(isinstance(c, bool) or not isinstance(c, int) or c < 1
+                               for c in channels):
+            raise ValueError(f"LocalCNNEncoder: channels must be ints >= 1, got {channels}")
+        self.in_channels, self.rows, self.cols, self.kernel = in_channels, rows, cols, kernel
+        self.seed = seed
+        with _seeded(seed):
+            sizes = (kernel, *([1] * (len(channels) - 1)))
+            widths = (in_channels, *channels)
+            self.convs = nn.ModuleList(
+                nn.Conv2d(a, b, k, padding=k // 2)
+                for (a, b), k in zip(itertools.pairwise(widths), sizes, strict=True))
+            self.head = nn.Linear(channels[-1], dim)
+
+    def frozen(self) -> LocalCNNEncoder:
+        """Fix the encoder in place (no gradients, eval mode) and return it."""
+        self.requires_grad_(False)
+        self.eval()
+        return self
+
+    def forward(self, obs: Tensor) -> Tensor:
+        shape = (self.in_channels, self.rows, self.cols)
+        if obs.shape[-3:] != shape:
+            raise ValueError(f"LocalCNNEncoder reads image [..., {', '.join(map(str, shape))}]"
+                             f"; got {tuple(obs.shape)}")
+        lead = obs.shape[:-3]
+        img = obs.to(self.head.bias.dtype).reshape(-1, *shape)
+        x = img
+        for conv in self.convs:
+            x = torch.relu(conv(x))
+        h = (x * img[:, :1]).sum((-2, -1))  # the features at the agent's cell
+        return torch.sigmoid(self.head(h)).reshape(*lead, self.dim)
+
+    def extra_repr(self) -> str:
+        channels = tuple(c.out_channels for c in self.convs)
+        return (f"{super().extra_repr()}, image=({self.in_channels}, {self.rows}, "
+                f"{self.cols}), channels={channels}, kernel={self.kernel}")

@@ -9,7 +9,19 @@ Adam on small auxiliary heads that are thrown away afterwards:
   predicts a from (phi(obs), phi(obs')) (squared error + cross-entropy). The features must
   keep what the agent's actions change, and the inverse term stops them from collapsing.
 
-Both leave the encoder's interface alone: features stay in [0, 1] (sigmoid head).
+- ``neighbourhood`` (``image`` observations: channel 0 the agent, the others static maps
+  such as goal, danger and object colours): a decoder reconstructs the static channels,
+  plus an "inside the grid" mask, in the (2r + 1) x (2r + 1) window centred on the agent
+  (zero outside the grid; :func:`neighbourhood_targets`). The features must describe what
+  surrounds the agent, e.g. a danger cell underfoot, a wall, an object within r cells.
+- ``presence`` (``image`` observations): a decoder predicts, for every static channel and
+  the inside mask and every radius k = 0..r, the largest value of that channel within
+  Chebyshev distance k of the agent (:func:`presence_targets`): "is there a goal / danger
+  cell / wall-free ring / object of colour c within k cells". A multi-scale summary of the
+  same window. Caveat: an objectworld's reward is defined by exactly such Chebyshev-radius
+  indicators, so this objective's inductive bias matches that testbed's reward family.
+
+All leave the encoder's interface alone: features stay in [0, 1] (sigmoid head).
 """
 
 from __future__ import annotations
@@ -21,9 +33,57 @@ from torch import Tensor, nn
 
 from .base import FeatureMap
 
-__all__ = ["PRETRAIN_OBJECTIVES", "PretrainResult", "pretrain"]
+__all__ = ["PRETRAIN_OBJECTIVES", "PretrainResult", "neighbourhood_targets", "presence_targets",
+           "pretrain"]
 
-PRETRAIN_OBJECTIVES = ("none", "autoencoder", "dynamics")
+PRETRAIN_OBJECTIVES = ("none", "autoencoder", "dynamics", "neighbourhood", "presence")
+#: Default window radius r of the ``neighbourhood`` objective.
+NEIGHBOURHOOD_RADIUS = 3
+
+
+def neighbourhood_targets(images: Tensor, radius: int = NEIGHBOURHOOD_RADIUS) -> Tensor:
+    """``[N, C * (2r + 1)^2]`` the static channels around the agent of each image.
+
+    Args:
+        images: ``[N, C, rows, cols]`` with the agent one-hot in channel 0 (its argmax
+            is the agent's cell) and static maps in channels 1..C-1.
+        radius: r >= 0.
+
+    Returns:
+        For each image, channels 1..C-1 and a ones ("inside the grid") channel, zero-padded
+        by r and cropped to the window centred on the agent, flattened channel-major.
+    """
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise ValueError(f"neighbourhood radius must be an int >= 0, got {radius!r}")
+    if images.dim() != 4 or images.shape[1] < 2:
+        raise ValueError(f"the neighbourhood objective reads images [N, C >= 2, rows, cols]"
+                         f"; got {tuple(images.shape)}")
+    n, _, rows, cols = images.shape
+    images = images.float()
+    static = torch.cat([images[:, 1:], torch.ones(n, 1, rows, cols)], 1)
+    padded = nn.functional.pad(static, (radius,) * 4)
+    pos = images[:, 0].reshape(n, -1).argmax(1)
+    k = 2 * radius + 1
+    offs = torch.arange(k)
+    r = (pos // cols).unsqueeze(1) + offs  # [N, k] padded rows of the window
+    c = (pos % cols).unsqueeze(1) + offs
+    win = padded[torch.arange(n)[:, None, None], :, r[:, :, None], c[:, None, :]]  # [N,k,k,C]
+    return win.permute(0, 3, 1, 2).reshape(n, -1)
+
+
+def presence_targets(images: Tensor, radius: int = NEIGHBOURHOOD_RADIUS) -> Tensor:
+    """``[N, (r + 1) * C]`` multi-scale presence around the agent of each image.
+
+    Column ``k * C + c`` is the max of static channel c (channels 1.., then the ones
+    "inside" mask, as in :func:`neighbourhood_targets`) over the cells within Chebyshev
+    distance k of the agent, for k = 0..r.
+    """
+    n = images.shape[0] if images.dim() == 4 else 0
+    win = neighbourhood_targets(images, radius)
+    k = 2 * radius + 1
+    win = win.reshape(n, -1, k, k)
+    return torch.cat([win[:, :, radius - j:radius + j + 1, radius - j:radius + j + 1]
+                      .amax((-2, -1)) for j in range(radius + 1)], 1)
 
 
 @dataclass(frozen=True)
@@ -40,17 +100,20 @@ def _mlp(n_in: int, n_out: int, hidden: int = 64) -> nn.Module:
 
 def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tensor | None = None,
              actions: Tensor | None = None, num_actions: int = 4, steps: int = 300,
-             lr: float = 3e-3, batch_size: int = 256, seed: int = 0) -> PretrainResult:
+             lr: float = 3e-3, batch_size: int = 256, seed: int = 0,
+             radius: int = NEIGHBOURHOOD_RADIUS) -> PretrainResult:
     """Pretrain ``encoder`` in place on observations.
 
     Args:
         encoder: the learned :class:`FeatureMap` (its parameters are updated).
-        objective: ``none``, ``autoencoder`` or ``dynamics``.
+        objective: ``none``, ``autoencoder``, ``dynamics``, ``neighbourhood`` or
+            ``presence``.
         obs: ``[N, *obs_shape]`` observations (float).
         next_obs: ``[N, *obs_shape]`` the observations after ``actions`` (``dynamics``).
         actions: ``[N]`` long (``dynamics``).
         num_actions: size of the action set (``dynamics``).
         steps, lr, batch_size, seed: Adam steps, learning rate, minibatch, seed.
+        radius: the window radius r of ``neighbourhood`` and ``presence``.
 
     Returns:
         :class:`PretrainResult` with the loss of every step.
@@ -71,6 +134,10 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
         torch.manual_seed(int(seed))
         if objective == "autoencoder":
             heads = nn.ModuleDict({"decoder": _mlp(k, obs_flat_dim)})
+        elif objective in ("neighbourhood", "presence"):
+            targets = (neighbourhood_targets if objective == "neighbourhood"
+                       else presence_targets)(obs, radius)
+            heads = nn.ModuleDict({"decoder": _mlp(k, targets.shape[1])})
         else:
             if next_obs is None or actions is None:
                 raise ValueError("the dynamics objective needs next_obs and actions")
@@ -92,6 +159,8 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
         if objective == "autoencoder":
             target = obs[idx].reshape(len(idx), -1)
             loss = (heads["decoder"](z) - target).pow(2).mean()
+        elif objective in ("neighbourhood", "presence"):
+            loss = (heads["decoder"](z) - targets[idx]).pow(2).mean()
         else:
             z_next = encoder(next_obs[idx])
             a = actions[idx].long()

@@ -12,7 +12,7 @@ from types import MappingProxyType
 from ..samdp import GridWorld
 from .base import FeatureMap
 from .grid import OneHotFeatures, PaperGridFeatures
-from .learned import CNNEncoder, MLPEncoder
+from .learned import CNNEncoder, LocalCNNEncoder, MLPEncoder
 from .rbf import RBFFeatures
 from .subset import parse_feature_spec, select_features
 
@@ -22,6 +22,7 @@ __all__ = ["FEATURE_KINDS", "LEARNED_DEFAULT_DIM", "LEARNED_ENCODERS", "make_fea
 LEARNED_ENCODERS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "mlp": ("coords", "one_hot"),
     "cnn": ("image",),
+    "local": ("image",),
 })
 #: Number of features of a ``learned`` map when ``dim`` is not given.
 LEARNED_DEFAULT_DIM = 8
@@ -42,9 +43,10 @@ def _rbf(grid: GridWorld, *, per_axis: int = 3, bandwidth: float | None = None,
 
 def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
              dim: int = LEARNED_DEFAULT_DIM, spectral_norm: bool = False, seed: int = 0,
-             hidden=(64, 64), channels=(16, 32)) -> FeatureMap:
+             hidden=(64, 64), channels=None, kernel: int = 7) -> FeatureMap:
     """An untrained encoder, in eval mode: ``mlp`` on coords (scaled to [0, 1]) or one-hot,
-    ``cnn`` on images."""
+    ``cnn`` (a conv stack read out by a Linear over the whole image) or ``local`` (one
+    ``kernel x kernel`` conv read at the agent's cell) on images."""
     if encoder not in LEARNED_ENCODERS:
         raise ValueError(f"learned features: encoder must be one of "
                          f"{', '.join(LEARNED_ENCODERS)}; got {encoder!r}")
@@ -53,8 +55,17 @@ def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
     if obs not in modes:
         raise ValueError(f"learned features: encoder {encoder!r} reads obs "
                          f"{' or '.join(modes)}; got {obs!r}")
-    if encoder == "cnn":
-        enc = CNNEncoder(in_channels=getattr(grid, "image_channels", 3), rows=grid.rows,
+    in_channels = getattr(grid, "image_channels", 3)
+    if encoder == "local":
+        if spectral_norm:
+            raise ValueError("learned features: encoder 'local' has no spectral-norm option "
+                             "(its readout is bilinear in the image; no certified bound)")
+        enc = LocalCNNEncoder(in_channels=in_channels, rows=grid.rows, cols=grid.cols, dim=dim,
+                              channels=(16,) if channels is None else channels, kernel=kernel,
+                              seed=seed)
+    elif encoder == "cnn":
+        channels = (16, 32) if channels is None else channels
+        enc = CNNEncoder(in_channels=in_channels, rows=grid.rows,
                          cols=grid.cols, dim=dim, channels=channels,
                          spectral_norm=spectral_norm, seed=seed)
     elif obs == "coords":
@@ -76,7 +87,8 @@ _OPTIONS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "paper_grid": (),
     "one_hot": (),
     "rbf": ("per_axis", "bandwidth", "centers"),
-    "learned": ("encoder", "obs", "dim", "spectral_norm", "seed", "hidden", "channels"),
+    "learned": ("encoder", "obs", "dim", "spectral_norm", "seed", "hidden", "channels",
+                "kernel"),
 })
 FEATURE_KINDS = tuple(_BUILDERS)
 

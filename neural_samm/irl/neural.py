@@ -20,6 +20,12 @@ radius delta only if it exceeds 2 H L delta, H = 1 / (1 - gamma) the effective h
 L the encoder's certified Lipschitz bound, Lemma 1). The w of each joint iterate belongs
 to the encoder of its time, so a second pass refits SAMM-IRL on the final, frozen encoder;
 its result is the one reported. ``docs/neural.md`` explains the objective.
+
+Options (defaults keep the plain objective): ``joint_anchor`` a > 0 subtracts
+``a * mean_s ||phi_theta(s) - phi_0(s)||^2`` (a trust region around the encoder's table at
+the start of the loop); ``joint_params="head"`` trains only the last Linear layer. Measured
+on the paper grid and an objectworld (docs/neural.md) neither makes joint training beat the
+frozen encoder.
 """
 
 from __future__ import annotations
@@ -73,6 +79,7 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
                     select: str = "closest", reward_on: str = "believed",
                     iterations: int = 30, tol: float = 1e-6, joint: bool = False,
                     joint_steps: int = 20, joint_lr: float = 1e-2, delta: float = 1.0,
+                    joint_anchor: float = 0.0, joint_params: str = "all",
                     seed: int = 0, progress: Callable[[IRLIteration], None] | None = None
                     ) -> NeuralIRLResult:
     """Neural SAMM-IRL (Algorithm 3 over phi_theta; see the module docs).
@@ -89,6 +96,8 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
             :func:`~neural_samm.irl.samm_irl`.
         joint: train the encoder after each QP step.
         joint_steps, joint_lr: Adam steps and learning rate of each joint update.
+        joint_anchor: weight of the drift penalty from the initial feature table (0: none).
+        joint_params: ``all`` parameters or only the ``head`` (last Linear).
         delta: the adversary's perturbation radius in observation units (Lemma 1).
         progress: called with each new iterate.
     """
@@ -117,6 +126,7 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
     policies = [policy]
     joint_log: list[float] = []
     mu_bar = None
+    phi0 = table().float()
     for i in range(1, iterations + 1):
         phi = table()
         mus = torch.stack(shown) @ phi
@@ -135,7 +145,8 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
             w = w / margin
         joint_log.append(_joint_update(encoder, observations, b_E, torch.stack(shown), w,
                                        horizon=horizon, delta=delta, steps=joint_steps,
-                                       lr=joint_lr))
+                                       lr=joint_lr, anchor=joint_anchor, anchor_table=phi0,
+                                       params=joint_params))
         phi = table()
         result = solve(phi @ w, kernel, policies[-1])
         policies.append(result.policy)
@@ -150,17 +161,23 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
 
 
 def _joint_update(encoder: FeatureMap, observations: Tensor, b_E: Tensor, shown: Tensor,
-                  w: Tensor, *, horizon: float, delta: float, steps: int, lr: float) -> float:
+                  w: Tensor, *, horizon: float, delta: float, steps: int, lr: float,
+                  anchor: float = 0.0, anchor_table: Tensor | None = None,
+                  params: str = "all") -> float:
     """Adam steps on min_j w.(mu~_E - mu~_j) - 2 H L delta; returns the final objective."""
-    params = [p for p in encoder.parameters() if p.requires_grad]
+    params = _joint_parameters(encoder, params)
     if not params:
         raise ValueError("joint training needs an encoder with trainable parameters")
     opt = torch.optim.Adam(params, lr=lr)
     gaps = (b_E.unsqueeze(0) - shown).float()  # [n, S]
     wf = w.float()
     def robust_margin() -> Tensor:
-        margin = (gaps @ encoder(observations) @ wf).min()
-        return margin - 2.0 * horizon * _differentiable_lipschitz(encoder) * delta
+        phi = encoder(observations)
+        margin = (gaps @ phi @ wf).min()
+        out = margin - 2.0 * horizon * _differentiable_lipschitz(encoder) * delta
+        if anchor > 0:
+            out = out - anchor * (phi - anchor_table).pow(2).sum(-1).mean()
+        return out
 
     encoder.train()
     for _ in range(steps):
@@ -171,6 +188,17 @@ def _joint_update(encoder: FeatureMap, observations: Tensor, b_E: Tensor, shown:
     encoder.eval()
     with torch.no_grad():
         return float(robust_margin())
+
+
+def _joint_parameters(encoder: FeatureMap, which: str) -> list[Tensor]:
+    if which == "head":
+        last = [m for m in encoder.modules() if isinstance(m, torch.nn.Linear)][-1:]
+        params = [p for m in last for p in m.parameters() if p.requires_grad]
+    elif which == "all":
+        params = [p for p in encoder.parameters() if p.requires_grad]
+    else:
+        raise ValueError(f"joint_params must be all or head, got {which!r}")
+    return params
 
 
 def _differentiable_lipschitz(encoder: FeatureMap) -> Tensor:

@@ -96,7 +96,7 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
         pretrain(encoder, cfg.pretrain, grid.observe(demos.state[:, :-1][step], mode),
                  next_obs=grid.observe(demos.state[:, 1:][step], mode),
                  actions=demos.action[:, :-1][step], num_actions=samdp.num_actions,
-                 steps=cfg.pretrain_steps, seed=seed)
+                 steps=cfg.pretrain_steps, seed=seed, radius=cfg.pretrain_radius)
     return encoder
 
 
