@@ -152,19 +152,19 @@ def test_pretraining_changes_the_encoder():
     assert distinct(pre.features) >= distinct(frozen.features)
 
 
-def test_learned_encoder_on_the_paper_grid_is_close_to_handcrafted():
-    """SAMM-IRL with an MLP encoder on coords (seed 0, frozen) recovers the reward under the
-    RS adversary within 0.1 SCC of the paper's five features; under the uniform adversary
-    the gap measured is 0.13 (the README's learned-features table)."""
-    def scc(features, adversary):
+@pytest.mark.parametrize("adversary", ["uniform", "rs", "critic"])
+def test_learned_encoder_on_the_paper_grid_is_close_to_handcrafted(adversary):
+    """SAMM-IRL with the local image encoder pretrained on presence targets (dim 4, seed 0,
+    the best learned set of docs/neural.md) recovers the reward within 0.1 SCC of the
+    paper's five handcrafted features (measured: 0.88 vs 0.93, 0.88 vs 0.91, 0.95 vs 0.99)."""
+    def scc(features):
         cfg = parse_config({"features": features})
         return run_experiment(build_problem(cfg, seed=0), adversary, "samm", cfg.irl,
                               cfg.demos, seed=0).scc
 
-    hand, learned = scc({"kind": "paper_grid"}, "rs"), scc({"kind": "learned"}, "rs")
-    assert learned > 0.7 and hand - learned < 0.1
-    gap = scc({"kind": "paper_grid"}, "uniform") - scc({"kind": "learned"}, "uniform")
-    assert 0.0 < gap < 0.2
+    hand = scc({"kind": "paper_grid"})
+    learned = scc({"kind": "learned", "encoder": "local", "dim": 4, "pretrain": "presence"})
+    assert learned > 0.8 and hand - learned < 0.1, (hand, learned)
 
 
 def test_joint_training_runs_through_the_pipeline():
