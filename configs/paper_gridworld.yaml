@@ -88,3 +88,4 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   eval_episodes: 200
   demo_episodes: 256
   demo_max_steps: 100
+  demo_epsilon: 0.05        # the recorded expert acts epsilon-greedily

@@ -4,6 +4,7 @@
     neural-samm reproduce [--config FILE] [--out DIR] [--workers N] [key=value ...]
     neural-samm irl --config FILE [--out DIR] [key=value ...]
     neural-samm experts [--config FILE] [key=value ...]
+    neural-samm train-expert --config FILE [--out DIR] [--resume] [key=value ...]
     neural-samm ablate [--config FILE] [--out DIR] [--workers N] [--backend process|ray] [k=v]
 
 Every job takes ``key.sub=value`` overrides after the config (e.g. ``irl.iterations=5``)
@@ -55,7 +56,7 @@ def _irl(args) -> int:
     cfg = _config(args)
     out = _out(args, cfg)
     outcome = run_irl(cfg, out, progress=not args.quiet)
-    print(f"{cfg.irl.method} under {cfg.adversary.kind}: SCC {outcome.scc:.3f}, "
+    print(f"{cfg.irl.method} under {outcome.adversary}: SCC {outcome.scc:.3f}, "
           f"PCC {outcome.pcc:.3f}, feature gap {outcome.feature_gap:.4f}, "
           f"{outcome.result.iterations} iterations ({outcome.result.stop_reason}); "
           f"expert value {outcome.expert_value:.3f}, learner value "
@@ -75,6 +76,24 @@ def _ablate(args) -> int:
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
     return 1 if result.failures else 0
+
+
+def _train_expert(args) -> int:
+    from .jobs.deep_expert import train_deep_expert
+
+    cfg = _config(args)
+    out = _out(args, cfg)
+    print(f"neural-samm train-expert: {cfg.name} ({cfg.env.kind}, {cfg.adversary.kind} "
+          f"adversary) -> {out}", file=sys.stderr)
+    expert = train_deep_expert(cfg, out, resume=args.resume, progress=not args.quiet)
+    m = expert.metrics
+    print(f"{m['frames']} frames in {m['train_wall_seconds']:.0f} s "
+          f"({m['frames_per_second']:.0f} frames/s); evaluation:")
+    for kind, ev in m["evaluation"].items():
+        print(f"  {kind:>8}: return {ev['mean_return']:.2f} ± {ev['std_return']:.2f}, "
+              f"success {ev['success_rate']:.2f} ({ev['episodes']} episodes)")
+    print(f"Model directory: {out} (card.yaml; TensorBoard: tensorboard --logdir {out / 'tb'})")
+    return 0
 
 
 def _experts(args) -> int:
@@ -99,7 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("reproduce", "Tables 1a, 1b and 2 of the paper, every adversary and method"),
             ("irl", "one IRL experiment; writes metrics.json"),
             ("experts", "the exact expert of every adversary kind and its values"),
-            ("ablate", "feature sets x adversaries x seeds x methods: which features IRL needs")]
+            ("ablate", "feature sets x adversaries x seeds x methods: which features IRL needs"),
+            ("train-expert", "a DQN expert trained against its adversary; writes a model dir")]
     for name, helptext in jobs:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--config", help="YAML experiment config (default: the embedded "
@@ -109,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
         if name in ("demo", "reproduce", "ablate"):
             p.add_argument("--workers", type=int, default=None,
                            help="processes (default: number of cores)")
+        if name == "train-expert":
+            p.add_argument("--resume", action="store_true",
+                           help="continue from the run directory's last checkpoint")
         if name == "ablate":
             p.add_argument("--backend", choices=("process", "ray"), default="process",
                            help="local process pool (default) or a Ray cluster")
@@ -121,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
     handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
-                "ablate": _ablate}
+                "ablate": _ablate, "train-expert": _train_expert}
     try:
         return handlers[args.command](args)
     except ConfigError as e:

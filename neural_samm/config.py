@@ -94,6 +94,7 @@ defaults are the paper's 5x5 grid-world set-up (Section 6 and Appendix B of
       eval_episodes: 200
       demo_episodes: 256
       demo_max_steps: 100
+      demo_epsilon: 0.05      # the recorded expert acts epsilon-greedily
 
 The public API:
 
@@ -924,9 +925,11 @@ class DQNSectionConfig(_Validated):
     adversary is ``adversary.kind``: on grids uniform / rs / critic over B(s) (critic reads
     the learner's live Q-network); on CartPole ``uniform`` is uniform noise and ``critic``
     PGD on the live Q-network (``pgd_steps`` steps), both in the L-inf ball of radius
-    ``eps`` in raw observation units. The trained expert is evaluated on
-    ``eval_episodes`` episodes and records ``demo_episodes`` demonstrations of at most
-    ``demo_max_steps`` steps through its adversary.
+    ``eps`` in raw observation units. The trained expert acts epsilon-greedily with
+    ``demo_epsilon`` (a deterministic policy can be trapped in cycles by a deterministic
+    adversary; SA-MDPs may have no optimal deterministic policy): it is evaluated on
+    ``eval_episodes`` episodes under every attack of its env and records ``demo_episodes``
+    demonstrations of at most ``demo_max_steps`` steps through its adversary.
     """
 
     preset: str = "auto"
@@ -940,6 +943,7 @@ class DQNSectionConfig(_Validated):
     eval_episodes: int = 200
     demo_episodes: int = 256
     demo_max_steps: int = 100
+    demo_epsilon: float = 0.05
 
     def _validate(self) -> list[str]:
         issues: list[str] = []
@@ -947,6 +951,8 @@ class DQNSectionConfig(_Validated):
             "preset": _check_choice(issues, "dqn.preset", self.preset, DQN_PRESETS),
             "obs": _check_choice(issues, "dqn.obs", self.obs, DQN_GRID_OBS),
             "eps": _check_float(issues, "dqn.eps", self.eps, low=0.0),
+            "demo_epsilon": _check_float(issues, "dqn.demo_epsilon", self.demo_epsilon,
+                                         low=0.0, high=1.0),
         }
         for key in ("frames", "checkpoint_every"):
             value = getattr(self, key)

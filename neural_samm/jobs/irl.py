@@ -1,7 +1,9 @@
 """The ``irl`` job: one experiment from a config (``neural-samm irl --config FILE``).
 
-Trains the expert of ``adversary.kind`` (``expert.solver``), records its believed feature
-expectations (``demos``), runs ``irl.method`` and writes the run directory: ``config.yaml``,
+Trains the expert of ``adversary.kind`` (``expert.solver``) and records its believed feature
+expectations (``demos``), or, with ``demos.source: models/<name>``, starts from a shipped
+deep expert's recorded demonstrations and adversary kernel; then runs ``irl.method`` and
+writes the run directory: ``config.yaml``,
 ``metrics.json`` (scc, pcc, feature_gap, iterations, expert_value, learner_value, method,
 adversary, ...), ``history.json`` (per iteration: w, margin, distance, mu~) and TensorBoard
 events (``tb/``).
@@ -14,11 +16,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..config import ExperimentConfig, dump_config
+from ..config import DemosConfig, ExperimentConfig, dump_config
 from ..dashboards import RunWriter
 from .build import build_problem
 from .io import write_json
-from .pipeline import Outcome, run_experiment
+from .pipeline import Outcome, expert_from_model, run_experiment, run_method
 
 __all__ = ["run_irl"]
 
@@ -42,9 +44,14 @@ def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool
                 bar.update()
                 bar.set_postfix(distance=f"{it.distance:.4f}")
 
-        outcome = run_experiment(problem, cfg.adversary.kind, cfg.irl.method, cfg.irl,
-                                 cfg.demos, seed=cfg.seed, expert_solver=cfg.expert.solver,
-                                 progress=on_iteration)
+        if cfg.demos.source is not None:  # a shipped expert: its demonstrations and adversary
+            expert, mu_E = expert_from_model(problem, cfg.demos.source)
+            outcome = run_method(problem, expert, mu_E, cfg.irl.method, cfg.irl,
+                                 DemosConfig(exact=True), seed=cfg.seed, progress=on_iteration)
+        else:
+            outcome = run_experiment(problem, cfg.adversary.kind, cfg.irl.method, cfg.irl,
+                                     cfg.demos, seed=cfg.seed, expert_solver=cfg.expert.solver,
+                                     progress=on_iteration)
         bar.close()
         writer.heatmaps("reward", {"true": problem.true_reward,
                                    "recovered": outcome.recovered_reward},

@@ -19,13 +19,13 @@ from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
-from ..rl import evaluate
+from ..rl import PolicyResult, evaluate
 from ..samdp import feature_expectations
 from .build import Problem
 from .experts import Expert, train_expert
 
-__all__ = ["Outcome", "expert_feature_expectations", "expert_shown_occupancy", "run_experiment",
-           "run_method"]
+__all__ = ["Outcome", "expert_feature_expectations", "expert_from_model", "expert_shown_occupancy",
+           "run_experiment", "run_method"]
 
 
 @dataclass(frozen=True)
@@ -161,6 +161,44 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                    expert_mu=expert_mu, result=result, w=w, recovered_reward=recovered,
                    scc=corr.scc, pcc=corr.pcc, feature_gap=result.final_distance,
                    expert_value=expert.value_attacked, learner_value=learner_value)
+
+
+def expert_from_model(problem: Problem, model_dir) -> tuple[Expert, Tensor]:
+    """The expert of a model directory (``neural-samm train-expert``) and its mu~_E.
+
+    The expert is the model's greedy observation policy under the adversary kernel it acted
+    under (``adversary_kernel.pt``); mu~_E is Eq. 11 estimated from its recorded
+    demonstrations (``demos.pt``: true and shown states) on the learner's features.
+
+    Raises:
+        ValueError: the model is not a grid model, or was trained on another grid.
+    """
+    from .deep_expert import load_deep_expert
+
+    loaded = load_deep_expert(model_dir)
+    if loaded.policy is None:
+        raise ValueError(f"demos.source {str(model_dir)!r}: not a grid model (no policy.pt); "
+                         "tabular IRL needs a grid expert")
+    env = dict(loaded.card["config"]["env"])
+    spec = problem.grid
+    ours = {"rows": spec.rows, "cols": spec.cols, "goal": list(spec.goal),
+            "danger": [list(d) for d in spec.danger], "slip": spec.slip,
+            "perturb_radius": spec.perturb_radius, "terminal_goal": spec.terminal_goal}
+    diff = [k for k, v in ours.items() if env.get(k) != v]
+    if diff:
+        raise ValueError(f"demos.source {str(model_dir)!r} was trained on another grid "
+                         f"(env.{diff[0]}: {env.get(diff[0])!r} there, {ours[diff[0]]!r} here)")
+    samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
+    policy = loaded.policy.to(torch.float64)
+    values = evaluate(samdp, policy, reward, loaded.kernel, reward_on=reward_on)
+    result = PolicyResult(policy=policy, value=values.value, values=values.v,
+                          method="dqn")
+    expert = Expert(adversary=loaded.card["metrics"]["adversary"], result=result,
+                    kernel=loaded.kernel, value_attacked=values.value,
+                    value_clean=evaluate(samdp, policy, reward).value,
+                    value_worst=float("nan"))
+    mu_E = empirical_feature_expectations(loaded.demos, problem.features)[1]
+    return expert, mu_E
 
 
 def run_experiment(problem: Problem, adversary: str, method: str, irl: IRLConfig,

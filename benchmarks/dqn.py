@@ -1,0 +1,259 @@
+"""DQN training throughput: neural_samm's TorchRL loop, with and without an adversary in it,
+against stable-baselines3's DQN on the same frames and hyper-parameters.
+
+What it measures (wall time ``time.perf_counter``, process CPU time, single-threaded by
+default), each case trained from scratch with seed 0:
+
+- CartPole-v1, ``--frames`` (default 20k, rounded up to whole batches of 256: 20224) with
+  rl-baselines3-zoo's DQN hyper-parameters (``DQNConfig.cartpole``: lr 2.3e-3, batch 64,
+  buffer 1e5, learning starts ~1k, train every 256 frames with 128 gradient steps, target
+  copied before each phase, epsilon 1 -> 0.04 over 16% of the frames, MLP [256, 256], Huber
+  loss, grad norm 10) and vanilla DQN targets (``double_dqn=False``, as SB3):
+
+  * ``cartpole_torchrl_1env``: ``GymEnv("CartPole-v1")``, one environment;
+  * ``cartpole_torchrl_{N}env``: ``--envs`` (default 8) CartPoles in a gymnasium
+    ``SyncVectorEnv`` (same-step autoreset) behind ``GymWrapper``; same frames and updates
+    (256 frames = 32 steps of 8 envs per batch), TorchRL's per-step cost shared by N frames;
+  * the same two with a PGD observation attack in the loop
+    (``observation_attack_factory("pgd", eps=--pgd-eps, steps=--pgd-steps)`` from
+    ``neural_samm.adversaries.env_attacks``; it reads the learner's live Q-network at every
+    step, the continuous-observation counterpart of the grid's critic adversary);
+  * ``cartpole_sb3_1env`` / ``cartpole_sb3_{N}env``: stable-baselines3's ``DQN`` with the
+    same hyper-parameters (``train_freq`` in env steps = 256 frames / N), when it is
+    importable (it is not a project dependency: ``pip install stable-baselines3``).
+
+- the paper's 5 x 5 grid (``paper_grid(terminal_goal=True)``, ``GridEnv`` with 16 sub-envs,
+  coords observations), ``DQNConfig.grid()`` (20480 frames): ``grid_torchrl`` clean and
+  ``grid_torchrl_critic`` with the critic adversary
+  (``observation_attack_factory("critic", ...)``: argmin over B(s) of max_a Q of the live
+  network, Appendix B.2 item 3).
+
+Each case reports wall/CPU seconds, the part spent in gradient updates (ours), frames/s and
+the learned policy's quality (CartPole: mean return of 10 deterministic episodes; grid:
+success rate of 64 episodes, clean and, for the attacked run, under the same attack). Ratios:
+``torchrl / sb3`` wall time (target <= 1.0) and ``attacked / clean`` (target <= 1.3).
+With ``--repeats R`` the cases run R times interleaved and medians are reported.
+
+Run from the repository root (one JSON object on stdout, progress on stderr)::
+
+    .venv/bin/python benchmarks/dqn.py            # ~5 min on 2 cores
+    .venv/bin/python benchmarks/dqn.py --quick    # 5k CartPole frames, 5k grid frames
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import torch
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _cartpole_env(n_envs: int):
+    from torchrl.envs import GymEnv, GymWrapper
+
+    if n_envs == 1:
+        return GymEnv("CartPole-v1")
+    import gymnasium as gym
+
+    vec = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * n_envs,
+                                   autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return GymWrapper(vec)
+
+
+def _timed(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - w0, time.process_time() - c0
+
+
+def _cartpole_config(frames: int):
+    from neural_samm.rl.dqn import DQNConfig
+
+    return DQNConfig.cartpole(frames=frames, double_dqn=False, eps_frames=int(0.16 * frames),
+                              checkpoint_every=None, seed=0)
+
+
+def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
+    from torchrl.envs import GymEnv
+
+    from neural_samm.rl.dqn import evaluate_policy, train_dqn
+
+    adversary = None
+    if attack is not None:
+        from neural_samm.adversaries.env_attacks import observation_attack_factory
+
+        adversary = observation_attack_factory("pgd", **attack)
+    cfg = _cartpole_config(frames)
+    res, wall, cpu = _timed(lambda: train_dqn(lambda: _cartpole_env(n_envs), cfg,
+                                              adversary=adversary, progress=False))
+    ev = evaluate_policy(GymEnv("CartPole-v1"), res.policy, episodes=10, seed=123)
+    out = {"wall_s": wall, "cpu_s": cpu, "train_s": res.train_seconds, "frames": res.frames,
+           "updates": int(res.losses.numel()) * cfg.updates_per_batch,
+           "frames_per_s": res.frames / wall, "eval_mean_return": ev.mean_return}
+    if attack is not None:
+        env = GymEnv("CartPole-v1").append_transform(adversary(res.q_network))
+        out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
+                                                           seed=123).mean_return
+        out["attack_action_changed"] = float(res.attack["action_changed"].mean())
+    return out
+
+
+def run_sb3_cartpole(frames: int, n_envs: int) -> dict:
+    import gymnasium as gym
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy as sb3_evaluate
+
+    cfg = _cartpole_config(frames)
+    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
+    model = DQN("MlpPolicy", env, learning_rate=cfg.lr, buffer_size=cfg.buffer_size,
+                learning_starts=1000, batch_size=cfg.batch_size, gamma=cfg.gamma,
+                train_freq=cfg.frames_per_batch // n_envs,
+                gradient_steps=cfg.updates_per_batch, target_update_interval=10,
+                exploration_fraction=0.16, exploration_initial_eps=cfg.eps_start,
+                exploration_final_eps=cfg.eps_end, max_grad_norm=cfg.max_grad_norm,
+                policy_kwargs={"net_arch": list(cfg.hidden)}, seed=0, device="cpu",
+                verbose=0)
+    _, wall, cpu = _timed(lambda: model.learn(total_timesteps=cfg.frames))
+    eval_env = gym.make("CartPole-v1")
+    eval_env.reset(seed=123)
+    mean, _ = sb3_evaluate(model, eval_env, n_eval_episodes=10, deterministic=True,
+                           warn=False)
+    return {"wall_s": wall, "cpu_s": cpu, "frames": int(model.num_timesteps),
+            "updates": int(model._n_updates), "frames_per_s": model.num_timesteps / wall,
+            "eval_mean_return": float(mean)}
+
+
+def run_grid(frames: int, critic: bool) -> dict:
+    from neural_samm.adversaries.env_attacks import observation_attack_factory
+    from neural_samm.rl.dqn import DQNConfig, evaluate_policy, train_dqn
+    from neural_samm.samdp import paper_grid
+    from neural_samm.samdp.torch_env import GridEnv
+
+    grid = paper_grid(terminal_goal=True)
+    factory = observation_attack_factory("critic", grid=grid, obs_mode="coords")
+    cfg = DQNConfig.grid(frames=frames, eps_frames=max(1, frames * 3 // 10), seed=0)
+    res, wall, cpu = _timed(lambda: train_dqn(
+        lambda: GridEnv(grid, batch_size=(16,), seed=0), cfg,
+        adversary=factory if critic else None, progress=False))
+    clean = evaluate_policy(GridEnv(grid, batch_size=(16,), seed=100), res.policy, 64)
+    out = {"wall_s": wall, "cpu_s": cpu, "train_s": res.train_seconds, "frames": res.frames,
+           "updates": int(res.losses.numel()) * cfg.updates_per_batch,
+           "frames_per_s": res.frames / wall, "eval_success_clean": clean.success_rate}
+    if critic:
+        env = GridEnv(grid, batch_size=(16,), seed=100).append_transform(
+            factory(res.q_network))
+        out["eval_success_attacked"] = evaluate_policy(env, res.policy, 64).success_rate
+        out["attack_action_changed"] = float(res.attack["action_changed"].mean())
+    return out
+
+
+def _median_case(runs: list[dict]) -> dict:
+    keys = runs[0].keys()
+    out = {k: statistics.median(r[k] for r in runs) for k in keys}
+    if len(runs) > 1:
+        out["wall_s_all"] = [r["wall_s"] for r in runs]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--quick", action="store_true",
+                        help="5k CartPole frames and 5k grid frames, SB3 1-env only")
+    parser.add_argument("--frames", type=int, default=20_000, help="CartPole frames")
+    parser.add_argument("--grid-frames", type=int, default=20_480)
+    parser.add_argument("--envs", type=int, default=8, help="vectorised CartPole envs")
+    parser.add_argument("--pgd-eps", type=float, default=0.05)
+    parser.add_argument("--pgd-steps", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", help="also write the JSON to this file")
+    args = parser.parse_args()
+    if args.quick:
+        args.frames, args.grid_frames = 5_000, 5_120
+    torch.set_num_threads(args.threads)
+    try:
+        import stable_baselines3
+        sb3_version = stable_baselines3.__version__
+    except ImportError:
+        sb3_version = None
+    use_sb3 = sb3_version is not None and not args.skip_sb3
+    import logging
+
+    import torchrl
+
+    for handler in logging.getLogger("torchrl").handlers:  # keep stdout for the JSON only
+        if isinstance(handler, logging.StreamHandler):
+            handler.setStream(sys.stderr)
+
+    info = {"python": platform.python_version(), "torch": torch.__version__,
+            "torchrl": torchrl.__version__, "stable_baselines3": sb3_version,
+            "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count(),
+            "loadavg_start": list(os.getloadavg()), "timing_method":
+            "time.perf_counter wall and time.process_time CPU around training only "
+            "(env construction inside, evaluation outside)"}
+    n = args.envs
+    attack = {"eps": args.pgd_eps, "steps": args.pgd_steps}
+    cases = {
+        "cartpole_torchrl_1env": lambda: run_torchrl_cartpole(args.frames, 1, None),
+        f"cartpole_torchrl_{n}env": lambda: run_torchrl_cartpole(args.frames, n, None),
+        "cartpole_torchrl_1env_pgd": lambda: run_torchrl_cartpole(args.frames, 1, attack),
+        f"cartpole_torchrl_{n}env_pgd": lambda: run_torchrl_cartpole(args.frames, n, attack),
+        "grid_torchrl": lambda: run_grid(args.grid_frames, False),
+        "grid_torchrl_critic": lambda: run_grid(args.grid_frames, True),
+    }
+    if use_sb3:
+        cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(args.frames, 1)
+        if not args.quick:
+            cases[f"cartpole_sb3_{n}env"] = lambda: run_sb3_cartpole(args.frames, n)
+    runs: dict[str, list[dict]] = {k: [] for k in cases}
+    for rep in range(args.repeats):
+        for name, fn in cases.items():
+            _log(f"[dqn bench] repeat {rep + 1}/{args.repeats}: {name} ...")
+            runs[name].append(fn())
+            _log(f"[dqn bench]   {name}: {runs[name][-1]['wall_s']:.1f} s")
+    results = {k: _median_case(v) for k, v in runs.items()}
+    info["loadavg_end"] = list(os.getloadavg())
+
+    def ratio(a, b):
+        if a not in results or b not in results:
+            return None
+        return {"wall": results[a]["wall_s"] / results[b]["wall_s"],
+                "cpu": results[a]["cpu_s"] / results[b]["cpu_s"]}
+
+    ratios = {
+        "cartpole_1env_pgd_over_clean": ratio("cartpole_torchrl_1env_pgd",
+                                              "cartpole_torchrl_1env"),
+        f"cartpole_{n}env_pgd_over_clean": ratio(f"cartpole_torchrl_{n}env_pgd",
+                                                 f"cartpole_torchrl_{n}env"),
+        "grid_critic_over_clean": ratio("grid_torchrl_critic", "grid_torchrl"),
+        "cartpole_torchrl_1env_over_sb3_1env": ratio("cartpole_torchrl_1env",
+                                                     "cartpole_sb3_1env"),
+        f"cartpole_torchrl_{n}env_over_sb3_1env": ratio(f"cartpole_torchrl_{n}env",
+                                                        "cartpole_sb3_1env"),
+        f"cartpole_torchrl_{n}env_over_sb3_{n}env": ratio(f"cartpole_torchrl_{n}env",
+                                                          f"cartpole_sb3_{n}env"),
+    }
+    report = {"benchmark": "dqn", "args": vars(args), "info": info, "results": results,
+              "ratios": ratios,
+              "targets": {"attacked_over_clean": "<= 1.3", "torchrl_over_sb3": "<= 1.0"}}
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        from neural_samm.atomic import atomic_write
+
+        atomic_write(args.out, lambda fh: fh.write(text + "\n"))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,334 @@
+"""The deep-expert job (``neural-samm train-expert``): a DQN expert trained against its
+adversary, evaluated, recorded, and written as a reusable model directory.
+
+Pipeline (config ``env`` + ``adversary`` + ``dqn``):
+
+1. the environment: a batched :class:`~neural_samm.samdp.GridEnv` (``dqn.num_envs``
+   sub-envs, ``dqn.obs`` observations, reward ``phi_true(s) . true_weights``), or
+   gymnasium's CartPole-v1 through TorchRL's ``GymEnv``;
+2. the adversary in the loop (:func:`env_attack_kind` maps ``adversary.kind``): on grids
+   uniform / rs / critic over B(s), the critic reading the learner's live Q-network
+   (Appendix B.2); on CartPole uniform noise (``uniform``) or PGD on the live Q-network
+   (``critic``) in an L-inf ball of radius ``dqn.eps``;
+3. :func:`neural_samm.rl.dqn.train_dqn` (double DQN, checkpoints every
+   ``checkpoint_every`` frames, ``resume``);
+4. evaluation of the greedy policy without attack, under its own adversary and under the
+   other attacks of its env (success rate on grids, return on both);
+5. ``dqn.demo_episodes`` demonstrations through its adversary
+   (:func:`neural_samm.data.record_demonstrations`; on grids true and shown *states*, so
+   the tabular Eq. 10/11 estimators apply unchanged).
+
+The model directory: ``card.yaml`` (config, command, seed, metrics, package versions,
+files), ``config.yaml``, ``metrics.json``, ``q_network.pt`` (state dict), ``demos.pt``; on
+grids also ``policy.pt`` (``[S, A]`` the greedy observation policy) and
+``adversary_kernel.pt`` (the tabular kernel the adversary applies to this expert: for the
+critic, argmin over B(s) of max_a Q), which ``neural-samm irl`` with
+``demos.source: <dir>`` starts from. ``checkpoints/`` and ``tb/`` stay beside them (not
+shipped in ``models/``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+import platform
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import yaml
+from torch import Tensor, nn
+
+from ..adversaries import CriticAdversary, make_adversary
+from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
+from ..data import Demonstrations, load_demonstrations, record_demonstrations, save_demonstrations
+from ..samdp import PerturbationKernel
+from .build import Problem, build_problem
+from .io import atomic_write_text, write_json
+
+__all__ = [
+    "ENV_ATTACKS",
+    "DeepExpert",
+    "LoadedExpert",
+    "env_attack_kind",
+    "load_deep_expert",
+    "train_deep_expert",
+]
+
+#: env kind -> adversary.kind -> the environment attack (neural_samm.adversaries.env_attacks)
+ENV_ATTACKS = {
+    "grid": {"none": "none", "uniform": "uniform", "rs": "rs", "critic": "critic"},
+    "cartpole": {"none": "none", "uniform": "eps_ball", "critic": "pgd"},
+}
+MODEL_FILES = ("card.yaml", "config.yaml", "metrics.json", "q_network.pt", "demos.pt")
+GRID_FILES = ("policy.pt", "adversary_kernel.pt")
+
+
+def _family(cfg: ExperimentConfig) -> str:
+    return "cartpole" if cfg.env.kind == "cartpole" else "grid"
+
+
+def env_attack_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
+    """The environment attack of ``adversary.kind`` (or ``kind``) on the config's env."""
+    kind = cfg.adversary.kind if kind is None else kind
+    table = ENV_ATTACKS[_family(cfg)]
+    if kind not in table:
+        raise ConfigError([f"adversary.kind: {kind!r} cannot attack a deep expert on "
+                           f"{cfg.env.kind}; allowed: {', '.join(table)}"], cfg.name)
+    return table[kind]
+
+
+def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: int):
+    if problem is None:
+        from torchrl.envs import GymEnv
+
+        env = GymEnv("CartPole-v1")
+        env.set_seed(seed)
+        return env
+    from ..samdp import GridEnv
+
+    return GridEnv(problem.grid, batch_size=(batch,), obs_mode=cfg.dqn.obs,
+                   reward=problem.true_reward.float(), max_steps=cfg.dqn.max_steps, seed=seed)
+
+
+def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int):
+    """``q_network -> Transform`` for an env attack kind, or ``None`` for ``none``."""
+    from ..adversaries import observation_attack_factory
+
+    if kind == "none":
+        return None
+    if problem is None:
+        return observation_attack_factory(kind, eps=cfg.dqn.eps, steps=cfg.dqn.pgd_steps,
+                                          seed=seed)
+    return observation_attack_factory(kind, grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
+
+
+def _dqn_config(cfg: ExperimentConfig):
+    from ..rl.dqn import DQNConfig
+
+    preset = cfg.dqn.resolved_preset(cfg.env)
+    base = DQNConfig.cartpole() if preset == "cartpole" else DQNConfig.grid()
+    changes = {"seed": cfg.seed}
+    if cfg.dqn.frames is not None:
+        changes["frames"] = cfg.dqn.frames
+    if cfg.dqn.checkpoint_every is not None:
+        changes["checkpoint_every"] = cfg.dqn.checkpoint_every
+    try:
+        return base.replace(**changes)
+    except ValueError as exc:
+        raise ConfigError([f"dqn: {exc}"], cfg.name) from None
+
+
+def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, seed: int):
+    env = _make_env(cfg, problem, batch, seed)
+    build = _attack(cfg, problem, kind, seed)
+    return env if build is None else env.append_transform(build(q_network))
+
+
+def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
+    """``[S, A]`` Q(obs(s), .) of every state."""
+    obs = problem.grid.observe(torch.arange(problem.samdp.num_states), obs_mode)
+    with torch.no_grad():
+        return q_network(obs).double()
+
+
+def induced_kernel(problem: Problem, kind: str, q: Tensor) -> PerturbationKernel:
+    """The tabular kernel an adversary applies to an expert with Q-table ``q [S, A]``: the
+    fixed kernels of uniform / rs, and for the critic argmin over B(s) of max_a Q."""
+    if kind == "none":
+        return PerturbationKernel.identity(problem.samdp.num_states)
+    if kind == "critic":
+        return CriticAdversary("value").attack(problem.samdp, values=q.max(1).values)
+    return make_adversary(kind, grid=problem.grid).attack(problem.samdp)
+
+
+def _versions() -> dict:
+    import gymnasium
+    import tensordict
+    import torchrl
+
+    from .. import __version__
+
+    versions = {"neural_samm": __version__, "python": platform.python_version(),
+                "torch": torch.__version__, "torchrl": torchrl.__version__,
+                "tensordict": tensordict.__version__, "gymnasium": gymnasium.__version__}
+    return {k: str(v) for k, v in versions.items()}
+
+
+@dataclass(frozen=True)
+class DeepExpert:
+    """A trained deep expert: its Q-network, training result, metrics, demonstrations and
+    the model directory it was written to."""
+
+    q_network: nn.Module
+    result: object
+    metrics: dict
+    demos: Demonstrations
+    out_dir: Path
+
+
+def _policy(q_network: nn.Module, spec, epsilon: float):
+    """The recorded expert: greedy in Q, with probability ``epsilon`` a uniform action."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import EGreedyModule, QValueActor
+
+    actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
+    return TensorDictSequential(actor, EGreedyModule(spec, eps_init=epsilon, eps_end=epsilon,
+                                                     annealing_num_steps=1))
+
+
+def _record(cfg, problem, kind: str, q_network, episodes: int, max_steps: int,
+            seed: int) -> Demonstrations:
+    """``episodes`` episodes of the epsilon-greedy expert under the env attack ``kind``."""
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    torch.manual_seed(seed)
+    batch = 1 if problem is None else episodes
+    env = _attacked_env(cfg, problem, kind, q_network, batch, seed)
+    policy = _policy(q_network, env.action_spec_unbatched, cfg.dqn.demo_epsilon)
+    gamma = 0.99 if problem is None else problem.samdp.gamma
+    with set_exploration_type(ExplorationType.RANDOM):
+        if problem is not None:
+            return record_demonstrations(env, policy, max_steps=max_steps, gamma=gamma)
+        return _record_serial(env, policy, episodes, max_steps, gamma)
+
+
+def _evaluate(cfg, problem, q_network, seed: int) -> dict:
+    """Return, success rate (episodes ended by ``terminated``) and length under every
+    attack of the env, from rollouts of the recorded (epsilon-greedy) expert."""
+    out = {}
+    for kind in ENV_ATTACKS[_family(cfg)]:
+        d = _record(cfg, problem, env_attack_kind(cfg, kind), q_network,
+                    cfg.dqn.eval_episodes, cfg.dqn.max_steps if problem is not None else 500,
+                    seed)
+        returns = (d.reward * d.valid).sum(1)
+        out[kind] = {"mean_return": float(returns.mean()),
+                     "std_return": float(returns.std(unbiased=False)),
+                     "success_rate": float(d.done.any(1).double().mean()),
+                     "mean_length": float(d.lengths.double().mean()),
+                     "episodes": d.num_episodes}
+    return out
+
+
+def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
+                      resume: bool = False, progress: bool = True,
+                      command: str | None = None) -> DeepExpert:
+    """Train, evaluate and record a DQN expert against ``adversary.kind`` (module docs).
+
+    Args:
+        cfg: the config (e.g. ``configs/expert_grid_critic.yaml``).
+        out_dir: the model directory (created).
+        resume: continue from ``out_dir/checkpoints`` (same result as an uninterrupted run).
+        progress: show progress bars.
+        command: the command line recorded in ``card.yaml`` (default: this process's).
+    """
+    from ..rl.dqn import train_dqn
+
+    torch.set_num_threads(1)
+    kind = env_attack_kind(cfg)
+    dqn_cfg = _dqn_config(cfg)
+    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)
+    if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
+        raise ConfigError([f"dqn.num_envs: {cfg.dqn.num_envs} must divide the preset's "
+                           f"frames_per_batch ({dqn_cfg.frames_per_batch})"], cfg.name)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dump_config(cfg, out / "config.yaml")
+    batch = cfg.dqn.num_envs
+    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
+                       adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
+                       checkpoint_dir=out / "checkpoints", resume=resume, progress=progress)
+    q_network = result.q_network.eval()
+    metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
+               "frames_per_second": result.frames_per_second,
+               "final_epsilon": result.epsilon, "adversary": cfg.adversary.kind,
+               "env_attack": kind, "evaluation": _evaluate(cfg, problem, q_network,
+                                                           cfg.seed + 1)}
+    demos = _record(cfg, problem, kind, q_network, cfg.dqn.demo_episodes,
+                    cfg.dqn.demo_max_steps, cfg.seed + 2)
+    metrics["demos"] = {"episodes": demos.num_episodes, "steps": demos.num_steps}
+    torch.save(q_network.state_dict(), out / "q_network.pt")
+    save_demonstrations(demos, out / "demos.pt")
+    files = list(MODEL_FILES)
+    if problem is not None:
+        q = _q_table(problem, q_network, cfg.dqn.obs)
+        eps = cfg.dqn.demo_epsilon  # the epsilon-greedy observation policy of the demos
+        policy = (1 - eps) * torch.nn.functional.one_hot(q.argmax(1), q.shape[1]).double() \
+            + eps / q.shape[1]
+        kernel = induced_kernel(problem, cfg.adversary.kind, q)
+        torch.save(policy, out / "policy.pt")
+        torch.save({"index": kernel.index, "weight": kernel.weight},
+                   out / "adversary_kernel.pt")
+        files += GRID_FILES
+    write_json(out / "metrics.json", metrics)
+    obs_shape = list(demos.state.shape[2:]) if problem is None else \
+        list(problem.grid.observe(torch.tensor(0), cfg.dqn.obs).shape)
+    card = {
+        "name": cfg.name,
+        "description": f"DQN expert on {cfg.env.kind} trained against the "
+                       f"{cfg.adversary.kind} adversary ({kind} attack)",
+        "command": command or " ".join(shlex.quote(a) for a in ["neural-samm", *sys.argv[1:]]),
+        "seed": cfg.seed,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "q_network": {"obs_shape": obs_shape, "num_actions": 2 if problem is None else 4,
+                      "hidden": list(dqn_cfg.hidden), "obs_mode": None if problem is None
+                      else cfg.dqn.obs},
+        "dqn": dataclasses.asdict(dqn_cfg) | {"hidden": list(dqn_cfg.hidden)},
+        "metrics": metrics,
+        "versions": _versions(),
+        "files": files,
+        "config": config_to_dict(cfg),
+    }
+    atomic_write_text(out / "card.yaml", yaml.safe_dump(card, sort_keys=False))
+    return DeepExpert(q_network=q_network, result=result, metrics=metrics, demos=demos,
+                      out_dir=out)
+
+
+def _record_serial(env, policy, episodes: int, max_steps: int, gamma: float) -> Demonstrations:
+    """Episodes of an unbatched env (CartPole) one at a time, padded to a common length."""
+    import tensordict
+
+    from ..data import demonstrations_from_rollout
+
+    with torch.no_grad():
+        rollouts = [env.rollout(max_steps, policy) for _ in range(episodes)]
+    td = tensordict.pad_sequence(rollouts, pad_dim=0, return_mask=False)
+    return demonstrations_from_rollout(td, gamma=gamma)
+
+
+@dataclass(frozen=True)
+class LoadedExpert:
+    """A model directory read back: its card, Q-network, demonstrations and, on grids, the
+    greedy observation policy ``[S, A]`` and the adversary kernel it acted under."""
+
+    card: dict
+    q_network: nn.Module
+    demos: Demonstrations
+    policy: Tensor | None
+    kernel: PerturbationKernel | None
+
+
+def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
+    """Read a directory written by :func:`train_deep_expert` (tensors with
+    ``weights_only=True``); raises ``FileNotFoundError`` naming a missing file."""
+    from ..rl.dqn import make_q_network
+
+    root = Path(model_dir)
+    for name in MODEL_FILES:
+        if not (root / name).exists():
+            raise FileNotFoundError(f"{root}: not a model directory; missing {name}")
+    card = yaml.safe_load((root / "card.yaml").read_text(encoding="utf-8"))
+    spec = card["q_network"]
+    q_network = make_q_network(spec["obs_shape"], spec["num_actions"], spec["hidden"])
+    q_network.load_state_dict(torch.load(root / "q_network.pt", weights_only=True))
+    policy = kernel = None
+    if (root / "policy.pt").exists():
+        policy = torch.load(root / "policy.pt", weights_only=True)
+        k = torch.load(root / "adversary_kernel.pt", weights_only=True)
+        kernel = PerturbationKernel(k["index"], k["weight"])
+    return LoadedExpert(card=card, q_network=q_network.eval(),
+                        demos=load_demonstrations(root / "demos.pt"), policy=policy,
+                        kernel=kernel)

@@ -1,0 +1,131 @@
+"""The train-expert job: a DQN expert's model directory, read back and checked, and the
+shipped reference models in models/."""
+
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from neural_samm.cli import main
+from neural_samm.config import ConfigError, load_config, parse_config
+from neural_samm.data import empirical_feature_expectations
+from neural_samm.jobs import build_problem
+from neural_samm.jobs.deep_expert import load_deep_expert, train_deep_expert
+from neural_samm.jobs.pipeline import expert_from_model
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = sorted(p.parent for p in (ROOT / "models").glob("*/card.yaml"))
+CARD_KEYS = {"name", "description", "command", "seed", "q_network", "dqn", "metrics",
+             "versions", "files", "config"}
+
+
+def _grid_cfg(**dqn):
+    return parse_config({"name": "tiny", "env": {"terminal_goal": True},
+                         "true_weights": [1, 0, 0, -1, 0], "adversary": {"kind": "critic"},
+                         "dqn": {"frames": 1024, "num_envs": 16, "max_steps": 20,
+                                 "eval_episodes": 32, "demo_episodes": 32,
+                                 "demo_max_steps": 20, "demo_epsilon": 0.0, **dqn}})
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("expert") / "tiny"
+    cfg = _grid_cfg()
+    return cfg, train_deep_expert(cfg, out, progress=False, command="test"), out
+
+
+def _greedy_fraction(loaded, problem=None, obs_mode=None) -> tuple[float, int]:
+    """Fraction of recorded actions that are the Q-network's greedy action on what was
+    shown, and the number of steps."""
+    d = loaded.demos
+    shown = d.observed[d.valid]
+    obs = shown if problem is None else problem.grid.observe(shown, obs_mode)
+    with torch.no_grad():
+        greedy = loaded.q_network(obs).argmax(-1)
+    return float((greedy == d.action[d.valid]).double().mean()), int(d.valid.sum())
+
+
+def test_model_directory_round_trip(tiny):
+    cfg, expert, out = tiny
+    for name in ("card.yaml", "config.yaml", "metrics.json", "q_network.pt", "demos.pt",
+                 "policy.pt", "adversary_kernel.pt"):
+        assert (out / name).exists(), name
+    loaded = load_deep_expert(out)
+    assert CARD_KEYS <= set(loaded.card) and loaded.card["command"] == "test"
+    assert load_config(out / "config.yaml") == cfg
+    obs = torch.rand(7, 2) * 4
+    with torch.no_grad():
+        assert torch.equal(loaded.q_network(obs), expert.q_network(obs))
+    problem = build_problem(cfg)
+    assert _greedy_fraction(loaded, problem, "coords")[0] == 1.0  # demo_epsilon 0
+    # policy.pt is the greedy observation policy of the Q-network on every state
+    coords = problem.grid.observe(torch.arange(25), "coords")
+    with torch.no_grad():
+        assert torch.equal(loaded.policy.argmax(1), loaded.q_network(coords).argmax(1))
+
+
+def test_the_critic_kernel_is_argmin_over_the_perturbation_set(tiny):
+    """adversary_kernel.pt vs a brute force over B(s) of max_a Q(obs(s_hat), a), and the
+    recorded shown states follow it."""
+    cfg, _, out = tiny
+    loaded = load_deep_expert(out)
+    problem = build_problem(cfg)
+    samdp = problem.samdp
+    with torch.no_grad():
+        v = loaded.q_network(problem.grid.observe(torch.arange(25), "coords")).max(1).values
+    dense = loaded.kernel.dense()
+    for s in range(25):
+        members = [int(x) for x, m in zip(samdp.perturb_set[s], samdp.perturb_mask[s],
+                                          strict=True) if m]
+        best = min(members, key=lambda o: (float(v[o]), o != s))
+        assert dense[s, best] == 1.0, s
+    d = loaded.demos
+    assert torch.all(dense[d.state[d.valid], d.observed[d.valid]] == 1.0)
+
+
+def test_irl_starts_from_a_model_directory(tiny, tmp_path):
+    cfg, _, out = tiny
+    problem = build_problem(cfg)
+    expert, mu_E = expert_from_model(problem, out)
+    loaded = load_deep_expert(out)
+    assert torch.allclose(mu_E, empirical_feature_expectations(loaded.demos,
+                                                               problem.features)[1])
+    assert expert.adversary == "critic"
+    rc = main(["irl", "--out", str(tmp_path / "irl"), "--quiet", f"demos.source={out}",
+               "env.terminal_goal=true", "true_weights=[1,0,0,-1,0]", "irl.iterations=3"])
+    assert rc == 0 and (tmp_path / "irl" / "metrics.json").exists()
+    with pytest.raises(ValueError, match="trained on another grid"):
+        expert_from_model(build_problem(parse_config({})), out)
+
+
+def test_bad_adversary_for_a_deep_expert(tmp_path):
+    bad = parse_config({"env": {"kind": "cartpole"}, "adversary": {"kind": "rs"}})
+    with pytest.raises(ConfigError, match="'rs' cannot attack a deep expert on cartpole"):
+        train_deep_expert(bad, tmp_path / "x", progress=False)
+    with pytest.raises(ConfigError, match=r"dqn\.num_envs: 7 must divide"):
+        train_deep_expert(_grid_cfg(num_envs=7), tmp_path / "y", progress=False)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+@pytest.mark.parametrize("model", SHIPPED, ids=[p.name for p in SHIPPED])
+def test_shipped_model(model):
+    """Each models/<name>/ loads, its card is complete and matches its config, and its
+    recorded demonstrations follow its Q-network on what was shown: greedy actions at the
+    epsilon-greedy rate (binomial 4 sigma)."""
+    card = yaml.safe_load((model / "card.yaml").read_text())
+    assert CARD_KEYS <= set(card)
+    assert card["command"].startswith("neural-samm train-expert")
+    for name in card["files"]:
+        assert (model / name).exists(), name
+    cfg = load_config(model / "config.yaml")
+    assert cfg.seed == card["seed"] and card["config"]["name"] == cfg.name
+    assert {"torch", "torchrl", "tensordict", "gymnasium", "neural_samm"} <= set(card["versions"])
+    loaded = load_deep_expert(model)
+    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)
+    frac, n = _greedy_fraction(loaded, problem, cfg.dqn.obs)
+    actions = card["q_network"]["num_actions"]
+    expected = 1 - cfg.dqn.demo_epsilon * (actions - 1) / actions  # epsilon-greedy
+    assert abs(frac - expected) <= 4 * (expected * (1 - expected) / n) ** 0.5 + 1e-9
+    ev = card["metrics"]["evaluation"]
+    assert set(ev) >= {"none", "critic"}
