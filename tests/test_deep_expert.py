@@ -21,7 +21,7 @@ CARD_KEYS = {"name", "description", "command", "seed", "q_network", "dqn", "metr
 
 
 def _grid_cfg(**dqn):
-    return parse_config({"name": "tiny", "env": {"terminal_goal": True},
+    return parse_config({"name": "tiny", "env": {"terminal_goal": True, "reward_on": "true"},
                          "true_weights": [1, 0, 0, -1, 0], "adversary": {"kind": "critic"},
                          "dqn": {"frames": 1024, "num_envs": 16, "max_steps": 20,
                                  "eval_episodes": 32, "demo_episodes": 32,
@@ -93,7 +93,8 @@ def test_irl_starts_from_a_model_directory(tiny, tmp_path):
                                                                problem.features)[1])
     assert expert.adversary == "critic"
     rc = main(["irl", "--out", str(tmp_path / "irl"), "--quiet", f"demos.source={out}",
-               "env.terminal_goal=true", "true_weights=[1,0,0,-1,0]", "irl.iterations=3"])
+               "env.terminal_goal=true", "env.reward_on=true", "true_weights=[1,0,0,-1,0]",
+               "irl.iterations=3"])
     assert rc == 0 and (tmp_path / "irl" / "metrics.json").exists()
     with pytest.raises(ValueError, match="trained on another grid"):
         expert_from_model(build_problem(parse_config({})), out)
@@ -105,7 +106,10 @@ def test_bad_adversary_for_a_deep_expert(tmp_path):
         train_deep_expert(bad, tmp_path / "x", progress=False)
     with pytest.raises(ConfigError, match=r"dqn\.num_envs: 7 must divide"):
         train_deep_expert(_grid_cfg(num_envs=7), tmp_path / "y", progress=False)
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    with pytest.raises(ConfigError, match=r"env\.reward_on: a deep grid expert"):
+        train_deep_expert(parse_config({"adversary": {"kind": "critic"}}), tmp_path / "z",
+                          progress=False)
+    assert not any((tmp_path / d).exists() for d in "xyz")
 
 
 @pytest.mark.parametrize("model", SHIPPED, ids=[p.name for p in SHIPPED])

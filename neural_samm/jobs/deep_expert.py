@@ -229,6 +229,10 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
 
     torch.set_num_threads(1)
     kind = env_attack_kind(cfg)
+    if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true":
+        raise ConfigError(["env.reward_on: a deep grid expert collects the reward of the true "
+                           "state (GridEnv pays R(s_t)); set env.reward_on: true so the "
+                           "tabular IRL that starts from it models the same reward"], cfg.name)
     dqn_cfg = _dqn_config(cfg)
     problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
