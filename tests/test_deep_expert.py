@@ -133,3 +133,28 @@ def test_shipped_model(model):
     assert abs(frac - expected) <= 4 * (expected * (1 - expected) / n) ** 0.5 + 1e-9
     ev = card["metrics"]["evaluation"]
     assert set(ev) >= {"none", "critic"}
+
+
+def test_resume_of_an_interrupted_job_ends_like_an_uninterrupted_one(tmp_path, monkeypatch):
+    """train-expert --resume: a run stopped at its first checkpoint and resumed writes the
+    same Q-network as a run that was never stopped."""
+    from neural_samm.rl import dqn as dqn_module
+
+    cfg = _grid_cfg(frames=1024, checkpoint_every=512)
+    full = train_deep_expert(cfg, tmp_path / "full", progress=False)
+    real = dqn_module.train_dqn
+
+    def interrupted(*args, **kwargs):
+        return real(*args, **kwargs, stop_after_frames=512)
+
+    monkeypatch.setattr(dqn_module, "train_dqn", interrupted)
+    train_deep_expert(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(dqn_module, "train_dqn", real)
+    assert (tmp_path / "cut" / "checkpoints" / dqn_module.CHECKPOINT_NAME).exists()
+    rc = main(["train-expert", "--out", str(tmp_path / "cut"), "--quiet", "--resume",
+               "--config", str(tmp_path / "full" / "config.yaml")])
+    assert rc == 0
+    a = torch.load(tmp_path / "full" / "q_network.pt", weights_only=True)
+    b = torch.load(tmp_path / "cut" / "q_network.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(full.demos.action, load_deep_expert(tmp_path / "cut").demos.action)
