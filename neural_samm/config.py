@@ -365,6 +365,20 @@ def _check_choice(
     return None
 
 
+def _check_choice_list(
+    issues: list[str], path: str, value: Any, allowed: Sequence[str]
+) -> tuple[str, ...] | None:
+    """A non-empty list of distinct choices from ``allowed``."""
+    items = _as_list(value)
+    if not items:
+        issues.append(f"{path}: must be a non-empty list of {', '.join(allowed)}")
+        return None
+    checked = [_check_choice(issues, f"{path}[{i}]", v, allowed) for i, v in enumerate(items)]
+    if len(set(checked)) != len(checked):
+        issues.append(f"{path}: lists an entry twice: {checked}")
+    return tuple(checked)
+
+
 def _check_str(issues: list[str], path: str, value: Any) -> str | None:
     if not isinstance(value, str) or not value.strip():
         issues.append(f"{path}: expected a non-empty string, got {_describe(value)}")
@@ -891,16 +905,8 @@ class ReproduceConfig(_Validated):
         issues: list[str] = []
         values: dict[str, Any] = {}
         for key, allowed in (("adversaries", ADVERSARY_KINDS), ("methods", IRL_METHODS)):
-            items = _as_list(getattr(self, key))
-            if not items:
-                issues.append(f"reproduce.{key}: must be a non-empty list of "
-                              f"{', '.join(allowed)}")
-                continue
-            checked = [_check_choice(issues, f"reproduce.{key}[{i}]", v, allowed)
-                       for i, v in enumerate(items)]
-            if len(set(checked)) != len(checked):
-                issues.append(f"reproduce.{key}: lists an entry twice: {checked}")
-            values[key] = tuple(checked)
+            values[key] = _check_choice_list(issues, f"reproduce.{key}", getattr(self, key),
+                                             allowed)
         values["seeds"] = _check_int(issues, "reproduce.seeds", self.seeds, minimum=1)
         values["sampled_episodes"] = _check_int(issues, "reproduce.sampled_episodes",
                                                 self.sampled_episodes, minimum=1)
@@ -1080,15 +1086,8 @@ class AblateConfig(_Validated):
                               f"{', '.join(dup)} (give each entry a name)")
             values["feature_sets"] = tuple(sets)
         for key, allowed in (("adversaries", ADVERSARY_KINDS), ("methods", IRL_METHODS)):
-            items = _as_list(getattr(self, key))
-            if not items:
-                issues.append(f"ablate.{key}: must be a non-empty list of {', '.join(allowed)}")
-                continue
-            checked = [_check_choice(issues, f"ablate.{key}[{i}]", v, allowed)
-                       for i, v in enumerate(items)]
-            if len(set(checked)) != len(checked):
-                issues.append(f"ablate.{key}: lists an entry twice: {checked}")
-            values[key] = tuple(checked)
+            values[key] = _check_choice_list(issues, f"ablate.{key}", getattr(self, key),
+                                             allowed)
         values["seeds"] = _check_int(issues, "ablate.seeds", self.seeds, minimum=1)
         if not issues:
             _set(self, **values)
