@@ -12,7 +12,7 @@ dqn:
   preset: cartpole
   frames: 50000
   eps: 0.05
-  pgd_steps: 5
+  pgd_steps: 1               # one signed-gradient step (FGSM-like); 5 steps made training collapse
   eval_episodes: 20
   demo_episodes: 32
   demo_max_steps: 500

@@ -90,8 +90,9 @@ def _train_expert(args) -> int:
     print(f"{m['frames']} frames in {m['train_wall_seconds']:.0f} s "
           f"({m['frames_per_second']:.0f} frames/s); evaluation:")
     for kind, ev in m["evaluation"].items():
-        print(f"  {kind:>8}: return {ev['mean_return']:.2f} ± {ev['std_return']:.2f}, "
-              f"success {ev['success_rate']:.2f} ({ev['episodes']} episodes)")
+        success = "" if ev["success_rate"] is None else f", success {ev['success_rate']:.2f}"
+        print(f"  {kind:>8}: return {ev['mean_return']:.2f} ± {ev['std_return']:.2f}"
+              f"{success} ({ev['episodes']} episodes)")
     print(f"Model directory: {out} (card.yaml; TensorBoard: tensorboard --logdir {out / 'tb'})")
     return 0
 

@@ -181,13 +181,18 @@ def test_joint_training_runs_through_the_pipeline():
 
 
 @pytest.mark.slow
-def test_ray_backend_runs_cells():
+def test_ray_backend_runs_cells(tmp_path):
+    """On a local Ray cluster: failures are reported per cell (a builtin, so workers can
+    unpickle it), and a two-cell ablation gives the process pool's numbers."""
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False)
     try:
-        results = run_cells(_square_or_fail, [(i,) for i in range(5)], backend="ray",
-                            progress=False)
+        results = run_cells(int, [("1",), ("x",), ("3",)], backend="ray", progress=False)
+        ray_run = ablate(_two_cells(), tmp_path / "ray", backend="ray", progress=False)
     finally:
         ray.shutdown()
-    assert [r.value for r in results if r.ok] == [0, 1, 4, 16]
-    assert [r.args for r in results if not r.ok] == [(3,)]
+    assert [r.value for r in results if r.ok] == [1, 3]
+    assert [r.args for r in results if not r.ok] == [("x",)]
+    assert results[1].error.startswith("ValueError: invalid literal for int()")
+    local = ablate(_two_cells(), tmp_path / "local", workers=1, progress=False)
+    assert ray_run.summary == local.summary

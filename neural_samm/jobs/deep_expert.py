@@ -207,7 +207,8 @@ def _evaluate(cfg, problem, q_network, seed: int) -> dict:
         returns = (d.reward * d.valid).sum(1)
         out[kind] = {"mean_return": float(returns.mean()),
                      "std_return": float(returns.std(unbiased=False)),
-                     "success_rate": float(d.done.any(1).double().mean()),
+                     "success_rate": (None if problem is None  # CartPole: ending = failing
+                                      else float(d.done.any(1).double().mean())),
                      "mean_length": float(d.lengths.double().mean()),
                      "episodes": d.num_episodes}
     return out
