@@ -1,0 +1,72 @@
+name: cartpole_critic_dqn
+seed: 0
+env:
+  kind: cartpole
+  rows: 5
+  cols: 5
+  goal: [4, 4]
+  danger:
+  - [1, 1]
+  - [1, 3]
+  - [3, 2]
+  initial:
+  - [0, 0, 0.4]
+  - [0, 4, 0.2]
+  - [4, 0, 0.2]
+  - [2, 0, 0.2]
+  slip: 0.0
+  gamma: 0.9
+  perturb_radius: 1
+  perturb_goal: false
+  terminal_goal: false
+  reward_on: believed
+  objects: []
+  n_colours: 2
+features:
+  kind: paper_grid
+  true_kind: auto
+  encoder: mlp
+  obs: auto
+  dim: 8
+  hidden: [64, 64]
+  spectral_norm: false
+  pretrain: none
+  pretrain_steps: 300
+  pretrain_episodes: 200
+  pretrain_radius: 3
+  joint: false
+  joint_steps: 20
+  joint_lr: 0.01
+true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]
+adversary: {kind: critic}
+expert: {solver: exact}
+demos: {exact: true}
+irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
+  tol: 1.0e-06, adversary_mode: fixed, inner_steps: 100, inner_restarts: 2, solver: exact}
+reproduce:
+  adversaries: [uniform, rs, critic, optimal]
+  methods: [samm, max_margin]
+  seeds: 3
+  sampled_episodes: 500
+  sampled_max_steps: 100
+  table2_adversary: uniform
+ablate:
+  feature_sets:
+  - {name: paper_grid, kind: paper_grid}
+  - {name: 'paper_grid[-goal]', kind: 'paper_grid[-goal]'}
+  - {name: 'paper_grid[-horizontal]', kind: 'paper_grid[-horizontal]'}
+  - {name: 'paper_grid[-vertical]', kind: 'paper_grid[-vertical]'}
+  - {name: 'paper_grid[-danger]', kind: 'paper_grid[-danger]'}
+  - {name: 'paper_grid[-boundary]', kind: 'paper_grid[-boundary]'}
+  - {name: one_hot, kind: one_hot}
+  - {name: learned_mlp_coords, kind: learned}
+  - {name: learned_mlp_coords_autoencoder, kind: learned, pretrain: autoencoder}
+  - {name: learned_mlp_coords_sn, kind: learned, spectral_norm: true}
+  - {name: learned_mlp_coords_autoencoder_sn, kind: learned, spectral_norm: true,
+    pretrain: autoencoder}
+  adversaries: [uniform, rs, critic]
+  methods: [samm, max_margin]
+  seeds: 3
+dqn: {preset: cartpole, frames: 50000, num_envs: 16, obs: coords, max_steps: 100,
+  eps: 0.05, pgd_steps: 1, eval_episodes: 20, demo_episodes: 32, demo_max_steps: 500,
+  demo_epsilon: 0.05}
