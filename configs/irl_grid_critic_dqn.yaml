@@ -9,5 +9,7 @@ env:
   terminal_goal: true
   reward_on: true           # the DQN collects the reward of the true state
 true_weights: [1.0, 0.0, 0.0, -1.0, 0.0]
+adversary:
+  kind: critic              # the model's; checked against its card
 demos:
   source: models/grid_critic_dqn

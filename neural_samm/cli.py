@@ -99,8 +99,10 @@ def _train_expert(args) -> int:
 
 def _experts(args) -> int:
     from .jobs import build_problem, expert_table, format_expert_table
+    from .jobs.build import require_own_expert
 
     cfg = _config(args)
+    require_own_expert(cfg, "experts")
     problem = build_problem(cfg)
     t0 = time.perf_counter()
     experts = expert_table(problem, seed=cfg.seed, solver=cfg.expert.solver)

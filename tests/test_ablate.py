@@ -141,15 +141,23 @@ def test_learned_features_keep_the_true_reward_on_paper_features():
     assert not torch.equal(learned.features, other.features)
 
 
-def test_pretraining_changes_the_encoder():
-    frozen = build_problem(parse_config({"features": {"kind": "learned"}}), seed=0)
-    pre = build_problem(parse_config({"features": {"kind": "learned",
-                                                   "pretrain": "autoencoder"}}), seed=0)
-    assert not torch.allclose(frozen.features, pre.features)
-    # an autoencoder keeps states apart: pretrained features separate more cells
-    def distinct(phi):
-        return len({tuple(round(x, 3) for x in row) for row in phi.tolist()})
-    assert distinct(pre.features) >= distinct(frozen.features)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_presence_pretraining_makes_the_danger_cells_linearly_readable(seed):
+    """Presence pretraining through the config (local encoder, dim 4) makes the danger
+    indicator a near-linear function of the features: the least-squares residual of the
+    indicator on [phi, 1] drops well below the frozen encoder's (measured 0.002-0.02
+    against 0.075-0.081)."""
+    def residual(pretrain: str) -> float:
+        cfg = parse_config({"features": {"kind": "learned", "encoder": "local", "dim": 4,
+                                         "pretrain": pretrain}})
+        p = build_problem(cfg, seed=seed)
+        x = torch.cat([p.features, torch.ones(25, 1, dtype=torch.float64)], 1)
+        target = p.grid.danger_mask().double().unsqueeze(1)
+        fit = x @ torch.linalg.lstsq(x, target).solution
+        return float((fit - target).pow(2).mean())
+
+    frozen, pretrained = residual("none"), residual("presence")
+    assert pretrained < 0.5 * frozen, (pretrained, frozen)
 
 
 @pytest.mark.parametrize("adversary", ["uniform", "rs", "critic"])
@@ -175,6 +183,8 @@ def test_joint_training_runs_through_the_pipeline():
     before = problem.features.clone()
     out = run_experiment(problem, "uniform", "samm", cfg.irl, cfg.demos, seed=0)
     assert torch.equal(problem.features, before)  # the problem's encoder is left as built
+    # recovered on the trained encoder's table, not on the one the problem was built with
+    assert not torch.allclose(out.recovered_reward, problem.features @ out.w)
     rho = spearmanr(out.recovered_reward.numpy(), problem.true_reward.numpy()).statistic
     assert out.scc == pytest.approx(rho, abs=1e-9)
     assert out.recovered_reward.shape == (25,)

@@ -8,7 +8,7 @@ import torch
 import yaml
 
 from neural_samm.cli import main
-from neural_samm.config import ConfigError, load_config, parse_config
+from neural_samm.config import ConfigError, config_to_dict, load_config, parse_config
 from neural_samm.data import empirical_feature_expectations
 from neural_samm.jobs import build_problem
 from neural_samm.jobs.deep_expert import load_deep_expert, train_deep_expert
@@ -87,17 +87,51 @@ def test_the_critic_kernel_is_argmin_over_the_perturbation_set(tiny):
 def test_irl_starts_from_a_model_directory(tiny, tmp_path):
     cfg, _, out = tiny
     problem = build_problem(cfg)
-    expert, mu_E = expert_from_model(problem, out)
+    expert, mu_E = expert_from_model(cfg, problem, out)
     loaded = load_deep_expert(out)
     assert torch.allclose(mu_E, empirical_feature_expectations(loaded.demos,
                                                                problem.features)[1])
     assert expert.adversary == "critic"
     rc = main(["irl", "--out", str(tmp_path / "irl"), "--quiet", f"demos.source={out}",
-               "env.terminal_goal=true", "env.reward_on=true", "true_weights=[1,0,0,-1,0]",
-               "irl.iterations=3"])
+               "env.terminal_goal=true", "env.reward_on=true", "adversary.kind=critic",
+               "true_weights=[1,0,0,-1,0]", "irl.iterations=3"])
     assert rc == 0 and (tmp_path / "irl" / "metrics.json").exists()
-    with pytest.raises(ValueError, match="trained on another grid"):
-        expert_from_model(build_problem(parse_config({})), out)
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"env": {"gamma": 0.5}}, r"env\.gamma is 0\.9 there, 0\.5 here"),
+    ({"env": {"perturb_goal": True}}, r"env\.perturb_goal is False there"),
+    ({"env": {"initial": [[0, 0, 1.0]]}}, r"env\.initial"),
+    ({"true_weights": [1, 0, 0, -0.5, 0]}, "trained on another reward: true_weights"),
+    ({"adversary": {"kind": "uniform"}}, "trained against the 'critic' adversary"),
+])
+def test_a_model_directory_must_match_the_world(tiny, change, match):
+    """demos.source refuses a config whose world, reward or adversary differ from the
+    model's (a different gamma would discount mu~_E and the learner differently)."""
+    cfg, _, out = tiny
+    raw = config_to_dict(cfg)
+    for key, value in change.items():
+        raw[key] = {**raw[key], **value} if isinstance(value, dict) else value
+    other = parse_config(raw)
+    with pytest.raises(ValueError, match=match):
+        expert_from_model(other, build_problem(other), out)
+
+
+def test_other_jobs_refuse_a_model_directory(tmp_path, capsys):
+    for job in ("reproduce", "ablate", "experts", "train-expert"):
+        rc = main([job, "--out", str(tmp_path / job), "--quiet", "demos.source=models/x"])
+        assert rc == 2, job
+        assert f"the {job} job trains its own experts" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_unused_dqn_keys_are_refused(tmp_path):
+    cart = parse_config({"env": {"kind": "cartpole"}, "adversary": {"kind": "critic"},
+                         "dqn": {"num_envs": 8}})
+    with pytest.raises(ConfigError, match=r"dqn\.num_envs: not used by a cartpole expert"):
+        train_deep_expert(cart, tmp_path / "c", progress=False)
+    with pytest.raises(ConfigError, match=r"dqn\.eps: not used by a grid expert"):
+        train_deep_expert(_grid_cfg(eps=0.3), tmp_path / "g", progress=False)
 
 
 def test_bad_adversary_for_a_deep_expert(tmp_path):

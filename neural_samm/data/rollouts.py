@@ -91,9 +91,12 @@ def demonstrations_from_rollout(td: TensorDictBase, *, gamma: float,
                           done=terminated & valid, valid=valid, gamma=gamma)
 
 
-def record_demonstrations(env, policy, *, max_steps: int, gamma: float) -> Demonstrations:
+def record_demonstrations(env, policy, *, max_steps: int, gamma: float,
+                          state_key: str | None = None,
+                          observed_key: str | None = None) -> Demonstrations:
     """Roll out ``policy`` in the batched ``env`` (one episode per sub-environment, at most
-    ``max_steps`` steps) and return its :class:`Demonstrations`."""
+    ``max_steps`` steps) and return its :class:`Demonstrations` (keys as in
+    :func:`demonstrations_from_rollout`)."""
     if max_steps < 1:
         raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     if len(env.batch_size) != 1:
@@ -101,4 +104,5 @@ def record_demonstrations(env, policy, *, max_steps: int, gamma: float) -> Demon
                          f"{tuple(env.batch_size)}")
     with torch.no_grad():
         td = env.rollout(max_steps, policy, break_when_any_done=False)
-    return demonstrations_from_rollout(td, gamma=gamma)
+    return demonstrations_from_rollout(td, gamma=gamma, state_key=state_key,
+                                       observed_key=observed_key)

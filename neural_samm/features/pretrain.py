@@ -60,14 +60,15 @@ def neighbourhood_targets(images: Tensor, radius: int = NEIGHBOURHOOD_RADIUS) ->
                          f"; got {tuple(images.shape)}")
     n, _, rows, cols = images.shape
     images = images.float()
-    static = torch.cat([images[:, 1:], torch.ones(n, 1, rows, cols)], 1)
+    static = torch.cat([images[:, 1:], images.new_ones(n, 1, rows, cols)], 1)
     padded = nn.functional.pad(static, (radius,) * 4)
     pos = images[:, 0].reshape(n, -1).argmax(1)
     k = 2 * radius + 1
-    offs = torch.arange(k)
+    offs = torch.arange(k, device=images.device)
     r = (pos // cols).unsqueeze(1) + offs  # [N, k] padded rows of the window
     c = (pos % cols).unsqueeze(1) + offs
-    win = padded[torch.arange(n)[:, None, None], :, r[:, :, None], c[:, None, :]]  # [N,k,k,C]
+    win = padded[torch.arange(n, device=images.device)[:, None, None], :, r[:, :, None],
+                 c[:, None, :]]  # [N,k,k,C]
     return win.permute(0, 3, 1, 2).reshape(n, -1)
 
 

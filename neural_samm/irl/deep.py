@@ -11,7 +11,8 @@ any TorchRL environment:
    (:class:`FeatureReward`; the believed reward of SAMM-IRL) with the fixed adversary in
    the environment (the expert's adversary, Figure 3b); estimate mu~^(i) from rollouts of
    its greedy policy under the same adversary; mu_bar^(i) by Eq. 30-31;
-3. return the w (and policy) whose mu~ came closest to mu~_E (``select="closest"``).
+3. return the w (and policy) whose mu~ came closest to mu~_E (the ``closest`` rule of
+   :func:`~neural_samm.irl.samm_irl`).
 
 With ``clean=True`` the learner trains and is measured without the adversary: the
 Max-Margin IRL baseline (Algorithm 1) on the same expert data. Evaluate the result by the
@@ -64,10 +65,13 @@ class FeatureReward(Transform):
 
 
 def rollout_feature_expectations(env: EnvBase, policy, features: Callable[[Tensor], Tensor],
-                                 *, max_steps: int, gamma: float) -> Tensor:
+                                 *, max_steps: int, gamma: float,
+                                 feature_key: str | None = None) -> Tensor:
     """``[k]`` mu~ (Eq. 11) of ``policy`` from one episode per sub-env of the batched
-    ``env`` (``policy=None``: uniformly random actions)."""
-    demos = record_demonstrations(env, policy, max_steps=max_steps, gamma=gamma)
+    ``env`` (``policy=None``: uniformly random actions), phi read on ``feature_key``
+    (default: the shown state or observation, :func:`neural_samm.data.rollout_keys`)."""
+    demos = record_demonstrations(env, policy, max_steps=max_steps, gamma=gamma,
+                                  observed_key=feature_key)
     return empirical_feature_expectations(demos, features)[1]
 
 
@@ -138,13 +142,18 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
         e.set_seed(seed_)
         if use_attack is not None:
             e = e.append_transform(use_attack())
+        if feature_key not in e.observation_spec.keys():
+            raise ValueError(f"feature_key {feature_key!r} is not an observation of the env "
+                             f"(keys: {sorted(map(str, e.observation_spec.keys()))}); "
+                             "'shown_state' needs a grid attack, use 'state' without one")
         if w is not None:
             e = e.append_transform(FeatureReward(features, w, feature_key=feature_key))
         return e
 
     torch.manual_seed(seed)
     mu0 = rollout_feature_expectations(env(episodes, seed_=seed), None, features,
-                                       max_steps=max_steps, gamma=gamma)
+                                       max_steps=max_steps, gamma=gamma,
+                                       feature_key=feature_key)
     history = [DeepIRLIteration(0, None, mu0, float((mu_E - mu0).norm()), float("nan"), 0.0)]
     if progress:
         progress(history[0])
@@ -161,7 +170,8 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
                         cfg.replace(seed=seed + i), init_q_network=q_prev, progress=False)
         q_prev = res.q_network
         mu = rollout_feature_expectations(env(episodes, seed_=seed + 1000 + i), res.policy,
-                                          features, max_steps=max_steps, gamma=gamma)
+                                          features, max_steps=max_steps, gamma=gamma,
+                                          feature_key=feature_key)
         it = DeepIRLIteration(i, w, mu, float((mu_E - mu).norm()), margin,
                               res.frames_per_second)
         history.append(it)

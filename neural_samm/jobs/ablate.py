@@ -35,7 +35,7 @@ from ..config import ConfigError, ExperimentConfig, FeatureSet, dump_config
 from ..dashboards import RunWriter
 from ..eval import format_markdown
 from ..features import make_features
-from .build import build_problem, grid_from_config
+from .build import build_problem, grid_from_config, require_own_expert
 from .experts import Expert, train_expert
 from .io import atomic_write_text, write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method
@@ -209,6 +209,7 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
         backend: ``process`` (local pool) or ``ray``.
         progress: show a progress bar.
     """
+    require_own_expert(cfg, "ablate")
     t0 = time.perf_counter()
     _check_feature_sets(cfg)
     out = Path(out_dir)

@@ -14,14 +14,14 @@ import torch
 from torch import Tensor
 
 from ..adversaries import Adversary, make_adversary
-from ..config import EnvConfig, ExperimentConfig, FeaturesConfig
+from ..config import ConfigError, EnvConfig, ExperimentConfig, FeaturesConfig
 from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
 from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
 
 __all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "grid_from_config",
-           "learner_features"]
+           "learner_features", "require_own_expert"]
 
 #: Length of each uniform-random exploration episode used for pretraining.
 EXPLORATION_STEPS = 30
@@ -129,3 +129,11 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None) -> Problem:
                    true_features=true_phi, true_weights=w, true_reward=true_phi @ w,
                    reward_on=cfg.env.reward_on, features_config=cfg.features,
                    observations=obs)
+
+
+def require_own_expert(cfg: ExperimentConfig, job: str) -> None:
+    """Refuse ``demos.source`` in a job that trains its own experts (only ``irl`` starts
+    from a shipped model)."""
+    if cfg.demos.source is not None:
+        raise ConfigError([f"demos.source: the {job} job trains its own experts; only "
+                           "`neural-samm irl` starts from a model directory"], cfg.name)

@@ -12,8 +12,9 @@ Pipeline (config ``env`` + ``adversary`` + ``dqn``):
    (``critic``) in an L-inf ball of radius ``dqn.eps``;
 3. :func:`neural_samm.rl.dqn.train_dqn` (double DQN, checkpoints every
    ``checkpoint_every`` frames, ``resume``);
-4. evaluation of the greedy policy without attack, under its own adversary and under the
-   other attacks of its env (success rate on grids, return on both);
+4. evaluation of the recorded (epsilon-greedy, ``dqn.demo_epsilon``) expert without
+   attack, under its own adversary and under the other attacks of its env (success rate
+   on grids, return on both);
 5. ``dqn.demo_episodes`` demonstrations through its adversary
    (:func:`neural_samm.data.record_demonstrations`; on grids true and shown *states*, so
    the tabular Eq. 10/11 estimators apply unchanged).
@@ -46,7 +47,7 @@ from ..adversaries import CriticAdversary, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
 from ..data import Demonstrations, load_demonstrations, record_demonstrations, save_demonstrations
 from ..samdp import PerturbationKernel
-from .build import Problem, build_problem
+from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
 
 __all__ = [
@@ -145,6 +146,23 @@ def induced_kernel(problem: Problem, kind: str, q: Tensor) -> PerturbationKernel
     return make_adversary(kind, grid=problem.grid).attack(problem.samdp)
 
 
+#: ``dqn`` keys each env family ignores (they must stay at their defaults there)
+_UNUSED_DQN_KEYS = {"cartpole": ("num_envs", "obs", "max_steps"),
+                    "grid": ("eps", "pgd_steps")}
+
+
+def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
+    from ..config import DQNSectionConfig
+
+    default = DQNSectionConfig()
+    family = _family(cfg)
+    changed = [k for k in _UNUSED_DQN_KEYS[family]
+               if getattr(cfg.dqn, k) != getattr(default, k)]
+    if changed:
+        raise ConfigError([f"dqn.{k}: not used by a {family} expert" for k in changed],
+                          cfg.name)
+
+
 def _versions() -> dict:
     import gymnasium
     import tensordict
@@ -189,7 +207,7 @@ def _record(cfg, problem, kind: str, q_network, episodes: int, max_steps: int,
     batch = 1 if problem is None else episodes
     env = _attacked_env(cfg, problem, kind, q_network, batch, seed)
     policy = _policy(q_network, env.action_spec_unbatched, cfg.dqn.demo_epsilon)
-    gamma = 0.99 if problem is None else problem.samdp.gamma
+    gamma = _dqn_config(cfg).gamma if problem is None else problem.samdp.gamma
     with set_exploration_type(ExplorationType.RANDOM):
         if problem is not None:
             return record_demonstrations(env, policy, max_steps=max_steps, gamma=gamma)
@@ -229,7 +247,9 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     from ..rl.dqn import train_dqn
 
     torch.set_num_threads(1)
+    require_own_expert(cfg, "train-expert")
     kind = env_attack_kind(cfg)
+    _check_unused_dqn_keys(cfg)
     if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true":
         raise ConfigError(["env.reward_on: a deep grid expert collects the reward of the true "
                            "state (GridEnv pays R(s_t)); set env.reward_on: true so the "

@@ -45,7 +45,7 @@ def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool
                 bar.set_postfix(distance=f"{it.distance:.4f}")
 
         if cfg.demos.source is not None:  # a shipped expert: its demonstrations and adversary
-            expert, mu_E = expert_from_model(problem, cfg.demos.source)
+            expert, mu_E = expert_from_model(cfg, problem, cfg.demos.source)
             outcome = run_method(problem, expert, mu_E, cfg.irl.method, cfg.irl,
                                  DemosConfig(exact=True), seed=cfg.seed, progress=on_iteration)
         else:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..config import DemosConfig, IRLConfig
+from ..config import DemosConfig, ExperimentConfig, IRLConfig
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
@@ -163,31 +163,45 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                    expert_value=expert.value_attacked, learner_value=learner_value)
 
 
-def expert_from_model(problem: Problem, model_dir) -> tuple[Expert, Tensor]:
+def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
+                      ) -> tuple[Expert, Tensor]:
     """The expert of a model directory (``neural-samm train-expert``) and its mu~_E.
 
-    The expert is the model's greedy observation policy under the adversary kernel it acted
-    under (``adversary_kernel.pt``); mu~_E is Eq. 11 estimated from its recorded
-    demonstrations (``demos.pt``: true and shown states) on the learner's features.
+    The expert is the model's observation policy under the adversary kernel it acted under
+    (``adversary_kernel.pt``); mu~_E is Eq. 11 estimated from its recorded demonstrations
+    (``demos.pt``: true and shown states) on the learner's features.
 
     Raises:
-        ValueError: the model is not a grid model, or was trained on another grid.
+        ValueError: the model is not a grid model, or its world (the whole ``env`` section,
+            the true reward) or its adversary differs from ``cfg``'s.
     """
+    from ..config import config_to_dict, parse_config
     from .deep_expert import load_deep_expert
 
     loaded = load_deep_expert(model_dir)
+    where = f"demos.source {str(model_dir)!r}"
     if loaded.policy is None:
-        raise ValueError(f"demos.source {str(model_dir)!r}: not a grid model (no policy.pt); "
-                         "tabular IRL needs a grid expert")
-    env = dict(loaded.card["config"]["env"])
-    spec = problem.grid
-    ours = {"rows": spec.rows, "cols": spec.cols, "goal": list(spec.goal),
-            "danger": [list(d) for d in spec.danger], "slip": spec.slip,
-            "perturb_radius": spec.perturb_radius, "terminal_goal": spec.terminal_goal}
-    diff = [k for k, v in ours.items() if env.get(k) != v]
-    if diff:
-        raise ValueError(f"demos.source {str(model_dir)!r} was trained on another grid "
-                         f"(env.{diff[0]}: {env.get(diff[0])!r} there, {ours[diff[0]]!r} here)")
+        raise ValueError(f"{where}: not a grid model (no policy.pt); tabular IRL needs a "
+                         "grid expert")
+    theirs, ours = loaded.card["config"], config_to_dict(cfg)
+    for key in sorted(set(theirs["env"]) | set(ours["env"])):
+        if theirs["env"].get(key) != ours["env"].get(key):
+            raise ValueError(f"{where} was trained on another world: env.{key} is "
+                             f"{theirs['env'].get(key)!r} there, {ours['env'].get(key)!r} here")
+    for key in ("true_weights",):
+        if theirs[key] != ours[key]:
+            raise ValueError(f"{where} was trained on another reward: {key} is "
+                             f"{theirs[key]!r} there, {ours[key]!r} here")
+    their_truth = parse_config(theirs).features.resolved_true_kind()
+    if their_truth != cfg.features.resolved_true_kind(cfg.env):
+        raise ValueError(f"{where} was trained on another reward: its true reward is on "
+                         f"{their_truth!r} features")
+    if theirs["adversary"]["kind"] != cfg.adversary.kind:
+        raise ValueError(f"{where} was trained against the {theirs['adversary']['kind']!r} "
+                         f"adversary; set adversary.kind: {theirs['adversary']['kind']}")
+    if abs(loaded.demos.gamma - problem.samdp.gamma) > 1e-12:
+        raise ValueError(f"{where}: its demonstrations are discounted with gamma "
+                         f"{loaded.demos.gamma}, the world with {problem.samdp.gamma}")
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
     policy = loaded.policy.to(torch.float64)
     values = evaluate(samdp, policy, reward, loaded.kernel, reward_on=reward_on)

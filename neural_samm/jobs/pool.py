@@ -98,7 +98,11 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
             pending = list(refs)
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
-                done(refs[ready[0]], ray.get(ready[0]))
+                i = refs[ready[0]]
+                try:
+                    done(i, ray.get(ready[0]))
+                except Exception as exc:  # the worker died
+                    done(i, CellResult(jobs[i], error=f"{type(exc).__name__}: {exc}"))
         elif workers == 1:
             for i, args in enumerate(jobs):
                 done(i, _guarded(fn, args))
@@ -106,7 +110,11 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
             with ProcessPoolExecutor(workers, mp_context=mp_context()) as pool:
                 futures = {pool.submit(_guarded, fn, args): i for i, args in enumerate(jobs)}
                 for fut in as_completed(futures):
-                    done(futures[fut], fut.result())
+                    i = futures[fut]
+                    try:
+                        done(i, fut.result())
+                    except Exception as exc:  # the worker died (memory, a signal)
+                        done(i, CellResult(jobs[i], error=f"{type(exc).__name__}: {exc}"))
     finally:
         bar.close()
     return results  # type: ignore[return-value]

@@ -40,7 +40,7 @@ from ..eval import (
 )
 from ..rl import value_iteration
 from ..samdp import feature_expectations
-from .build import Problem, build_problem
+from .build import Problem, build_problem, require_own_expert
 from .experts import train_expert
 from .io import write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method
@@ -265,6 +265,7 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
             1 runs in this process.
         progress: show a progress bar.
     """
+    require_own_expert(cfg, "reproduce")
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
