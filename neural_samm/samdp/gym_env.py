@@ -35,14 +35,20 @@ from gymnasium import spaces
 
 from .grid import ACTION_NAMES, GridWorld, paper_grid
 from .registration import ENV_ID, register_envs
-from .torch_env import _check_max_steps, check_obs_mode, grid_reward, transition_cdf
+from .torch_env import (
+    _OBS_TABLE_LIMIT,
+    _check_max_steps,
+    check_obs_mode,
+    grid_reward,
+    initial_cdf,
+    transition_cdf,
+)
 
 __all__ = ["ENV_ID", "GridGymEnv", "register_envs"]
 
 
 _SPEC_FIELDS = ("rows", "cols", "goal", "danger", "initial", "slip", "gamma",
                 "perturb_radius", "perturb_goal")
-_OBS_TABLE_LIMIT = 1 << 22
 
 
 def _spec(grid: GridWorld | None, given: dict) -> GridWorld:
@@ -118,10 +124,7 @@ class GridGymEnv(gymnasium.Env):
         self.reward_table = grid_reward(self.grid, reward, dtype=torch.float64).numpy()
         self._next_state = self.samdp.next_state.numpy()  # [S, A, M]
         self._cdf = transition_cdf(self.samdp.prob).numpy()  # [S, A, M]
-        p0 = self.samdp.initial
-        support = (p0 > 0).nonzero().squeeze(1)
-        init_cdf = p0[support].cumsum(0)
-        init_cdf[-1] = 2.0  # a uniform draw in [0, 1) never passes the last support state
+        support, init_cdf = initial_cdf(self.samdp.initial)
         self._init_support, self._init_cdf = support.numpy(), init_cdf.numpy()  # [K], [K]
         self._terminal = self.samdp.terminal.numpy()
         g = self.grid

@@ -144,6 +144,15 @@ def transition_cdf(prob: Tensor) -> Tensor:
     return torch.where(ks >= last, 2.0, prob.cumsum(-1)).to(prob.dtype)
 
 
+def initial_cdf(initial: Tensor) -> tuple[Tensor, Tensor]:
+    """P0 over its support for inverse-CDF sampling: ``([K] states, [K] cumulative
+    probabilities)``, the last set to 2 so a uniform draw in [0, 1) never passes it."""
+    support = (initial > 0).nonzero().squeeze(1)
+    cdf = initial[support].cumsum(0)
+    cdf[-1] = 2.0
+    return support.contiguous(), cdf.contiguous()
+
+
 def _check_max_steps(max_steps) -> int | None:
     if max_steps is None:
         return None
@@ -211,10 +220,8 @@ class GridEnv(EnvBase):
         self._terminal = m.terminal.contiguous()  # [S]
         self._has_terminal = bool(m.terminal.any())
         # P0 over its support only: [K] states and their cumulative probabilities
-        support = (m.initial > 0).nonzero().squeeze(1)
-        init_cdf = m.initial[support].cumsum(0).to(torch.float32)
-        init_cdf[-1] = 2.0
-        self._init_support, self._init_cdf = support.contiguous(), init_cdf.contiguous()
+        support, init_cdf = initial_cdf(m.initial)
+        self._init_support, self._init_cdf = support, init_cdf.to(torch.float32)
         self._one_hot_lut = _ONE_HOT_LUT.to(dev)
         self._eye = torch.eye(A, dtype=torch.bool, device=dev)  # [A, A] one-hot rows
         self._fast_one_hot = (not self.categorical_action_encoding) and A == 4 and _LITTLE_ENDIAN
