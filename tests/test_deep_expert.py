@@ -192,3 +192,38 @@ def test_resume_of_an_interrupted_job_ends_like_an_uninterrupted_one(tmp_path, m
     b = torch.load(tmp_path / "cut" / "q_network.pt", weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert torch.equal(full.demos.action, load_deep_expert(tmp_path / "cut").demos.action)
+
+
+def test_the_critic_hurts_the_shipped_grid_expert_more_than_uniform_noise():
+    """The critic (argmin over B(s) of the expert's own max_a Q) lowers the shipped DQN
+    expert's success more than uniform noise over the same sets (512 fresh epsilon-greedy
+    episodes each, a different seed from the card's evaluation)."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.envs import ExplorationType, set_exploration_type
+    from torchrl.modules import EGreedyModule, QValueActor
+
+    from neural_samm.adversaries import observation_attack_factory
+    from neural_samm.data import record_demonstrations
+    from neural_samm.samdp import GridEnv
+
+    model = ROOT / "models" / "grid_critic_dqn"
+    cfg = load_config(model / "config.yaml")
+    loaded = load_deep_expert(model)
+    problem = build_problem(cfg)
+    success = {}
+    for kind in ("uniform", "critic"):
+        env = GridEnv(problem.grid, batch_size=(512,), obs_mode="coords",
+                      reward=problem.true_reward.float(), max_steps=cfg.dqn.max_steps, seed=11)
+        env = env.append_transform(observation_attack_factory(
+            kind, grid=problem.grid, obs_mode="coords", seed=11)(loaded.q_network))
+        spec = env.action_spec_unbatched
+        policy = TensorDictSequential(
+            QValueActor(loaded.q_network, in_keys=["observation"], spec=spec),
+            EGreedyModule(spec, eps_init=cfg.dqn.demo_epsilon, eps_end=cfg.dqn.demo_epsilon,
+                          annealing_num_steps=1))
+        torch.manual_seed(11)
+        with set_exploration_type(ExplorationType.RANDOM):
+            demos = record_demonstrations(env, policy, max_steps=cfg.dqn.max_steps,
+                                          gamma=problem.samdp.gamma)
+        success[kind] = float(demos.done.any(1).double().mean())
+    assert success["critic"] < success["uniform"] - 0.1, success
