@@ -34,14 +34,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _env(n: int):
-    import gymnasium as gym
-    from torchrl.envs import GymEnv, GymWrapper
+    from neural_samm.jobs.deep_expert import cartpole_env
 
-    if n == 1:
-        return GymEnv("CartPole-v1")
-    vec = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * n,
-                                   autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    return GymWrapper(vec)
+    return cartpole_env(n)
 
 
 def _returns(q_network, attack, episodes: int, seed: int) -> dict:

@@ -58,15 +58,9 @@ def _log(msg: str) -> None:
 
 
 def _cartpole_env(n_envs: int):
-    from torchrl.envs import GymEnv, GymWrapper
+    from neural_samm.jobs.deep_expert import cartpole_env
 
-    if n_envs == 1:
-        return GymEnv("CartPole-v1")
-    import gymnasium as gym
-
-    vec = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * n_envs,
-                                   autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    return GymWrapper(vec)
+    return cartpole_env(n_envs)
 
 
 def _timed(fn):

@@ -5,8 +5,7 @@ and its strategies; :mod:`.gym_wrappers`: ``ObservationAttackWrapper``) are expo
 too, imported lazily so tabular users do not pay for importing TorchRL.
 """
 
-import importlib
-
+from .._lazy import lazy_exports
 from .base import Adversary
 from .critic import CRITIC_MODES, CriticAdversary
 from .optimal import OptimalAdversary, OptimalAdversaryResult, solve_optimal_adversary
@@ -24,12 +23,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _LAZY, globals())
 
 
 __all__ = [

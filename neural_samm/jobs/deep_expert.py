@@ -82,11 +82,23 @@ def env_attack_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
     return table[kind]
 
 
+def cartpole_env(num_envs: int = 1):
+    """gymnasium's CartPole-v1 as a TorchRL env: ``GymEnv`` for one, else ``num_envs`` in a
+    gymnasium ``SyncVectorEnv`` (same-step autoreset) behind ``GymWrapper``, batch [N]."""
+    from torchrl.envs import GymEnv, GymWrapper
+
+    if num_envs == 1:
+        return GymEnv("CartPole-v1")
+    import gymnasium as gym
+
+    vec = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * num_envs,
+                                   autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return GymWrapper(vec)
+
+
 def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: int):
     if problem is None:
-        from torchrl.envs import GymEnv
-
-        env = GymEnv("CartPole-v1")
+        env = cartpole_env()
         env.set_seed(seed)
         return env
     from ..samdp import GridEnv

@@ -1,8 +1,7 @@
 """The problem: tabular SA-MDPs, their exact operators, grid worlds and object worlds, and
 gymnasium / TorchRL environments over grid worlds."""
 
-import importlib
-
+from .._lazy import lazy_exports
 from .grid import ACTION_NAMES, MOVES, OBSERVATION_MODES, GridWorld, paper_grid, random_grid
 from .kernel import PerturbationKernel
 from .objectworld import OBJECT_REWARD_TERMS, ObjectWorld, random_objectworld
@@ -25,12 +24,7 @@ from .tabular import TabularSAMDP
 _LAZY = {"GridEnv": ".torch_env", "GridGymEnv": ".gym_env"}
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _LAZY, globals())
 
 
 __all__ = [
