@@ -178,14 +178,14 @@ def random_inputs(S: int, A: int, seed: int = 1) -> tuple[torch.Tensor, torch.Te
 
 def rso_step(samdp, model: LinearModel, theta: torch.Tensor, reward: torch.Tensor,
              phases: dict[str, float]):
-    """One Danskin objective evaluation of ``neural_samm.rl.rso`` (reward_on="true"),
+    """One Danskin objective evaluation of ``neural_samm.rl.rso`` (reward_on="true_state"),
     from the library pieces; fills ``phases`` with the seconds of each part."""
     t0 = time.perf_counter()
     pi = torch.softmax(theta, 1)
-    adv = solve_optimal_adversary(samdp, pi, reward, reward_on="true")
+    adv = solve_optimal_adversary(samdp, pi, reward, reward_on="true_state")
     t1 = time.perf_counter()
     kernel = adv.sparse
-    r = effective_reward(samdp, reward, kernel, "true")
+    r = effective_reward(samdp, reward, kernel, "true_state")
     d = model.occupancy(kernel.believe(pi))
     t2 = time.perf_counter()
     grad, d_obs = observation_gradient(kernel, d, model.q_values(adv.values, r))

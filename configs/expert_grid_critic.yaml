@@ -7,7 +7,7 @@ name: grid_critic_dqn
 seed: 0
 env:
   terminal_goal: true
-  reward_on: true           # the DQN collects the reward of the true state
+  reward_on: true_state     # the DQN collects the reward of the true state
 true_weights: [1.0, 0.0, 0.0, -1.0, 0.0]
 adversary:
   kind: critic

@@ -222,7 +222,7 @@ IRL_SELECT: tuple[str, ...] = ("last", "closest", "mixture")
 #: Whether the observer's adversary is held fixed or re-derived (``irl.adversary_mode``).
 IRL_ADVERSARY_MODES: tuple[str, ...] = ("fixed", "adaptive")
 #: Which state the reward is computed on (``env.reward_on``).
-REWARD_ON: tuple[str, ...] = ("believed", "true")
+REWARD_ON: tuple[str, ...] = ("believed", "true_state")
 
 #: Number of features of the paper's grid feature map (goal reached, horizontal and vertical
 #: direction to the goal, danger zone, boundary proximity).
@@ -512,7 +512,13 @@ class EnvConfig(_Validated):
         radius = _check_int(issues, "env.perturb_radius", self.perturb_radius, minimum=0)
         perturb_goal = _check_bool(issues, "env.perturb_goal", self.perturb_goal)
         terminal_goal = _check_bool(issues, "env.terminal_goal", self.terminal_goal)
-        reward_on = _check_choice(issues, "env.reward_on", self.reward_on, REWARD_ON)
+        reward_on = self.reward_on
+        if reward_on is True or reward_on == "true":  # the old spelling (a YAML boolean)
+            import warnings
+            warnings.warn("env.reward_on: 'true' is renamed 'true_state'", DeprecationWarning,
+                          stacklevel=2)
+            reward_on = "true_state"
+        reward_on = _check_choice(issues, "env.reward_on", reward_on, REWARD_ON)
         objects, n_colours = self._validate_objects(issues, kind, grid)
         if kind == "cartpole":
             defaults = EnvConfig.__dataclass_fields__

@@ -6,7 +6,7 @@ Conventions (the library's documented semantics, re-derived here from scratch):
   ``pi [S, A]`` observation policy pi(a | o), ``R [S]`` state reward.
 - The agent in true state s is shown o ~ K[s], acts a ~ pi[o], the world moves on s.
 - A terminal state pays its reward and then the episode ends (no successor).
-- ``reward_on="true"`` pays R(s); ``"believed"`` pays sum_o K[s, o] R(o).
+- ``reward_on="true_state"`` pays R(s); ``"believed"`` pays sum_o K[s, o] R(o).
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def effective_reward(R, K, reward_on: str) -> np.ndarray:
     return K @ R if reward_on == "believed" else np.asarray(R, dtype=float)
 
 
-def evaluate(P, pi, K, R, gamma, term=None, reward_on="true") -> np.ndarray:
+def evaluate(P, pi, K, R, gamma, term=None, reward_on="true_state") -> np.ndarray:
     """``[S]`` V = (I - gamma P_eff)^{-1} R_eff."""
     S = P.shape[0]
     Pe = effective_transitions(P, pi, K, term)
@@ -135,7 +135,7 @@ def all_deterministic_policies(S: int, A: int) -> np.ndarray:
     return np.array(list(itertools.product(range(A), repeat=S)), dtype=np.int64)
 
 
-def adversary_values(P, pi, R, gamma, B, term=None, reward_on="true"):
+def adversary_values(P, pi, R, gamma, B, term=None, reward_on="true_state"):
     """Values ``[N, S]`` of ``pi`` under every deterministic adversary, and the adversaries."""
     advs = all_adversaries(B)
     pi_eff = pi[advs]  # [N, S, A]: pi(. | shown(s))
@@ -144,13 +144,13 @@ def adversary_values(P, pi, R, gamma, B, term=None, reward_on="true"):
     return batched_values(P, pi_eff, R_eff, gamma, term), advs
 
 
-def worst_case_values(P, pi, R, gamma, B, term=None, reward_on="true") -> np.ndarray:
+def worst_case_values(P, pi, R, gamma, B, term=None, reward_on="true_state") -> np.ndarray:
     """``[S]`` elementwise min over every deterministic adversary of V_{pi o nu}."""
     V, _ = adversary_values(P, pi, R, gamma, B, term, reward_on)
     return V.min(0)
 
 
-def deterministic_policy_values(P, K, R, gamma, term=None, reward_on="true",
+def deterministic_policy_values(P, K, R, gamma, term=None, reward_on="true_state",
                                 chunk: int = 16384) -> tuple[np.ndarray, np.ndarray]:
     """Values ``[A^S, S]`` of every deterministic observation policy under kernel K."""
     S, A, _ = P.shape
@@ -165,7 +165,7 @@ def deterministic_policy_values(P, K, R, gamma, term=None, reward_on="true",
     return out, acts
 
 
-def deterministic_rso_values(P, R, gamma, B, p0, term=None, reward_on="true"):
+def deterministic_rso_values(P, R, gamma, B, p0, term=None, reward_on="true_state"):
     """For every deterministic policy, ``P0 . min_nu V_{pi o nu}`` (its RSO objective)."""
     S, A, _ = P.shape
     acts = all_deterministic_policies(S, A)

@@ -53,7 +53,7 @@ def test_optimal_adversary_matches_brute_force(seed, terminal):
     m = _build(P, p0, gamma, B, term)
     pi = O.random_policy(rng, S, A)
     R = rng.normal(size=S)
-    for reward_on in ("true", "believed"):
+    for reward_on in ("true_state", "believed"):
         V_all, _ = O.adversary_values(P, pi, R, gamma, B, term, reward_on)
         V_min = V_all.min(0)
         # one deterministic adversary is worst in every state at once (Lemma 1)
@@ -221,7 +221,7 @@ def test_optimal_is_strongest_on_random_samdps(seed):
     m = _build(P, p0, gamma, B, term)
     pi, R = O.random_policy(rng, S, A), rng.normal(size=S)
     ctx = dict(policy=torch.from_numpy(pi), reward=torch.from_numpy(R))
-    for reward_on in ("true", "believed"):
+    for reward_on in ("true_state", "believed"):
         V_opt = O.worst_case_values(P, pi, R, gamma, B, term, reward_on)
         kernels = {kind: make_adversary(kind).kernel(m, reward_on=reward_on, **ctx).numpy()
                    for kind in ("none", "uniform", "critic", "optimal")}
@@ -336,7 +336,7 @@ def test_no_optimal_policy_example_closed_form(both):
         v1 = gamma * min(p, q)
         v2 = gamma * (min(1 - p, 1 - q) if both else 1 - q)
         for solver in ("value_iteration", "policy_iteration"):
-            for reward_on in ("true", "believed"):
+            for reward_on in ("true_state", "believed"):
                 res = solve_optimal_adversary(m, pi, EXAMPLE_R, reward_on=reward_on,
                                               solver=solver)
                 v = res.values.numpy()
@@ -354,7 +354,7 @@ def test_no_optimal_policy_example_closed_form(both):
         assert float(best2[1]) == pytest.approx(gamma) and float(best2[0]) == 0.0
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 def test_optimal_adversary_bellman_fixed_point_on_a_larger_grid(reward_on):
     """12 x 12 grid with slip (too big to enumerate adversaries): the returned values solve
     Eq. 6 (checked with a numpy backup over every s_hat in B(s)), both solvers agree, and

@@ -91,7 +91,7 @@ def test_choice_constants():
     assert IRL_INNER == ("best_response", "robust")
     assert IRL_QP == ("max_margin", "projection")
     assert IRL_SELECT == ("last", "closest", "mixture")
-    assert REWARD_ON == ("believed", "true")
+    assert REWARD_ON == ("believed", "true_state")
 
 
 def test_configs_are_frozen_hashable_and_use_tuples():
@@ -138,7 +138,7 @@ def _custom() -> ExperimentConfig:
             perturb_radius=2,
             perturb_goal=True,
             terminal_goal=True,
-            reward_on="true",
+            reward_on="true_state",
         ),
         features=FeaturesConfig(kind="one_hot"),
         true_weights=tuple(float(i) / 12 for i in range(12)),
@@ -201,7 +201,7 @@ def test_load_reads_yaml_quirks(tmp_path):
     path.write_text("irl:\n  tol: 1e-4\nenv:\n  reward_on: true\n  slip: 0\n")
     cfg = load_config(path)
     assert cfg.irl.tol == 1e-4
-    assert cfg.env.reward_on == "true"
+    assert cfg.env.reward_on == "true_state"  # the old spelling, renamed
     assert cfg.env.slip == 0.0 and isinstance(cfg.env.slip, float)
 
 

@@ -21,7 +21,7 @@ CARD_KEYS = {"name", "description", "command", "seed", "q_network", "dqn", "metr
 
 
 def _grid_cfg(**dqn):
-    return parse_config({"name": "tiny", "env": {"terminal_goal": True, "reward_on": "true"},
+    return parse_config({"name": "tiny", "env": {"terminal_goal": True, "reward_on": "true_state"},
                          "true_weights": [1, 0, 0, -1, 0], "adversary": {"kind": "critic"},
                          "dqn": {"frames": 1024, "num_envs": 16, "max_steps": 20,
                                  "eval_episodes": 32, "demo_episodes": 32,

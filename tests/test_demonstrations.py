@@ -140,7 +140,7 @@ def test_empirical_expectations_match_exact_within_standard_errors(terminal_goal
         assert bool((demos.lengths == 250).all())
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 def test_discounted_return_matches_policy_evaluation(reward_on):
     samdp, kernel, policy, phi = _grid_setup()
     reward = phi @ torch.tensor([0.5, -1.0, 0.25, 2.0], dtype=torch.float64)
@@ -151,7 +151,7 @@ def test_discounted_return_matches_policy_evaluation(reward_on):
     assert returns.shape == (4000,) and returns.dtype == torch.float64
     _within_se(returns, torch.tensor(exact, dtype=torch.float64))
     # the recorded per-step reward is R(s_t) or R(o_t), exactly
-    source = demos.state if reward_on == "true" else demos.observed
+    source = demos.state if reward_on == "true_state" else demos.observed
     expected = torch.where(demos.valid, reward[source], 0.0)
     torch.testing.assert_close(demos.reward, expected, rtol=0, atol=0)
 

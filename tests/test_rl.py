@@ -111,7 +111,7 @@ def _check_best_response(m, R, K, reward_on, *, restarts=4):
     return br, best_det
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 @pytest.mark.parametrize("shape", [(2, 2), (2, 3)])
 def test_best_response_beats_deterministic_on_small_grids(shape, reward_on):
     g = _grid(*shape, slip=0.1 if shape == (2, 3) else 0.0)
@@ -127,12 +127,12 @@ def test_best_response_beats_deterministic_on_3x3():
     R = _grid_reward(g)
     kernels = _grid_kernels(g, m, R)
     # uniform: a stochastic kernel where the best observation policy is stochastic
-    br, best_det = _check_best_response(m, R, kernels["uniform"], "true")
+    br, best_det = _check_best_response(m, R, kernels["uniform"], "true_state")
     assert br.value > best_det + 1e-3
 
 
 @pytest.mark.parametrize("kind", ["rs", "critic"])
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 def test_best_response_beats_deterministic_on_3x3_kinds(kind, reward_on):
     g = _grid(3, 3, danger=((1, 1),), slip=0.1)
     m = g.build()
@@ -151,7 +151,7 @@ def test_best_response_beats_deterministic_on_random_samdps(seed):
     stochastic = O.random_kernel(rng, B)
     deterministic = O.deterministic_kernel([rng.choice(b) for b in B], S)
     for K in (stochastic, deterministic):
-        for reward_on in ("true", "believed"):
+        for reward_on in ("true_state", "believed"):
             _check_best_response(m, R, K, reward_on)
 
 
@@ -200,7 +200,7 @@ def _rso_cases():
     return cases
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 @pytest.mark.parametrize("case", range(5))
 def test_rso_danskin_beats_every_deterministic_policy(case, reward_on):
     m, R = _rso_cases()[case]
@@ -210,7 +210,7 @@ def test_rso_danskin_beats_every_deterministic_policy(case, reward_on):
     assert res.value >= det.max() - 1e-6, (res.value, det.max())
     assert res.value == pytest.approx(max(res.restarts), abs=1e-8)
     # weak duality with nu = identity (s is in every B(s) here): J_RSO <= clean optimum
-    if all(s in b for s, b in enumerate(B)) and reward_on == "true":
+    if all(s in b for s, b in enumerate(B)) and reward_on == "true_state":
         assert res.value <= value_iteration(m, torch.from_numpy(R)).value + 1e-9
 
 
@@ -220,7 +220,7 @@ def test_rso_alternating_reports_its_best_iterate(case):
     uniform start's RSO value, and the value is the exact worst case of its policy."""
     m, R = _rso_cases()[case]
     P, p0, gamma, B, term = _np(m)
-    res = _check_rso(m, R, "true", "alternating", restarts=2, steps=200, rounds=6)
+    res = _check_rso(m, R, "true_state", "alternating", restarts=2, steps=200, rounds=6)
     S, A = m.num_states, m.num_actions
     uniform = np.full((S, A), 1.0 / A)
     assert res.history[0] == pytest.approx(
@@ -248,7 +248,7 @@ def test_rso_no_optimal_policy_example_reaches_closed_form(both, method):
     """J(p, q) = gamma / 2 * (min(p, q) + (1 - q)) (or + min(1 - p, 1 - q)): max gamma / 2."""
     gamma = 0.9
     m, R = _example(gamma, both)
-    res = _check_rso(m, R, "true", method, restarts=3, steps=300, init=EXAMPLE_INIT)
+    res = _check_rso(m, R, "true_state", method, restarts=3, steps=300, init=EXAMPLE_INIT)
     assert res.value == pytest.approx(gamma / 2, abs=1e-6)
     p, q = float(res.policy[0, 0]), float(res.policy[1, 0])
     closed = gamma / 2 * (min(p, q) + (min(1 - p, 1 - q) if both else 1 - q))
@@ -265,7 +265,7 @@ def test_rso_alternating_oscillates_on_the_symmetric_example():
     """
     gamma = 0.9
     m, R = _example(gamma, True)
-    res = _check_rso(m, R, "true", "alternating", restarts=2, steps=200, rounds=6,
+    res = _check_rso(m, R, "true_state", "alternating", restarts=2, steps=200, rounds=6,
                      init=EXAMPLE_INIT)
     assert res.history[0] == pytest.approx(0.135, abs=1e-9)
     assert len(res.history) == 7
@@ -299,7 +299,7 @@ def test_rso_needs_a_stochastic_policy(method):
     assert det.max() == pytest.approx(0.0, abs=1e-12)
     init = torch.tensor([[0.9, 0.1], [0.1, 0.9], [0.5, 0.5], [0.5, 0.5], [0.5, 0.5]],
                         dtype=torch.float64)
-    res = _check_rso(m, R, "true", method, restarts=3, steps=300, init=init)
+    res = _check_rso(m, R, "true_state", method, restarts=3, steps=300, init=init)
     assert res.value == pytest.approx(gamma**2 / 4, abs=1e-6)
     assert float(res.policy[0, 0]) == pytest.approx(0.5, abs=2e-3)
     assert float(res.policy[1, 0]) <= 0.5 + 2e-3
@@ -319,5 +319,5 @@ def test_rso_danskin_single_start_from_uniform_reaches_deterministic_optimum():
     det, _ = O.deterministic_rso_values(P, R, gamma, B, p0, term)
     assert det.max() == pytest.approx(8.421388568515166, abs=1e-9)
     uniform = torch.full((4, 2), 0.5, dtype=torch.float64)
-    res = _check_rso(m, R, "true", "danskin", restarts=1, steps=300, init=uniform)
+    res = _check_rso(m, R, "true_state", "danskin", restarts=1, steps=300, init=uniform)
     assert res.value >= det.max() - 1e-6, res.value

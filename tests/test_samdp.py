@@ -53,7 +53,7 @@ def test_evaluation_occupancy_features_match_numpy(seed, terminal):
     # the same kernel in the three accepted forms
     forms = [torch.from_numpy(K), K, PerturbationKernel.from_dense(torch.from_numpy(K))]
     for kernel in forms:
-        for reward_on in ("true", "believed"):
+        for reward_on in ("true_state", "believed"):
             V = O.evaluate(P, pi, K, R, gamma, term, reward_on)
             R_eff = O.effective_reward(R, K, reward_on)
             Q = O.q_values(P, V, R_eff, gamma, term)
@@ -91,7 +91,7 @@ def test_no_adversary_is_identity_kernel():
     m = _build(P, p0, gamma, B, term)
     pi, R = O.random_policy(rng, 5, 3), rng.normal(size=5)
     V = O.evaluate(P, pi, np.eye(5), R, gamma, term)
-    for reward_on in ("true", "believed"):
+    for reward_on in ("true_state", "believed"):
         res = policy_evaluation(m, torch.from_numpy(pi), torch.from_numpy(R), None,
                                 reward_on=reward_on)
         np.testing.assert_allclose(res.v.numpy(), V, atol=ATOL, rtol=0)
@@ -112,7 +112,7 @@ def test_hand_worked_two_state_chain():
     K = PerturbationKernel.deterministic(torch.tensor([1, 1]))
     assert policy_evaluation(m, pi, R, K, reward_on="believed").v.tolist() == pytest.approx(
         [4.0, 4.0], abs=1e-9)
-    assert policy_evaluation(m, pi, R, K, reward_on="true").v.tolist() == pytest.approx(
+    assert policy_evaluation(m, pi, R, K, reward_on="true_state").v.tolist() == pytest.approx(
         [3.0, 4.0], abs=1e-9)
     mt = TabularSAMDP.from_dense(P, torch.tensor([1.0, 0.0]), 0.5, [[0, 1], [1]],
                                  terminal=[False, True])
@@ -408,7 +408,7 @@ def test_iterative_operators_on_a_larger_grid():
     pi = O.random_policy(rng, S, 4)
     R = rng.normal(size=S)
     kernel = PerturbationKernel.from_dense(torch.from_numpy(K))
-    for reward_on in ("true", "believed"):
+    for reward_on in ("true_state", "believed"):
         V = O.evaluate(P, pi, K, R, g.gamma, term, reward_on)
         res = policy_evaluation(m, torch.from_numpy(pi), torch.from_numpy(R), kernel,
                                 reward_on=reward_on)

@@ -162,7 +162,7 @@ def test_to_policy_result_values_the_greedy_policy_exactly():
     K = PerturbationKernel(m.perturb_set, m.perturb_mask.double()
                            / m.perturb_mask.sum(1, keepdim=True))
     res = sarsa(m, R, K, episodes=50, seed=1)
-    for reward_on in ("true", "believed"):
+    for reward_on in ("true_state", "believed"):
         pr = res.to_policy_result(m, R, K, reward_on)
         ref = policy_evaluation(m, res.policy, R, K, reward_on=reward_on)
         assert pr.method == "sarsa"
@@ -334,7 +334,7 @@ def test_eq66_fixed_point():
     assert np.abs(q65 - q_fp).max() > 1.0
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 def test_deterministic_alias_updates_the_shown_state(reward_on):
     # nu shows state 1 as 0. Per episode, o = 0 is seen at s = 0 and at s = 1 (once each,
     # with independent uniform actions), then o = 2 at the terminal s = 2. Fixed point:
@@ -343,7 +343,7 @@ def test_deterministic_alias_updates_the_shown_state(reward_on):
     gamma = 0.5
     m, P, K = _alias_chain((1.0, 0.0), gamma=gamma)
     R = np.array([1.0, 2.0, 4.0])
-    r1 = R[1] if reward_on == "true" else R[0]
+    r1 = R[1] if reward_on == "true_state" else R[0]
     q = 0.5 * (R[0] + r1 + gamma * R[2]) / (1 - gamma / 2)  # 10/3 or 8/3
     expected = np.array([[q, q], [-7.0, -7.0], [R[2], R[2]]])
     oracle, W = td_fixed_point(P, m.initial.numpy(), gamma, K, R, m.terminal.numpy(), 100,
@@ -386,7 +386,7 @@ def test_stochastic_alias_chain_fixed_point():
     np.testing.assert_allclose(q_mean, expected, atol=0.05)
 
 
-@pytest.mark.parametrize("reward_on", ["true", "believed"])
+@pytest.mark.parametrize("reward_on", ["true_state", "believed"])
 def test_uniform_kernel_grid_fixed_point(reward_on):
     # nu uniform over B(s) on the 3x3 grid, epsilon = 1: Q converges to the visitation-
     # weighted fixed point of td_fixed_point. Measured over several seed blocks: the mean of

@@ -33,7 +33,7 @@ class Adversary(ABC):
 
     def attack(self, samdp: TabularSAMDP, *, policy: Tensor | None = None,
                reward: Tensor | None = None, values: Tensor | None = None,
-               q: Tensor | None = None, reward_on: str = "true") -> PerturbationKernel:
+               q: Tensor | None = None, reward_on: str = "true_state") -> PerturbationKernel:
         """The sparse kernel nu(. | s) of this adversary on ``samdp``."""
         kernel = self._attack(samdp, policy=policy, reward=reward, values=values, q=q,
                               reward_on=reward_on)

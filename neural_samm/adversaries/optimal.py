@@ -8,7 +8,7 @@ iteration on the optimal-adversary Bellman operator of Eq. 6:
     (T^pi V)(s) = min_{s_hat in B(s)} r(s, s_hat)
                   + gamma * sum_a pi(a | s_hat) sum_s' P(s'|s, a) V(s')
 
-with r(s, s_hat) = R(s) for ``reward_on="true"`` and R(s_hat) for ``"believed"``.
+with r(s, s_hat) = R(s) for ``reward_on="true_state"`` and R(s_hat) for ``"believed"``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-from ..samdp.operators import REWARD_ON, _check_policy, _check_reward, _tolerance_reached
+from ..samdp.operators import _check_policy, _check_reward, _tolerance_reached, check_reward_on
 from .base import Adversary, require
 from .simple import choose, first_best
 
@@ -59,7 +59,7 @@ SOLVERS = ("auto", "value_iteration", "policy_iteration")
 
 
 def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
-                            reward_on: str = "true", tol: float = 1e-10,
+                            reward_on: str = "true_state", tol: float = 1e-10,
                             max_iter: int = 100_000, solver: str = "auto"
                             ) -> OptimalAdversaryResult:
     """The optimal adversary nu*(pi) via the optimal-adversary Bellman operator (Eq. 6).
@@ -74,7 +74,7 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
         samdp: the SA-MDP.
         policy: ``[S, A]`` observation policy pi(a | s_hat).
         reward: ``[S]`` state reward.
-        reward_on: ``"true"`` (R(s), Eq. 6) or ``"believed"`` (R(s_hat)).
+        reward_on: ``"true_state"`` (R(s), Eq. 6) or ``"believed"`` (R(s_hat)).
         tol: sup-norm accuracy of the values (value iteration).
         solver: ``"auto"``, ``"value_iteration"`` or ``"policy_iteration"``.
 
@@ -84,12 +84,11 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
     Cost: ``O(S * (A * M + J * A))`` per backup, ``O(S * J * A)`` memory.
     """
-    if reward_on not in REWARD_ON:
-        raise ValueError(f"reward_on must be one of {', '.join(REWARD_ON)}; got {reward_on!r}")
+    reward_on = check_reward_on(reward_on)
     policy = _check_policy(samdp, policy)
     reward = _check_reward(samdp, reward)
     pi_shown = policy[samdp.perturb_set]  # [S, J, A]
-    if reward_on == "true":
+    if reward_on == "true_state":
         r = reward.unsqueeze(1).expand(samdp.perturb_set.shape)
     else:
         r = reward[samdp.perturb_set]

@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 from ..atomic import atomic_write
-from ..samdp import REWARD_ON, PerturbationKernel, TabularSAMDP
+from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on
 
 __all__ = [
     "DEMONSTRATION_FIELDS",
@@ -264,11 +264,11 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
                           adversary_kernel: PerturbationKernel | Tensor | None = None, *,
                           episodes: int, max_steps: int, seed: int,
                           reward: Tensor | None = None,
-                          reward_on: str = "true") -> Demonstrations:
+                          reward_on: str = "true_state") -> Demonstrations:
     """Roll out an observation policy under an adversary kernel, all episodes at once.
 
     Each episode starts at s_0 ~ P0. At step t: o_t ~ nu(. | s_t), a_t ~ pi(. | o_t), the
-    step records (s_t, o_t, a_t, r_t) with r_t = R(s_t) (``reward_on="true"``) or R(o_t)
+    step records (s_t, o_t, a_t, r_t) with r_t = R(s_t) (``reward_on="true_state"``) or R(o_t)
     (``"believed"``), then s_{t+1} ~ P(. | s_t, a_t). An episode ends after a terminal state
     (``done`` there) or after ``max_steps`` steps. The loop runs over time steps, every
     draw is vectorised over the N episodes (inverse CDF with a seeded ``torch.Generator`` on
@@ -284,7 +284,7 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
         max_steps: the horizon, >= 1.
         seed: seed of the generator.
         reward: ``[S]`` state reward to record (default: zeros).
-        reward_on: ``"true"`` or ``"believed"`` (which state earns the recorded reward).
+        reward_on: ``"true_state"`` or ``"believed"`` (which state earns the recorded reward).
 
     Returns:
         :class:`Demonstrations` with ``state``/``observed`` ``[N, T]`` long.
@@ -302,8 +302,7 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
     max_steps = _check_count(max_steps, "max_steps")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an int, got {seed!r}")
-    if reward_on not in REWARD_ON:
-        raise ValueError(f"reward_on must be one of {', '.join(REWARD_ON)}; got {reward_on!r}")
+    reward_on = check_reward_on(reward_on)
     device = samdp.device
     S, A = samdp.num_states, samdp.num_actions
     kernel = samdp.as_kernel(adversary_kernel)
@@ -333,7 +332,7 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
     for _ in range(max_steps):
         o = kernel.index[s, _draw(kernel_cdf[s], gen)]  # [N]
         a = _draw(policy_cdf[o], gen)  # [N]
-        r = reward[s] if reward_on == "true" else reward[o]
+        r = reward[s] if reward_on == "true_state" else reward[o]
         term = samdp.terminal[s] & alive
         cols["state"].append(s.where(alive, 0))
         cols["observed"].append(o.where(alive, 0))

@@ -52,7 +52,7 @@ class Problem:
         true_features: ``[S, k*]`` the features the true reward is defined on.
         true_weights: ``[k*]`` w*.
         true_reward: ``[S]`` R = true_features w*.
-        reward_on: ``"believed"`` or ``"true"``.
+        reward_on: ``"believed"`` or ``"true_state"``.
         features_config: the ``features`` section (``joint`` training happens in IRL).
         observations: ``[S, *obs]`` every state's observation in the learner's mode.
     """

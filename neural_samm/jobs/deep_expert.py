@@ -262,9 +262,9 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     require_own_expert(cfg, "train-expert")
     kind = env_attack_kind(cfg)
     _check_unused_dqn_keys(cfg)
-    if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true":
+    if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true_state":
         raise ConfigError(["env.reward_on: a deep grid expert collects the reward of the true "
-                           "state (GridEnv pays R(s_t)); set env.reward_on: true so the "
+                           "state (GridEnv pays R(s_t)); set env.reward_on: true_state so the "
                            "tabular IRL that starts from it models the same reward"], cfg.name)
     dqn_cfg = _dqn_config(cfg)
     problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)

@@ -183,7 +183,9 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
     if loaded.policy is None:
         raise ValueError(f"{where}: not a grid model (no policy.pt); tabular IRL needs a "
                          "grid expert")
-    theirs, ours = loaded.card["config"], config_to_dict(cfg)
+    # through the schema, so a card written with an older spelling compares as it reads now
+    their_cfg = parse_config(loaded.card["config"])
+    theirs, ours = config_to_dict(their_cfg), config_to_dict(cfg)
     for key in sorted(set(theirs["env"]) | set(ours["env"])):
         if theirs["env"].get(key) != ours["env"].get(key):
             raise ValueError(f"{where} was trained on another world: env.{key} is "
@@ -192,7 +194,7 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
         if theirs[key] != ours[key]:
             raise ValueError(f"{where} was trained on another reward: {key} is "
                              f"{theirs[key]!r} there, {ours[key]!r} here")
-    their_truth = parse_config(theirs).features.resolved_true_kind()
+    their_truth = their_cfg.features.resolved_true_kind(their_cfg.env)
     if their_truth != cfg.features.resolved_true_kind(cfg.env):
         raise ValueError(f"{where} was trained on another reward: its true reward is on "
                          f"{their_truth!r} features")

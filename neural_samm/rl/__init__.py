@@ -35,7 +35,7 @@ __all__ = [
 
 
 def evaluate(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, adversary_kernel=None, *,
-             reward_on: str = "true") -> PolicyValues:
+             reward_on: str = "true_state") -> PolicyValues:
     """V, Q and the objective E_P0 V of an observation policy under a fixed adversary.
 
     ``adversary_kernel`` is ``None`` (no attack), a dense ``[S, S]`` kernel or a
@@ -46,7 +46,7 @@ def evaluate(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, adversary_kern
 
 
 def optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
-                      reward_on: str = "true", tol: float = 1e-10) -> OptimalAdversaryResult:
+                      reward_on: str = "true_state", tol: float = 1e-10) -> OptimalAdversaryResult:
     """The optimal adversary nu*(pi) for a fixed policy (Theorem 1, Eq. 6).
 
     Returns ``.kernel [S, S]`` (dense; ``.sparse`` for large problems), ``.values [S]``,

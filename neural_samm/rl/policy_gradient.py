@@ -119,7 +119,7 @@ def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, to
 
 
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
-                  reward_on: str = "true", restarts: int = 4, steps: int = 500,
+                  reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                   tol: float = 1e-10, seed: int = 0, init: Tensor | None = None
                   ) -> PolicyResult:
     """The best observation policy against a fixed adversary: max_pi E_P0 V_{pi o nu}.
@@ -132,7 +132,7 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         samdp: the SA-MDP.
         reward: ``[S]`` state reward.
         adversary_kernel: the fixed nu (``None``: no attack; then value iteration is exact).
-        reward_on: ``"true"`` or ``"believed"`` (see :mod:`neural_samm.samdp.operators`).
+        reward_on: ``"true_state"`` or ``"believed"`` (see :mod:`neural_samm.samdp.operators`).
         restarts: number of starts (greedy clean policy, uniform, random ones).
         steps: accepted ascent steps per start.
         tol: relative gain under which a step counts as stalled.

@@ -33,7 +33,7 @@ RSO_METHODS = ("danskin", "alternating")
 
 
 def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin",
-                 reward_on: str = "true", restarts: int = 4, steps: int = 500,
+                 reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                  rounds: int = 20, tol: float = 1e-10, seed: int = 0,
                  init: Tensor | None = None) -> PolicyResult:
     """Maximise E_P0 V_{pi o nu*(pi)} (Eq. 8).
@@ -43,7 +43,7 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         reward: ``[S]`` state reward.
         method: ``"danskin"`` (gradient ascent at the active optimal adversary) or
             ``"alternating"`` (Algorithm 2).
-        reward_on: ``"true"`` or ``"believed"``.
+        reward_on: ``"true_state"`` or ``"believed"``.
         restarts, steps, tol, seed: as in :func:`~neural_samm.rl.best_response`.
         rounds: best-response rounds of the alternating method.
         init: optional ``[S, A]`` warm-start policy.

@@ -8,7 +8,7 @@ The learner is an agent that only sees the shown state: at every step the world 
 true state s_t, the adversary shows o_t ~ nu(. | s_t), the agent picks a_t epsilon-greedily
 on ``Q[o_t]`` and the world moves on the true state, s_{t+1} ~ P(. | s_t, a_t). So the
 Q-table is over *observed* states, ``Q [S, A]`` with ``Q[o, a]``; the agent never indexes
-anything by s_t. Rewards are state rewards: ``reward_on="true"`` pays r_t = R(s_t),
+anything by s_t. Rewards are state rewards: ``reward_on="true_state"`` pays r_t = R(s_t),
 ``"believed"`` pays r_t = R(o_t) (its mean over nu is the believed reward of
 :mod:`neural_samm.samdp.operators`). The paper's r_{t+1} is the reward of the step out of
 s_t; with state rewards that is R(s_t), which matches the library's V = R + gamma P V.
@@ -38,7 +38,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import TabularSAMDP, policy_evaluation
-from ..samdp.operators import _check_reward, _check_reward_on
+from ..samdp.operators import _check_reward, check_reward_on
 from .result import PolicyResult
 
 __all__ = ["SARSA_DEFAULTS", "SARSA_METHODS", "SarsaResult", "sarsa"]
@@ -76,7 +76,7 @@ class SarsaResult:
     visits: Tensor | None = None
 
     def to_policy_result(self, samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None,
-                         reward_on: str = "true") -> PolicyResult:
+                         reward_on: str = "true_state") -> PolicyResult:
         """The greedy policy as a :class:`PolicyResult`, valued exactly.
 
         ``value`` is E_{s ~ P0} V_{pi o nu}(s) of the greedy policy under ``adversary_kernel``
@@ -150,7 +150,7 @@ def _sampler_rows(support: np.ndarray, weight: np.ndarray) -> tuple[list, list]:
 
 
 def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
-          reward_on: str = "true", modified: bool = False,
+          reward_on: str = "true_state", modified: bool = False,
           episodes: int = SARSA_DEFAULTS["episodes"],
           max_steps: int = SARSA_DEFAULTS["max_steps"],
           alpha: float = SARSA_DEFAULTS["alpha"], epsilon: float = SARSA_DEFAULTS["epsilon"],
@@ -185,7 +185,7 @@ def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         reward: ``[S]`` state reward.
         adversary_kernel: the adversary nu(o | s): ``None`` (no attack), a
             :class:`~neural_samm.samdp.PerturbationKernel` or a dense ``[S, S]`` kernel.
-        reward_on: ``"true"`` (R(s_t)) or ``"believed"`` (R(o_t)).
+        reward_on: ``"true_state"`` (R(s_t)) or ``"believed"`` (R(o_t)).
         modified: use Eq. 66 instead of Eq. 65.
         episodes: number of episodes (Table 3: 500).
         max_steps: updates per episode at most (Table 3: 100).
@@ -210,7 +210,7 @@ def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         (torch.Size([9, 4]), torch.Size([500]), 'sarsa')
     """
     S, A = samdp.num_states, samdp.num_actions
-    _check_reward_on(reward_on)
+    reward_on = check_reward_on(reward_on)
     reward_t = _check_reward(samdp, reward)
     episodes = _check_int(episodes, "episodes")
     max_steps = _check_int(max_steps, "max_steps")

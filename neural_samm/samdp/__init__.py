@@ -7,8 +7,10 @@ from .kernel import PerturbationKernel
 from .objectworld import OBJECT_REWARD_TERMS, ObjectWorld, random_objectworld
 from .operators import (
     REWARD_ON,
+    REWARD_ON_RENAMED,
     FeatureExpectations,
     PolicyValues,
+    check_reward_on,
     effective_reward,
     expected_next_value,
     feature_expectations,
@@ -34,6 +36,7 @@ __all__ = [
     "OBJECT_REWARD_TERMS",
     "OBSERVATION_MODES",
     "REWARD_ON",
+    "REWARD_ON_RENAMED",
     "FeatureExpectations",
     "GridEnv",
     "GridGymEnv",
@@ -42,6 +45,7 @@ __all__ = [
     "PerturbationKernel",
     "PolicyValues",
     "TabularSAMDP",
+    "check_reward_on",
     "effective_reward",
     "expected_next_value",
     "feature_expectations",

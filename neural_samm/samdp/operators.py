@@ -7,7 +7,10 @@ true state s acts with the effective policy (pi o nu)(a | s) = sum_o nu(o | s) p
 
 Rewards are state rewards ``R [S]``. ``reward_on`` says which state earns it:
 
-- ``"true"``: R(s_t), the reward of Eq. 4 (what the environment pays).
+- ``"true_state"``: R(s_t), the reward of Eq. 4 (what the environment pays). The old
+  spelling ``"true"`` is accepted for one release with a ``DeprecationWarning``
+  (:func:`check_reward_on`); it was renamed because YAML reads an unquoted ``true`` as a
+  boolean.
 - ``"believed"``: R(nu(s_t)), the reward on the shown state, as in the paper's Appendix A.4
   and in the believed feature expectations of Eq. 11 (for a stochastic kernel, its mean
   sum_o nu(o | s) R(o)).
@@ -18,6 +21,7 @@ of states) and the dense direct solves are kept as test oracles for small S.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -29,8 +33,10 @@ from .tabular import TabularSAMDP
 __all__ = [
     "DENSE_MAX_STATES",
     "REWARD_ON",
+    "REWARD_ON_RENAMED",
     "FeatureExpectations",
     "PolicyValues",
+    "check_reward_on",
     "effective_reward",
     "expected_next_value",
     "feature_expectations",
@@ -40,7 +46,9 @@ __all__ = [
     "policy_evaluation_dense",
 ]
 
-REWARD_ON = ("believed", "true")
+REWARD_ON = ("believed", "true_state")
+#: old spellings of ``reward_on`` values, accepted with a DeprecationWarning for one release
+REWARD_ON_RENAMED = {"true": "true_state"}
 #: problems with at most this many states use dense direct solves where ``dense=None``
 DENSE_MAX_STATES = 400
 
@@ -77,9 +85,20 @@ class FeatureExpectations:
     occupancy: Tensor
 
 
-def _check_reward_on(reward_on: str) -> None:
+def check_reward_on(reward_on: str) -> str:
+    """``reward_on`` checked and normalised: ``"believed"`` or ``"true_state"``.
+
+    The old spelling ``"true"`` gives ``"true_state"`` and a ``DeprecationWarning``;
+    anything else raises ``ValueError`` naming the allowed values.
+    """
+    if reward_on in REWARD_ON_RENAMED:
+        new = REWARD_ON_RENAMED[reward_on]
+        warnings.warn(f"reward_on={reward_on!r} is renamed {new!r}; the old spelling will be "
+                      "refused in the next release", DeprecationWarning, stacklevel=3)
+        return new
     if reward_on not in REWARD_ON:
         raise ValueError(f"reward_on must be one of {', '.join(REWARD_ON)}; got {reward_on!r}")
+    return reward_on
 
 
 def _check_policy(samdp: TabularSAMDP, policy: Tensor) -> Tensor:
@@ -105,7 +124,7 @@ def _check_reward(samdp: TabularSAMDP, reward: Tensor) -> Tensor:
 def effective_reward(samdp: TabularSAMDP, reward: Tensor, kernel: PerturbationKernel,
                      reward_on: str) -> Tensor:
     """``[S]``: the reward earned in true state s under ``reward_on`` (see module docs)."""
-    _check_reward_on(reward_on)
+    reward_on = check_reward_on(reward_on)
     reward = _check_reward(samdp, reward)
     return kernel.believe(reward) if reward_on == "believed" else reward
 
@@ -168,7 +187,7 @@ def _tolerance_reached(delta: float, gamma: float, tol: float) -> bool:
 
 
 def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
-                      adversary_kernel=None, *, reward_on: str = "true", tol: float = 1e-10,
+                      adversary_kernel=None, *, reward_on: str = "true_state", tol: float = 1e-10,
                       max_iter: int = 100_000) -> PolicyValues:
     """V and Q of an observation policy under a fixed adversary (Eq. 4-5), iteratively.
 
@@ -180,7 +199,7 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
         policy: ``[S, A]`` observation policy.
         reward: ``[S]`` state reward.
         adversary_kernel: ``None`` (no attack), a :class:`PerturbationKernel`, or ``[S, S]``.
-        reward_on: ``"true"`` or ``"believed"``.
+        reward_on: ``"true_state"`` or ``"believed"``.
         tol: sup-norm accuracy of V.
         max_iter: backups before giving up (raises ``RuntimeError``).
 
@@ -207,7 +226,7 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
 
 def policy_evaluation_dense(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
-                            adversary_kernel=None, *, reward_on: str = "true") -> PolicyValues:
+                            adversary_kernel=None, *, reward_on: str = "true_state") -> PolicyValues:
     """Direct solve V = (I - gamma P_{pi o nu})^{-1} R_eff (Eq. 4); small S, test oracle."""
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
