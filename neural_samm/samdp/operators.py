@@ -226,7 +226,8 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
 
 def policy_evaluation_dense(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
-                            adversary_kernel=None, *, reward_on: str = "true_state") -> PolicyValues:
+                            adversary_kernel=None, *, reward_on: str = "true_state"
+                            ) -> PolicyValues:
     """Direct solve V = (I - gamma P_{pi o nu})^{-1} R_eff (Eq. 4); small S, test oracle."""
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
