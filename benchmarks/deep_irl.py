@@ -76,7 +76,7 @@ def main() -> None:
     from neural_samm.features import BoxRBFFeatures
     from neural_samm.irl.deep import deep_samm_irl
     from neural_samm.jobs.deep_expert import load_deep_expert
-    from neural_samm.rl.dqn import DQNConfig
+    from neural_samm.rl.deep import DQNConfig
 
     t0 = time.perf_counter()
     expert = load_deep_expert(args.model)

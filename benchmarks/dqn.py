@@ -70,7 +70,7 @@ def _timed(fn):
 
 
 def _cartpole_config(frames: int):
-    from neural_samm.rl.dqn import DQNConfig
+    from neural_samm.rl.deep import DQNConfig
 
     return DQNConfig.cartpole(frames=frames, double_dqn=False, eps_frames=int(0.16 * frames),
                               checkpoint_every=None, seed=0)
@@ -79,7 +79,7 @@ def _cartpole_config(frames: int):
 def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
     from torchrl.envs import GymEnv
 
-    from neural_samm.rl.dqn import evaluate_policy, train_dqn
+    from neural_samm.rl.deep import evaluate_policy, train_dqn
 
     adversary = None
     if attack is not None:
@@ -129,7 +129,7 @@ def run_sb3_cartpole(frames: int, n_envs: int) -> dict:
 
 def run_grid(frames: int, critic: bool) -> dict:
     from neural_samm.adversaries.env_attacks import observation_attack_factory
-    from neural_samm.rl.dqn import DQNConfig, evaluate_policy, train_dqn
+    from neural_samm.rl.deep import DQNConfig, evaluate_policy, train_dqn
     from neural_samm.samdp import paper_grid
     from neural_samm.samdp.torch_env import GridEnv
 

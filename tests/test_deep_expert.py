@@ -172,7 +172,7 @@ def test_shipped_model(model):
 def test_resume_of_an_interrupted_job_ends_like_an_uninterrupted_one(tmp_path, monkeypatch):
     """train-expert --resume: a run stopped at its first checkpoint and resumed writes the
     same Q-network as a run that was never stopped."""
-    from neural_samm.rl import dqn as dqn_module
+    from neural_samm.rl import deep as dqn_module
 
     cfg = _grid_cfg(frames=1024, checkpoint_every=512)
     full = train_deep_expert(cfg, tmp_path / "full", progress=False)

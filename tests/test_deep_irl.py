@@ -12,7 +12,7 @@ from neural_samm.eval import reward_correlation
 from neural_samm.features import BoxRBFFeatures, PaperGridFeatures, feature_table
 from neural_samm.irl.deep import FeatureReward, deep_samm_irl, rollout_feature_expectations
 from neural_samm.rl import best_response
-from neural_samm.rl.dqn import DQNConfig
+from neural_samm.rl.deep import DQNConfig
 from neural_samm.samdp import GridEnv, feature_expectations, paper_grid
 
 

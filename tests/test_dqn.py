@@ -1,4 +1,4 @@
-"""DQN (neural_samm.rl.dqn): config validation, networks, exact resumption, learning."""
+"""DQN (neural_samm.rl.deep): config validation, networks, exact resumption, learning."""
 
 from __future__ import annotations
 
@@ -7,21 +7,22 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.envs import GymEnv
+from torchrl.collectors import Collector
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase, GymEnv, RewardSum, TransformedEnv
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 
-from neural_samm.rl.dqn import (
+from neural_samm.rl.deep import (
     CHECKPOINT_NAME,
     DQNConfig,
-    _attack_effect,
-    _EpisodeTracker,
-    _TargetUpdate,
     evaluate_policy,
     load_checkpoint,
     make_q_network,
     train_dqn,
 )
+from neural_samm.rl.deep.learner import make_target_update
+from neural_samm.rl.deep.records import History, attack_effect
 from neural_samm.samdp import GridWorld, paper_grid
 from neural_samm.samdp.torch_env import GridEnv
 
@@ -99,27 +100,60 @@ def test_make_q_network_shapes_and_errors():
 
 
 # ----------------------------------------------------------------------------- pieces
+class _ScriptedEnv(EnvBase):
+    """2 sub-envs whose reward, done and terminated at step t (a global step counter, not
+    reset by partial resets) are read off tables ``[2, T]``."""
+
+    def __init__(self, reward, done, terminated):
+        super().__init__(batch_size=(2,))
+        self.table = {"reward": reward, "done": done, "terminated": terminated}
+        self.t = 0
+        self.observation_spec = Composite(observation=Unbounded((2, 1)), shape=(2,))
+        self.action_spec = Categorical(1, shape=(2,))
+        self.reward_spec = Unbounded((2, 1))
+
+    def _reset(self, td):
+        return TensorDict({"observation": torch.full((2, 1), float(self.t)),
+                           **{k: torch.zeros(2, 1, dtype=torch.bool)
+                              for k in ("done", "terminated", "truncated")}}, [2])
+
+    def _step(self, td):
+        t, self.t = self.t, self.t + 1
+        done, term = self.table["done"][:, t], self.table["terminated"][:, t]
+        return TensorDict({"observation": torch.full((2, 1), float(self.t)),
+                           "reward": self.table["reward"][:, t].unsqueeze(-1),
+                           "done": done.unsqueeze(-1), "terminated": term.unsqueeze(-1),
+                           "truncated": (done & ~term).unsqueeze(-1)}, [2])
+
+    def _set_seed(self, seed):
+        return seed
+
+
 def test_episode_tracker_matches_hand_computation():
-    # 2 sub-envs, two batches of 4 steps; rewards r and done flags by hand
-    tr = _EpisodeTracker(2)
+    # 2 sub-envs, two batches of 4 steps; rewards r and done flags by hand, summed by the
+    # RewardSum transform of the training env and recorded by History, as in train_dqn
     r1 = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 1.0, 1.0, 1.0]])
     d1 = torch.tensor([[False, True, False, True], [False, False, False, False]])
     t1 = torch.tensor([[False, True, False, False], [False, False, False, False]])
-    batch = TensorDict({"next": {"reward": r1.unsqueeze(-1), "done": d1.unsqueeze(-1),
-                                 "terminated": t1.unsqueeze(-1)}}, [2, 4])
-    tr.update(batch, 2, frames_before=0)
     r2 = torch.tensor([[5.0, 0.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.0]])
     d2 = torch.tensor([[True, False, False, False], [False, True, False, False]])
-    batch2 = TensorDict({"next": {"reward": r2.unsqueeze(-1), "done": d2.unsqueeze(-1),
-                                  "terminated": d2.unsqueeze(-1)}}, [2, 4])
-    tr.update(batch2, 2, frames_before=8)
-    returns, successes, end_frames = tr.tensors()
+    env = TransformedEnv(_ScriptedEnv(torch.cat([r1, r2], 1), torch.cat([d1, d2], 1),
+                                      torch.cat([t1, d2], 1)), RewardSum())
+    tr = History()
+    collector = Collector(env, None, frames_per_batch=8, total_frames=16,
+                          auto_register_policy_transforms=False)
+    for batch in collector:
+        tr.add_episodes(batch, 2)
+        tr.frames += batch.numel()
+    collector.shutdown()
+    returns, successes, end_frames = tr.episodes()
     # env 0: [1+2], [3+4] (truncated), [5]; env 1: [1+1+1+1 + 1+2]
     assert returns.tolist() == [3.0, 7.0, 5.0, 7.0]
     assert successes.tolist() == [True, False, True, True]
     # two frames per time step: step t (0-based) ends at frame frames_before + 2 (t + 1)
     assert end_frames.tolist() == [4, 8, 10, 12]
-    assert tr.running.tolist() == [0.0, 0.0]
+    running = batch["next", "episode_reward"][:, -1].flatten()  # the sums carried on
+    assert running.tolist() == [0.0, 0.0]
 
 
 def _tiny_loss(seed=0):
@@ -139,13 +173,13 @@ def _perturb_online(loss, i):
 
 def test_fast_soft_update_equals_torchrl_soft_update_bitwise():
     a, b = _tiny_loss(), _tiny_loss()
-    ref, fast = SoftUpdate(a, tau=0.3), _TargetUpdate(b, DQNConfig.grid(tau=0.3))
+    ref, fast = SoftUpdate(a, tau=0.3), make_target_update(b, DQNConfig.grid(tau=0.3))
     before = [t.clone() for t in b.target_value_network_params.values(True, True)]
     for i in range(5):
         _perturb_online(a, i)
         _perturb_online(b, i)
         ref.step()
-        fast.step(i + 1)
+        fast.step()
     ta = list(a.target_value_network_params.values(True, True))
     tb = list(b.target_value_network_params.values(True, True))
     assert all(torch.equal(x, y) for x, y in zip(ta, tb, strict=True))
@@ -155,14 +189,14 @@ def test_fast_soft_update_equals_torchrl_soft_update_bitwise():
 
 def test_hard_update_copies_every_n_updates():
     loss = _tiny_loss()
-    upd = _TargetUpdate(loss, DQNConfig(target_update="hard", target_update_every=3))
+    upd = make_target_update(loss, DQNConfig(target_update="hard", target_update_every=3))
     online = loss.value_network_params.flatten_keys()
     target = loss.target_value_network_params.flatten_keys()
     key = next(iter(online.keys()))
     copied = []
     for i in range(1, 8):
         _perturb_online(loss, i)
-        upd.step(i)
+        upd.step()
         copied.append(bool(torch.equal(online[key], target[key])))
     assert copied == [False, False, True, False, False, True, False]
 
@@ -174,12 +208,12 @@ def test_attack_effect_hand_example():
         q.weight.copy_(torch.tensor([[2.0, 0.0], [1.0, 3.0]]))
     td = TensorDict({"clean_observation": torch.tensor([[1.0, 0.0], [1.0, 0.0]]),
                      "observation": torch.tensor([[0.0, 1.0], [1.0, 0.0]])}, [2])
-    eff = _attack_effect(q, td)
+    eff = attack_effect(q, td)
     # |Q(clean) - Q(shown)|: row 0: |2-0|, |1-3| -> 2; row 1: 0 -> mean 1.0
     assert eff["q_abs_diff"] == pytest.approx(1.0)
     assert eff["action_changed"] == pytest.approx(0.5)  # row 0 flips 0 -> 1
     assert eff["value_loss"] == pytest.approx(0.5)  # row 0: Q(o,0) - Q(o,1) = 2 - 1
-    assert _attack_effect(q, td.exclude("clean_observation")) is None
+    assert attack_effect(q, td.exclude("clean_observation")) is None
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -272,6 +306,28 @@ def test_resume_equals_uninterrupted_run_cartpole(tmp_path):
     _resume_case(lambda: GymEnv("CartPole-v1"), cfg, tmp_path)
     ck = load_checkpoint(tmp_path / CHECKPOINT_NAME)
     assert ck["config"]["hidden"] == (32, 32) and ck["updates"] == 4 * (1792 // 256 - 1)
+
+
+def test_resume_mid_interval_of_hard_target_updates(tmp_path):
+    # 4 updates per batch from the first batch on: 12 before the boundary at 768 frames, a
+    # copy every 5, so HardUpdate's counter (12 % 5 = 2) must resume mid-interval
+    cfg = DQNConfig.grid(frames=1536, init_random_frames=256, checkpoint_every=768,
+                         updates_per_batch=4, eps_frames=1024, target_update="hard",
+                         target_update_every=5, seed=2)
+    _resume_case(_grid_env(seed=2), cfg, tmp_path)
+    assert load_checkpoint(tmp_path / CHECKPOINT_NAME)["updates"] == 4 * 6
+
+
+def test_importing_the_solvers_does_not_import_torchrl():
+    import subprocess
+    import sys
+
+    code = ("import sys, neural_samm.rl, neural_samm.rl.deep as d; d.DQNConfig.grid(); "
+            "d.make_q_network([2], 4); print('torchrl' in sys.modules); d.train_dqn; "
+            "print('torchrl' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["False", "True"]
 
 
 def test_resume_rejects_a_different_config(tmp_path):

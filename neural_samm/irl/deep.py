@@ -36,7 +36,7 @@ from torch import Tensor, nn
 from torchrl.envs import EnvBase, Transform
 
 from ..data import empirical_feature_expectations, record_demonstrations
-from ..rl.dqn import DQNConfig, train_dqn
+from ..rl.deep import DQNConfig, train_dqn
 from .max_margin import projection_step
 
 __all__ = ["DeepIRLIteration", "DeepIRLResult", "FeatureReward", "deep_samm_irl",

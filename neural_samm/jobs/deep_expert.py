@@ -10,7 +10,7 @@ Pipeline (config ``env`` + ``adversary`` + ``dqn``):
    uniform / rs / critic over B(s), the critic reading the learner's live Q-network
    (Appendix B.2); on CartPole uniform noise (``uniform``) or PGD on the live Q-network
    (``critic``) in an L-inf ball of radius ``dqn.eps``;
-3. :func:`neural_samm.rl.dqn.train_dqn` (double DQN, checkpoints every
+3. :func:`neural_samm.rl.deep.train_dqn` (double DQN, checkpoints every
    ``checkpoint_every`` frames, ``resume``);
 4. evaluation of the recorded (epsilon-greedy, ``dqn.demo_epsilon``) expert without
    attack, under its own adversary and under the other attacks of its env (success rate
@@ -30,7 +30,6 @@ shipped in ``models/``).
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import os
 import platform
@@ -120,7 +119,7 @@ def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int
 
 
 def _dqn_config(cfg: ExperimentConfig):
-    from ..rl.dqn import DQNConfig
+    from ..rl.deep import DQNConfig
 
     preset = cfg.dqn.resolved_preset(cfg.env)
     base = DQNConfig.cartpole() if preset == "cartpole" else DQNConfig.grid()
@@ -256,7 +255,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         progress: show progress bars.
         command: the command line recorded in ``card.yaml`` (default: this process's).
     """
-    from ..rl.dqn import train_dqn
+    from ..rl.deep import config_dict, train_dqn
 
     torch.set_num_threads(1)
     require_own_expert(cfg, "train-expert")
@@ -313,7 +312,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         "q_network": {"obs_shape": obs_shape, "num_actions": 2 if problem is None else 4,
                       "hidden": list(dqn_cfg.hidden), "obs_mode": None if problem is None
                       else cfg.dqn.obs},
-        "dqn": dataclasses.asdict(dqn_cfg) | {"hidden": list(dqn_cfg.hidden)},
+        "dqn": config_dict(dqn_cfg) | {"hidden": list(dqn_cfg.hidden)},
         "metrics": metrics,
         "versions": _versions(),
         "files": files,
@@ -351,7 +350,7 @@ class LoadedExpert:
 def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
     """Read a directory written by :func:`train_deep_expert` (tensors with
     ``weights_only=True``); raises ``FileNotFoundError`` naming a missing file."""
-    from ..rl.dqn import make_q_network
+    from ..rl.deep import make_q_network
 
     root = Path(model_dir)
     for name in MODEL_FILES:

@@ -6,6 +6,10 @@
 - :func:`best_response`: the best policy against a fixed adversary (Figure 3b).
 - :func:`rso_optimize`: RSO policy optimisation (Eq. 8; Danskin ascent or Algorithm 2).
 - :func:`sarsa`: the paper-faithful SARSA (Eq. 65) and modified SARSA (Eq. 66).
+
+The deep loop (DQN in TorchRL with an observation adversary in it, checkpoints, evaluation)
+is the subpackage :mod:`neural_samm.rl.deep`; importing this package imports neither it nor
+TorchRL.
 """
 
 from torch import Tensor

@@ -1,0 +1,198 @@
+"""The pieces of the deep loop, built from one seed, and one training phase over them.
+
+:func:`build_learner` makes the environment (with the adversary's transform and TorchRL's
+:class:`~torchrl.envs.transforms.RewardSum` appended), the Q-network, the epsilon-greedy
+actor (:class:`~torchrl.modules.QValueActor`, :class:`~torchrl.modules.EGreedyModule`),
+:class:`~torchrl.objectives.DQNLoss` with its delayed target network and its updater
+(TorchRL's :class:`~torchrl.objectives.HardUpdate`, or :class:`FusedSoftUpdate`, which
+computes what :class:`~torchrl.objectives.SoftUpdate` does at a tenth of the cost), fused
+Adam and the replay buffer. :func:`train_phase` takes ``updates_per_batch`` gradient steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torch import Tensor, nn
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
+from torchrl.envs import EnvBase, RewardSum, Transform
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
+
+from .config import DQNConfig
+from .networks import action_count, make_q_network
+
+__all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make_target_update",
+           "train_phase"]
+
+# keys a transition needs in the replay buffer (DQNLoss reads nothing else)
+_BUFFER_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+                ("next", "done"), ("next", "terminated"), ("next", "truncated"))
+
+
+@dataclass
+class Learner:
+    """Everything :func:`~neural_samm.rl.deep.train_dqn` trains or steps.
+
+    ``env`` has ``n_envs`` sub-envs (1 when unbatched); ``explore`` is the epsilon-greedy
+    actor (the greedy :class:`~torchrl.modules.QValueActor` over ``q_network``, then
+    ``egreedy``); ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps
+    and the gradient clipping sees); ``adversary_rngs`` are the adversary's generators,
+    whose states go into checkpoints."""
+
+    env: EnvBase
+    n_envs: int
+    action_spec: TensorSpec
+    device: torch.device
+    q_network: nn.Module
+    actor: QValueActor
+    egreedy: EGreedyModule
+    explore: TensorDictSequential
+    loss: DQNLoss
+    params: list[Tensor]
+    optimizer: torch.optim.Optimizer
+    target_update: FusedSoftUpdate | HardUpdate
+    buffer: TensorDictReplayBuffer
+    adversary_rngs: list[torch.Generator]
+
+    def remember(self, data: TensorDictBase) -> None:
+        """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads)."""
+        self.buffer.extend(data.select(*_BUFFER_KEYS).reshape(-1))
+
+
+def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
+                  adversary: Callable[[nn.Module], Transform] | None, obs_kind: str,
+                  device: torch.device, init_q_network: nn.Module | None) -> Learner:
+    """Seed torch's RNG with ``cfg.seed``, then build the :class:`Learner` (every random
+    draw below, from ``env_fn`` to the network's initial weights, comes from that seed)."""
+    torch.manual_seed(cfg.seed)
+    env = _checked_env(env_fn(), cfg)
+    n_envs = max(1, env.batch_size.numel())
+    action_spec = env.action_spec_unbatched
+    obs_shape = env.observation_spec["observation"].shape[env.batch_dims:]
+    q_network = make_q_network(obs_shape, action_count(action_spec), cfg.hidden,
+                               obs_kind).to(device)
+    if init_q_network is not None:
+        try:
+            q_network.load_state_dict(init_q_network.state_dict())
+        except RuntimeError as exc:
+            raise ValueError(f"init_q_network does not match the Q-network of this env and "
+                             f"config: {exc}") from None
+    adversary_rngs: list[torch.Generator] = []
+    if adversary is not None:
+        transform = adversary(q_network)
+        if not isinstance(transform, Transform):
+            raise ValueError(f"adversary(q_network) must return a TorchRL Transform; got "
+                             f"{type(transform).__name__}")
+        env = env.append_transform(transform)
+        adversary_rngs = generators_of(transform)
+    env = env.append_transform(RewardSum())  # the training episodes' returns (records.py)
+
+    actor = QValueActor(q_network, in_keys=["observation"], spec=action_spec)
+    egreedy = EGreedyModule(action_spec, eps_init=cfg.eps_start, eps_end=cfg.eps_end,
+                            annealing_num_steps=cfg.eps_frames).to(device)
+    loss = DQNLoss(actor, loss_function=cfg.loss_function, delay_value=True,
+                   double_dqn=cfg.double_dqn, action_space=action_spec)
+    loss.make_value_estimator(gamma=cfg.gamma)
+    params = list(loss.parameters())
+    # fused Adam (torch >= 2.4 on CPU and CUDA): the same update rule in one kernel per
+    # tensor, ~3x cheaper than the per-tensor loop for these small networks
+    optimizer = torch.optim.Adam(params, lr=cfg.lr, fused=device.type in ("cpu", "cuda"))
+    target_update = make_target_update(loss, cfg)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
+    return Learner(env=env, n_envs=n_envs, action_spec=action_spec, device=device,
+                   q_network=q_network, actor=actor, egreedy=egreedy,
+                   explore=TensorDictSequential(actor, egreedy), loss=loss, params=params,
+                   optimizer=optimizer, target_update=target_update, buffer=buffer,
+                   adversary_rngs=adversary_rngs)
+
+
+def _checked_env(env: object, cfg: DQNConfig) -> EnvBase:
+    if not isinstance(env, EnvBase):
+        raise ValueError(f"env_fn must return a TorchRL EnvBase, got {type(env).__name__}")
+    n_envs = max(1, env.batch_size.numel())
+    if cfg.frames_per_batch % n_envs:
+        raise ValueError(f"DQNConfig.frames_per_batch ({cfg.frames_per_batch}) must be a "
+                         f"multiple of the env's batch size ({n_envs})")
+    if "observation" not in env.observation_spec.keys():
+        raise ValueError(f"the env needs an 'observation' key; it has "
+                         f"{list(env.observation_spec.keys())}")
+    return env
+
+
+def generators_of(transform: Transform) -> list[torch.Generator]:
+    """The ``torch.Generator`` attributes of an adversary transform, of the transforms of a
+    ``Compose`` and of their ``attack`` objects, in a fixed order: their states go into the
+    checkpoint so a stochastic adversary resumes exactly too."""
+    found: list[torch.Generator] = []
+    stack = list(getattr(transform, "transforms", [])) or [transform]
+    for t in stack:
+        for obj in (t, getattr(t, "attack", None)):
+            if obj is None:
+                continue
+            for name in sorted(vars(obj)):
+                value = vars(obj)[name]
+                if isinstance(value, torch.Generator) and value.device.type == "cpu":
+                    found.append(value)
+    return found
+
+
+def make_target_update(loss: DQNLoss, cfg: DQNConfig) -> FusedSoftUpdate | HardUpdate:
+    """The target updater for ``cfg``, to ``step()`` after every gradient update: Polyak
+    averaging with ``tau`` (``"soft"``, :class:`FusedSoftUpdate`) or TorchRL's
+    :class:`~torchrl.objectives.HardUpdate`, a copy on every ``target_update_every``-th
+    step (``"hard"``, Mnih et al. 2015)."""
+    if cfg.target_update == "soft":
+        return FusedSoftUpdate(loss, tau=cfg.tau)
+    return HardUpdate(loss, value_network_update_interval=cfg.target_update_every)
+
+
+class FusedSoftUpdate:
+    """Polyak averaging of DQNLoss's target network, ``target <- target + tau * (online -
+    target)``: bitwise what TorchRL's ``SoftUpdate(loss, tau=tau).step()`` computes (tested),
+    in one ``torch._foreach_lerp_`` over the parameter lists read once from DQNLoss's public
+    ``value_network_params`` / ``target_value_network_params``.
+
+    Why not ``SoftUpdate.step()`` itself: it rebuilds ``.data`` views of the nested
+    parameter TensorDicts at every call, ~0.24 ms a step against ~0.02 ms here; on the grid
+    preset (32 updates per phase, MLP [64, 64]) that is ~10% of a training phase (CPU time
+    per phase, median of 40 interleaved phases on one process: 57.3 ms with
+    ``SoftUpdate.step()``, 51.9 ms with this). A ``SoftUpdate`` is still made at
+    construction: it checks ``tau``, makes the initial copy and registers an updater with
+    the loss (DQNLoss warns without one).
+    """
+
+    def __init__(self, loss: DQNLoss, tau: float):
+        SoftUpdate(loss, tau=tau)
+        self.tau = tau
+        online, target = loss.value_network_params, loss.target_value_network_params
+        keys = [k for k, v in online.items(True, True) if v.requires_grad]
+        self._online = [online.get(k).data for k in keys]
+        self._target = [target.get(k).data for k in keys]
+
+    @torch.no_grad()
+    def step(self) -> None:
+        torch._foreach_lerp_(self._target, self._online, self.tau)
+
+
+def train_phase(learner: Learner, cfg: DQNConfig) -> float:
+    """``updates_per_batch`` Adam steps on DQNLoss (Mnih et al. 2015), each followed by the
+    target updater's ``step()``; returns the mean loss. One sampling call draws all the
+    minibatches (the buffer does not change in between, so the distribution is that of one
+    call per update)."""
+    big = learner.buffer.sample(cfg.batch_size * cfg.updates_per_batch)
+    total = torch.zeros(())
+    for batch in big.split(cfg.batch_size):
+        loss = learner.loss(batch)["loss"]
+        learner.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.max_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(learner.params, cfg.max_grad_norm)
+        learner.optimizer.step()
+        learner.target_update.step()
+        total += loss.detach()
+    return float(total) / cfg.updates_per_batch
