@@ -202,7 +202,7 @@ def test_the_critic_hurts_the_shipped_grid_expert_more_than_uniform_noise():
     from torchrl.envs import ExplorationType, set_exploration_type
     from torchrl.modules import EGreedyModule, QValueActor
 
-    from neural_samm.adversaries import observation_attack_factory
+    from neural_samm.adversaries import make_adversary
     from neural_samm.data import record_demonstrations
     from neural_samm.samdp import GridEnv
 
@@ -214,8 +214,8 @@ def test_the_critic_hurts_the_shipped_grid_expert_more_than_uniform_noise():
     for kind in ("uniform", "critic"):
         env = GridEnv(problem.grid, batch_size=(512,), obs_mode="coords",
                       reward=problem.true_reward.float(), max_steps=cfg.dqn.max_steps, seed=11)
-        env = env.append_transform(observation_attack_factory(
-            kind, grid=problem.grid, obs_mode="coords", seed=11)(loaded.q_network))
+        env = env.append_transform(make_adversary(kind).observation_attack(
+            grid=problem.grid, obs_mode="coords", q_network=loaded.q_network, seed=11))
         spec = env.action_spec_unbatched
         policy = TensorDictSequential(
             QValueActor(loaded.q_network, in_keys=["observation"], spec=spec),

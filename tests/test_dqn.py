@@ -247,9 +247,9 @@ def test_resume_equals_uninterrupted_run_grid(tmp_path):
 
 def test_resume_with_a_stochastic_adversary(tmp_path):
     # the uniform attack draws from its own torch.Generator: its state is checkpointed too
-    from neural_samm.adversaries.env_attacks import observation_attack_factory
+    from neural_samm.adversaries import make_adversary
 
-    factory = observation_attack_factory("uniform", grid=GRID, obs_mode="coords")
+    factory = make_adversary("uniform").attack_factory(grid=GRID, obs_mode="coords")
 
     def run(**kw):
         cfg = DQNConfig.grid(frames=2048, init_random_frames=256, checkpoint_every=768,
@@ -314,10 +314,10 @@ def test_dqn_learns_the_5x5_grid():
 
 
 def test_critic_adversary_reads_the_live_q_network(tmp_path):
-    from neural_samm.adversaries.env_attacks import observation_attack_factory
+    from neural_samm.adversaries import make_adversary
 
     seen = []
-    factory = observation_attack_factory("critic", grid=GRID, obs_mode="coords")
+    factory = make_adversary("critic").attack_factory(grid=GRID, obs_mode="coords")
 
     def adversary(q_network):
         seen.append(q_network)

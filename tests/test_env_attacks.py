@@ -26,19 +26,17 @@ from neural_samm.adversaries import (
     EnvAttack,
     EpsBallAttack,
     GoalDistanceAdversary,
-    GoalDistanceAttack,
     GridAttack,
+    KernelAttack,
     ObservationAttack,
     ObservationAttackWrapper,
-    OptimalAttack,
     PGDAttack,
     RandomAdversary,
     UniformSetAttack,
-    make_env_attack,
-    observation_attack_factory,
+    check_ball,
+    make_adversary,
     solve_optimal_adversary,
 )
-from neural_samm.adversaries.env_attacks import check_ball
 from neural_samm.rl import value_iteration
 from neural_samm.samdp import PerturbationKernel, expected_next_value, paper_grid
 from neural_samm.samdp.torch_env import GridEnv, default_reward
@@ -94,14 +92,19 @@ def random_qnet(obs_dim: int = 4, actions: int = 2, seed: int = 0) -> nn.Module:
 
 
 def grid_attack(kind, grid, mode, seed=0):
+    """The grid face of an adversary kind (the critic on a random Q-table, the optimal
+    adversary sampling the uniform kernel)."""
     S = grid.num_states
     q = torch.randn(S, 4, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     samdp = grid.build()
     kernel = RandomAdversary().attack(samdp)
-    if kind == "critic":
-        return make_env_attack(kind, grid=grid, obs_mode=mode,
-                               q_network=TabularQ(q, grid, mode))
-    return make_env_attack(kind, grid=grid, obs_mode=mode, kernel=kernel, seed=seed)
+    return make_adversary(kind, grid=grid).env_attack(
+        grid=grid, obs_mode=mode, q_network=TabularQ(q, grid, mode), kernel=kernel, seed=seed)
+
+
+def ball_attack(kind, eps, q_network, seed=0):
+    """The continuous face of ``uniform`` (eps-ball noise) or ``critic`` (PGD)."""
+    return make_adversary(kind, eps=eps).env_attack(q_network=q_network, seed=seed)
 
 
 # ----------------------------------------------------------------------------- specs
@@ -118,9 +121,10 @@ def test_check_env_specs_grid(kind, mode):
     assert env.observation_spec["clean_observation"] == env.observation_spec["observation"]
 
 
-@pytest.mark.parametrize("kind", ["eps_ball", "pgd"])
+@pytest.mark.parametrize("kind", ["uniform", "critic"])
 def test_check_env_specs_cartpole(kind):
-    attack = make_env_attack(kind, eps=0.05, q_network=random_qnet(), seed=0)
+    attack = ball_attack(kind, 0.05, random_qnet())
+    assert isinstance(attack, EpsBallAttack if kind == "uniform" else PGDAttack)
     env = TransformedEnv(GymEnv("CartPole-v1"), ObservationAttack(attack))
     check_env_specs(env, seed=0)
     td = env.rollout(30)
@@ -299,7 +303,7 @@ def test_rs_matches_the_tabular_goal_distance_kernel():
     for grid in (paper_grid(), paper_grid(perturb_radius=2, perturb_goal=True)):
         S = grid.num_states
         state = torch.arange(S)
-        shown = GoalDistanceAttack(grid, "index")(state, state).shown_state
+        shown = grid_attack("rs", grid, "index")(state, state).shown_state
         tabular = GoalDistanceAdversary.from_grid(grid).kernel(grid.build())
         assert torch.equal(tabular[state, shown], torch.ones(S, dtype=torch.float64))
         # brute force: farthest from the goal in Manhattan distance, first in B(s)'s order
@@ -316,7 +320,7 @@ def test_rs_perturbs_the_reset_observation():
     show = {grid.state(2, 0): grid.state(1, 0), grid.state(0, 4): grid.state(0, 3),
             0: 0, grid.state(2, 2): grid.state(1, 2)}
     env = TransformedEnv(GridEnv(grid, batch_size=(64,), obs_mode="coords", seed=0),
-                         ObservationAttack(GoalDistanceAttack(grid, "coords")))
+                         ObservationAttack(grid_attack("rs", grid, "coords")))
     td = env.reset()
     start = td["state"]
     assert set(start.tolist()) == set(show)
@@ -379,7 +383,7 @@ def test_optimal_attack_frequencies_match_the_kernel():
     dense = kernel.dense()
     n = 4000
     state = torch.arange(S).repeat_interleave(n)
-    out = OptimalAttack(kernel, grid, "index", seed=3)(state, state)
+    out = KernelAttack(kernel, grid, "index", seed=3)(state, state)
     freq = torch.zeros(S, S, dtype=torch.float64)
     freq.index_put_((state, out.shown_state), torch.ones(len(state), dtype=torch.float64),
                     accumulate=True)
@@ -391,7 +395,8 @@ def test_optimal_attack_frequencies_match_the_kernel():
     r = default_reward(grid).double()
     policy = value_iteration(samdp, r).policy
     best = solve_optimal_adversary(samdp, policy, r)
-    shown = OptimalAttack(best, grid, "index")(torch.arange(S), torch.arange(S)).shown_state
+    attack = make_adversary("optimal").env_attack(grid=grid, obs_mode="index", kernel=best.sparse)
+    shown = attack(torch.arange(S), torch.arange(S)).shown_state
     assert torch.equal(shown, best.shown)
 
 
@@ -399,44 +404,46 @@ def test_optimal_attack_rejects_kernels_outside_B_s():
     grid = paper_grid()
     bad = PerturbationKernel.deterministic((torch.arange(25) + 12) % 25)
     with pytest.raises(ValueError, match="outside B"):
-        OptimalAttack(bad, grid, "coords")
+        KernelAttack(bad, grid, "coords")
 
 
-# ----------------------------------------------------------------------------- factory
-def test_factory_errors_name_the_missing_input():
+# ----------------------------------------------------------------------------- faces
+def test_faces_errors_name_the_missing_input():
     grid = paper_grid()
-    with pytest.raises(ValueError, match="one of none, uniform, eps_ball"):
-        make_env_attack("fgsm")
-    with pytest.raises(ValueError, match="grid"):
-        make_env_attack("uniform", obs_mode="coords")
+    with pytest.raises(ValueError, match="one of none, uniform, rs, critic, optimal"):
+        make_adversary("fgsm")
     with pytest.raises(ValueError, match="obs_mode"):
-        make_env_attack("rs", grid=grid)
+        make_adversary("uniform").env_attack(grid=grid)
+    with pytest.raises(ValueError, match="needs the grid"):
+        make_adversary("rs")
     with pytest.raises(ValueError, match="obs_mode must be one of"):
-        make_env_attack("rs", grid=grid, obs_mode="pixels")
-    with pytest.raises(ValueError, match="q_network"):
-        make_env_attack("critic", grid=grid, obs_mode="one_hot")
-    with pytest.raises(ValueError, match="q_network"):
-        make_env_attack("pgd", eps=0.1)
+        make_adversary("rs", grid=grid).env_attack(grid=grid, obs_mode="pixels")
+    with pytest.raises(ValueError, match="needs q_network"):
+        make_adversary("critic").env_attack(grid=grid, obs_mode="one_hot")
+    with pytest.raises(ValueError, match="needs q_network"):
+        make_adversary("critic", eps=0.1).env_attack()
+    with pytest.raises(ValueError, match="cannot attack continuous"):
+        make_adversary("rs", grid=grid).env_attack(q_network=random_qnet())
     with pytest.raises(ValueError, match="eps"):
-        make_env_attack("pgd", q_network=random_qnet())
-    with pytest.raises(ValueError, match="eps must be"):
-        make_env_attack("eps_ball", eps=-1.0)
-    with pytest.raises(ValueError, match="kernel"):
-        make_env_attack("optimal", grid=grid, obs_mode="coords")
+        make_adversary("uniform", eps=-1.0)
+    with pytest.raises(ValueError, match="needs kernel"):
+        make_adversary("optimal").env_attack(grid=grid, obs_mode="coords")
     with pytest.raises(ValueError, match="steps"):
         PGDAttack(random_qnet(), 0.1, steps=0)
+    with pytest.raises(ValueError, match="eps must be"):
+        EpsBallAttack(-1.0)
     with pytest.raises(ValueError, match="floating-point"):
         EpsBallAttack(0.1)(torch.tensor([1, 2]))
     with pytest.raises(ValueError, match="attack must be an EnvAttack"):
         ObservationAttack("uniform")  # type: ignore[arg-type]
-    assert isinstance(make_env_attack("none"), EnvAttack)
+    assert isinstance(make_adversary("none").env_attack(), EnvAttack)
 
 
-def test_observation_attack_factory_takes_the_q_network():
+def test_attack_factory_takes_the_q_network():
     grid = paper_grid()
     q = torch.zeros(grid.num_states, 4)
     q[grid.state(3, 2)] = -1.0
-    build = observation_attack_factory("critic", grid=grid, obs_mode="one_hot")
+    build = make_adversary("critic").attack_factory(grid=grid, obs_mode="one_hot")
     transform = build(TabularQ(q))
     assert isinstance(transform, ObservationAttack) and isinstance(transform.attack,
                                                                    CriticAttack)
@@ -444,8 +451,40 @@ def test_observation_attack_factory_takes_the_q_network():
                      "state": torch.tensor([12])}, batch_size=[1])
     transform(td)
     assert int(td["shown_state"]) == grid.state(3, 2)
-    assert isinstance(observation_attack_factory("uniform", grid=grid, obs_mode="index")(None)
-                      .attack, UniformSetAttack)
+    uniform = make_adversary("uniform").attack_factory(grid=grid, obs_mode="index")(None)
+    assert isinstance(uniform.attack, UniformSetAttack)
+
+
+def test_uniform_grid_face_is_the_tabular_kernel_sampled():
+    # the same generator seed gives the same draws as sampling the tabular kernel by hand
+    grid = paper_grid(perturb_radius=2)
+    samdp = grid.build()
+    kernel = RandomAdversary().attack(samdp)
+    state = torch.arange(grid.num_states).repeat(40)
+    face = make_adversary("uniform").env_attack(grid=grid, obs_mode="index", seed=4)
+    shown = face(state, state).shown_state
+    gen = torch.Generator().manual_seed(4)
+    u = torch.rand(state.shape[0], 1, generator=gen, dtype=torch.float64)
+    cdf = kernel.weight[state].cumsum(1)
+    j = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).clamp_max(cdf.shape[1] - 1)
+    assert torch.equal(shown, kernel.index[state].gather(1, j).squeeze(1))
+
+
+def test_critic_q_mode_grid_face_matches_its_induced_kernel():
+    # Q(obs(s), greedy(obs(s_hat))), brute force over B(s), and the tabular kernel of the
+    # same choice (what a learner of tabular IRL meets)
+    grid = paper_grid(perturb_radius=2, perturb_goal=True)
+    S = grid.num_states
+    q = torch.randn(S, 4, generator=torch.Generator().manual_seed(12), dtype=torch.float64)
+    adversary = make_adversary("critic", mode="q")
+    attack = adversary.env_attack(grid=grid, obs_mode="one_hot", q_network=TabularQ(q))
+    state = torch.arange(S)
+    shown = attack(grid.observe(state, "one_hot"), state).shown_state
+    qf = q.to(torch.float32).double()
+    for s, B in enumerate(brute_sets(grid)):
+        assert int(shown[s]) == min(B, key=lambda o: float(qf[s, qf[o].argmax()]))
+    induced = adversary.induced_kernel(grid.build(), qf)
+    assert torch.equal(induced.shown_state(), shown)
 
 
 # ----------------------------------------------------------------------------- the issue
@@ -485,8 +524,8 @@ def test_critic_lowers_expert_success_more_than_uniform(slip):
         env = GridEnv(grid, batch_size=(n,), obs_mode="one_hot", max_steps=steps, seed=0,
                       categorical_action_encoding=True)
         if kind != "none":
-            env = TransformedEnv(env, ObservationAttack(make_env_attack(
-                kind, grid=grid, obs_mode="one_hot", q_network=qnet, seed=1)))
+            env = TransformedEnv(env, make_adversary(kind).observation_attack(
+                grid=grid, obs_mode="one_hot", q_network=qnet, seed=1))
         td = env.rollout(steps, policy, break_when_any_done=False)
         done = td["next", "done"].squeeze(-1)
         first = done.to(torch.int8).argmax(1, keepdim=True)  # end of the first episode
@@ -554,10 +593,10 @@ def test_gym_wrapper_grid_info_keys_and_bounds():
     assert a == b
 
 
-@pytest.mark.parametrize("kind", ["eps_ball", "pgd"])
+@pytest.mark.parametrize("kind", ["uniform", "critic"])
 def test_gym_wrapper_cartpole(kind):
     eps = 0.05
-    attack = make_env_attack(kind, eps=eps, q_network=random_qnet(seed=6), seed=0)
+    attack = ball_attack(kind, eps, random_qnet(seed=6))
     env = ObservationAttackWrapper(gym.make("CartPole-v1"), attack)
     obs, info = env.reset(seed=0)
     gaps = []
@@ -570,7 +609,7 @@ def test_gym_wrapper_cartpole(kind):
             obs, info = env.reset()
     assert max(gaps) <= eps + 1e-6
     assert min(gaps) > 0.0 and "shown_state" not in info
-    if kind == "pgd":  # sign steps end on the ball's surface
+    if kind == "critic":  # PGD: sign steps end on the ball's surface
         assert np.median(gaps) > 0.9 * eps
 
 
@@ -580,7 +619,7 @@ def test_gym_wrapper_grid_gym_env(mode):
     grid = paper_grid(terminal_goal=True)
     sets = brute_sets(grid)
     env = ObservationAttackWrapper(gym_env.GridGymEnv(grid=grid, obs_mode=mode),
-                                   GoalDistanceAttack(grid, mode))
+                                   grid_attack("rs", grid, mode))
     obs, info = env.reset(seed=0)
     table = GoalDistanceAdversary.from_grid(grid).attack(grid.build()).shown_state()
     moved = 0

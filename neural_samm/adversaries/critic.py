@@ -2,19 +2,36 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
+import torch
+from pydantic import Field
+from torch import Tensor
+
 from ..samdp import PerturbationKernel, policy_evaluation
 from .base import Adversary, require
-from .simple import choose, first_best
+from .simple import ALL_FACES, EpsParams, choose, first_best
 
-__all__ = ["CRITIC_MODES", "CriticAdversary"]
+__all__ = ["CRITIC_MODES", "CriticAdversary", "CriticParams"]
 
 CRITIC_MODES = ("value", "q")
 
 
-class CriticAdversary(Adversary):
-    """Greedy one-step attacks that read the agent's value tables.
+class CriticParams(EpsParams):
+    """Config keys of the critic adversary."""
 
-    Modes:
+    mode: Literal["value", "q"] = Field(
+        "value", description="value: argmin over B(s) of V(s_hat) (the paper's); q: argmin "
+                             "of sum_a pi(a|s_hat) Q(s, a) (true state in the critic)")
+    pgd_steps: int = Field(10, ge=1, json_schema_extra={"env": "continuous"},
+                           description="signed-gradient steps of the PGD attack on the "
+                                       "Q-network (continuous observations only)")
+
+
+class CriticAdversary(Adversary):
+    """Greedy one-step attacks that read the agent's value tables (or its live Q-network).
+
+    Modes (tabular face and grid face):
         ``"value"`` (the paper's, Appendix B.2 item 3): show argmin_{s_hat in B(s)} V(s_hat).
             It ranks fake states by their own value and ignores the true state.
         ``"q"`` (true state in the critic): show
@@ -22,20 +39,31 @@ class CriticAdversary(Adversary):
             the optimal-adversary Bellman operator (Eq. 6); it needs the policy. With
             ``reward_on="believed"`` the immediate reward R(s_hat) enters the score too.
 
-    Tables come from :meth:`attack`'s ``values`` / ``q``; when absent they are the clean
-    values of ``policy`` for ``reward`` (the agent's critic trained without attack).
+    Tabular tables come from :meth:`attack`'s ``values`` / ``q``; when absent they are the
+    clean values of ``policy`` for ``reward`` (the agent's critic trained without attack).
+    On a grid environment the critic is the agent's live Q-network: V(s_hat) =
+    max_a Q(obs(s_hat), a), or for ``"q"`` Q(obs(s), greedy(obs(s_hat))). On continuous
+    observations it is PGD on the Q-network in the L-inf ball of radius ``eps``
+    (``pgd_steps`` steps; SA-DQN's attack, Zhang et al. 2020).
 
     Args:
         mode: ``"value"`` or ``"q"``.
+        eps, pgd_steps: the continuous face's radius and steps.
     """
 
     name = "critic"
+    Params = CriticParams
+    faces = ALL_FACES
+    needs = frozenset({"q_network"})
     adaptive = True
+    summary = "argmin over B(s) of the agent's critic; PGD on its Q-network for continuous " \
+              "observations"
 
-    def __init__(self, mode: str = "value"):
+    def __init__(self, mode: str = "value", **params):
         if mode not in CRITIC_MODES:
             raise ValueError(f"CriticAdversary mode must be one of {', '.join(CRITIC_MODES)}; "
                              f"got {mode!r}")
+        super().__init__(mode=mode, **params)
         self.mode = mode
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
@@ -60,6 +88,25 @@ class CriticAdversary(Adversary):
                 r = r.to(samdp.prob)
                 score = score + r[samdp.perturb_set] - r.unsqueeze(1)
         return choose(samdp, first_best(score, samdp.perturb_mask, largest=False))
+
+    def induced_kernel(self, samdp, q_table: Tensor) -> PerturbationKernel:
+        """The grid face's choice against a greedy agent with Q-table ``q_table [S, A]``."""
+        q_table = q_table.to(torch.float64)
+        if self.mode == "value":
+            return self.attack(samdp, values=q_table.max(1).values)
+        greedy = torch.nn.functional.one_hot(q_table.argmax(1), q_table.shape[1])
+        return self.attack(samdp, policy=greedy.to(torch.float64), q=q_table)
+
+    def _grid_attack(self, grid, obs_mode, *, q_network, kernel, seed):
+        from .env_attacks import CriticAttack
+
+        return CriticAttack(q_network, grid, obs_mode, mode=self.mode, seed=seed)
+
+    def _continuous_attack(self, *, q_network, low, high, seed):
+        from .ball_attacks import PGDAttack
+
+        return PGDAttack(q_network, self.params.eps, steps=self.params.pgd_steps, low=low,
+                         high=high, seed=seed)
 
     def __repr__(self) -> str:
         return f"CriticAdversary(mode={self.mode!r})"

@@ -16,14 +16,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
 from ..samdp.operators import _check_policy, _check_reward, _tolerance_reached, check_reward_on
-from .base import Adversary, require
+from .base import Adversary, AdversaryParams, require
 from .simple import choose, first_best
 
-__all__ = ["OptimalAdversary", "OptimalAdversaryResult", "solve_optimal_adversary"]
+__all__ = ["OptimalAdversary", "OptimalAdversaryResult", "OptimalParams",
+           "solve_optimal_adversary"]
 
 
 @dataclass(frozen=True)
@@ -191,13 +193,30 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
                                   value=float(samdp.initial @ v), iterations=it, sweeps=it)
 
 
+class OptimalParams(AdversaryParams):
+    """Config keys of the optimal adversary."""
+
+    tol: float = Field(1e-10, gt=0, description="sup-norm accuracy of the adversary's values")
+
+
 class OptimalAdversary(Adversary):
-    """The exact optimal adversary nu*(pi) for the agent's policy and reward (Eq. 6)."""
+    """The exact optimal adversary nu*(pi) for the agent's policy and reward (Eq. 6).
+
+    Its expert is RSO-robust (Eq. 8: the policy meets its own optimal adversary). On a grid
+    environment it samples a given kernel (e.g. ``solve_optimal_adversary(...).sparse``
+    against a fixed policy): the optimal adversary of a policy still being learned is not
+    available step by step.
+    """
 
     name = "optimal"
+    Params = OptimalParams
+    needs = frozenset({"kernel"})
     adaptive = True
+    expert = "robust"
+    summary = "the exact optimal adversary against the agent's policy (Theorem 1, Eq. 6)"
 
     def __init__(self, *, tol: float = 1e-10):
+        super().__init__(tol=tol)
         self.tol = tol
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
@@ -205,3 +224,8 @@ class OptimalAdversary(Adversary):
             samdp, require(policy, "the agent's policy", "optimal"),
             require(reward, "the agent's reward", "optimal"), reward_on=reward_on,
             tol=self.tol).sparse
+
+    def _grid_attack(self, grid, obs_mode, *, q_network, kernel, seed):
+        from .env_attacks import KernelAttack
+
+        return KernelAttack(kernel, grid, obs_mode, seed=seed, name=self.name)

@@ -1,37 +1,48 @@
-"""Adversaries by config name: one class and one line here per kind."""
+"""Adversaries by config name: one class and one line here per kind.
+
+The registry itself is :data:`neural_samm.registry.ADVERSARIES` (the config schema reads it
+to validate ``adversary.kind`` and the kind's keys); this module fills it with the
+built-in kinds. A new kind is a subclass of :class:`~neural_samm.adversaries.Adversary`
+and one ``ADVERSARIES.register(name, cls)`` line (here, or in user code before the config is
+parsed).
+"""
 
 from __future__ import annotations
 
+from ..registry import ADVERSARIES
 from ..samdp import GridWorld
 from .base import Adversary
 from .critic import CriticAdversary
 from .optimal import OptimalAdversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
 
-__all__ = ["ADVERSARY_KINDS", "make_adversary"]
+__all__ = ["ADVERSARIES", "ADVERSARY_KINDS", "kinds_for", "make_adversary"]
 
-_BUILDERS = {
-    "none": lambda grid, **kw: NoAdversary(**kw),
-    "uniform": lambda grid, **kw: RandomAdversary(**kw),
-    "rs": lambda grid, **kw: GoalDistanceAdversary.from_grid(_need_grid(grid)),
-    "critic": lambda grid, **kw: CriticAdversary(**kw),
-    "optimal": lambda grid, **kw: OptimalAdversary(**kw),
-}
-ADVERSARY_KINDS = tuple(_BUILDERS)
+for _cls in (NoAdversary, RandomAdversary, GoalDistanceAdversary, CriticAdversary,
+             OptimalAdversary):
+    ADVERSARIES.register(_cls.name, _cls)
+
+#: the built-in kinds (the registry may hold more: ``ADVERSARIES.names()``)
+ADVERSARY_KINDS = ADVERSARIES.names()
 
 
-def _need_grid(grid: GridWorld | None) -> GridWorld:
-    if grid is None:
-        raise ValueError("the 'rs' (goal-distance) adversary needs the grid (goal, coordinates)")
-    return grid
-
-
-def make_adversary(kind: str, *, grid: GridWorld | None = None, **kwargs) -> Adversary:
+def make_adversary(kind: str, *, grid: GridWorld | None = None, **params) -> Adversary:
     """Build an adversary from its config name (``none``, ``uniform``, ``rs``, ``critic``,
-    ``optimal``); ``kwargs`` go to the class (e.g. ``mode="q"`` for the critic)."""
+    ``optimal``, or any registered kind); ``params`` are the kind's config keys (e.g.
+    ``mode="q"`` for the critic), and kinds that read the world take ``grid``."""
     try:
-        builder = _BUILDERS[kind]
-    except KeyError:
-        raise ValueError(f"adversary kind must be one of {', '.join(ADVERSARY_KINDS)}; "
-                         f"got {kind!r}") from None
-    return builder(grid, **kwargs)
+        cls = ADVERSARIES[kind]
+    except KeyError as exc:
+        raise ValueError(str(exc)) from None
+    return cls.build(grid=grid, **params)
+
+
+def kinds_for(face: str, *, provided: frozenset[str] = frozenset()) -> tuple[str, ...]:
+    """The registered kinds with a ``face`` (``tabular``, ``grid`` or ``continuous``) whose
+    environment face needs nothing beyond ``provided`` (e.g. ``{"q_network"}`` for a DQN
+    learner)."""
+    out = []
+    for name, cls in ADVERSARIES.items():
+        if face in cls.faces and (face == "tabular" or cls.needs <= provided):
+            out.append(name)
+    return tuple(out)

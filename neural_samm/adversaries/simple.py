@@ -3,31 +3,72 @@
 from __future__ import annotations
 
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from ..samdp import GridWorld, PerturbationKernel, TabularSAMDP
-from .base import Adversary
+from .base import Adversary, AdversaryParams
 
-__all__ = ["GoalDistanceAdversary", "NoAdversary", "RandomAdversary"]
+__all__ = ["EpsParams", "GoalDistanceAdversary", "NoAdversary", "RandomAdversary"]
+
+ALL_FACES = frozenset({"tabular", "grid", "continuous"})
 
 
 class NoAdversary(Adversary):
     """No perturbation: every state is shown as itself (the clean MDP)."""
 
     name = "none"
+    faces = ALL_FACES
+    expert = "clean"
+    summary = "no perturbation (the clean MDP)"
 
     def _attack(self, samdp, **_) -> PerturbationKernel:
         return PerturbationKernel.identity(samdp.num_states, device=samdp.device)
 
+    def _grid_attack(self, grid, obs_mode, **_):
+        from .env_attacks import NoAttack
+
+        return NoAttack()
+
+    def _continuous_attack(self, **_):
+        from .env_attacks import NoAttack
+
+        return NoAttack()
+
+
+class EpsParams(AdversaryParams):
+    """The radius of the L-inf ball of continuous observations."""
+
+    eps: float = Field(0.1, ge=0, allow_inf_nan=False, json_schema_extra={"env": "continuous"},
+                       description="L-inf radius in raw observation units (continuous "
+                                   "observations only, e.g. CartPole)")
+
 
 class RandomAdversary(Adversary):
-    """Uniform over B(s): the paper's "Uniform"/random perturbation (Appendix B.2, item 1)."""
+    """Uniform over B(s): the paper's "Uniform"/random perturbation (Appendix B.2, item 1).
+
+    On a grid environment it samples nu(s) ~ Uniform(B(s)) at every step; on continuous
+    observations it adds uniform noise in the L-inf ball of radius ``eps``.
+    """
 
     name = "uniform"
+    Params = EpsParams
+    faces = ALL_FACES
+    summary = "uniform over B(s); uniform noise in the eps-ball on continuous observations"
 
     def _attack(self, samdp, **_) -> PerturbationKernel:
         mask = samdp.perturb_mask.to(torch.float64)
         return PerturbationKernel(samdp.perturb_set, mask / mask.sum(1, keepdim=True))
+
+    def _grid_attack(self, grid, obs_mode, *, q_network, kernel, seed):
+        from .env_attacks import UniformSetAttack
+
+        return UniformSetAttack(grid, obs_mode, seed=seed)
+
+    def _continuous_attack(self, *, q_network, low, high, seed):
+        from .ball_attacks import EpsBallAttack
+
+        return EpsBallAttack(self.params.eps, low, high, seed=seed)
 
 
 def first_best(score: Tensor, mask: Tensor, *, largest: bool, tie_tol: float = 1e-12) -> Tensor:
@@ -61,8 +102,10 @@ class GoalDistanceAdversary(Adversary):
     """
 
     name = "rs"
+    summary = "the state of B(s) farthest from the goal (the paper's RS adversary)"
 
     def __init__(self, coords: Tensor, goal: Tensor):
+        super().__init__()
         self.coords = torch.as_tensor(coords, dtype=torch.float64)
         self.goal = torch.as_tensor(goal, dtype=torch.float64)
         if self.coords.dim() != 2 or self.goal.shape != self.coords.shape[1:]:
@@ -72,6 +115,14 @@ class GoalDistanceAdversary(Adversary):
     @classmethod
     def from_grid(cls, grid: GridWorld) -> GoalDistanceAdversary:
         return cls(grid.coords(), torch.tensor(grid.goal, dtype=torch.float64))
+
+    @classmethod
+    def build(cls, *, grid: GridWorld | None = None, **params) -> GoalDistanceAdversary:
+        cls.Params(**params)  # no keys: refuses any
+        if grid is None:
+            raise ValueError("the 'rs' (goal-distance) adversary needs the grid (goal, "
+                             "coordinates)")
+        return cls.from_grid(grid)
 
     def _attack(self, samdp, **_) -> PerturbationKernel:
         if self.coords.shape[0] != samdp.num_states:

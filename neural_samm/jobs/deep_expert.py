@@ -6,15 +6,16 @@ Pipeline (config ``env`` + ``adversary`` + ``dqn``):
 1. the environment: a batched :class:`~neural_samm.samdp.GridEnv` (``dqn.num_envs``
    sub-envs, ``dqn.obs`` observations, reward ``phi_true(s) . true_weights``), or
    gymnasium's CartPole-v1 through TorchRL's ``GymEnv``;
-2. the adversary in the loop (:func:`env_attack_kind` maps ``adversary.kind``): on grids
-   uniform / rs / critic over B(s), the critic reading the learner's live Q-network
-   (Appendix B.2); on CartPole uniform noise (``uniform``) or PGD on the live Q-network
-   (``critic``) in an L-inf ball of radius ``dqn.eps``;
+2. the adversary in the loop: the environment face of ``adversary.kind``
+   (:meth:`neural_samm.adversaries.Adversary.attack_factory`): on grids any kind with a grid
+   face (uniform / rs / critic over B(s), the critic reading the learner's live Q-network,
+   Appendix B.2); on CartPole any kind with a continuous face (uniform noise or PGD on the
+   live Q-network in an L-inf ball of radius ``eps``);
 3. :func:`neural_samm.rl.dqn.train_dqn` (double DQN, checkpoints every
    ``checkpoint_every`` frames, ``resume``);
-4. evaluation of the recorded (epsilon-greedy, ``dqn.demo_epsilon``) expert without
-   attack, under its own adversary and under the other attacks of its env (success rate
-   on grids, return on both);
+4. evaluation of the recorded (epsilon-greedy, ``dqn.demo_epsilon``) expert under every
+   registered kind that can attack a learner on its env (:func:`attack_kinds`), ``none``
+   included (success rate on grids, return on both);
 5. ``dqn.demo_episodes`` demonstrations through its adversary
    (:func:`neural_samm.data.record_demonstrations`; on grids true and shown *states*, so
    the tabular Eq. 10/11 estimators apply unchanged).
@@ -22,8 +23,9 @@ Pipeline (config ``env`` + ``adversary`` + ``dqn``):
 The model directory: ``card.yaml`` (config, command, seed, metrics, package versions,
 files), ``config.yaml``, ``metrics.json``, ``q_network.pt`` (state dict), ``demos.pt``; on
 grids also ``policy.pt`` (``[S, A]`` the greedy observation policy) and
-``adversary_kernel.pt`` (the tabular kernel the adversary applies to this expert: for the
-critic, argmin over B(s) of max_a Q), which ``neural-samm irl`` with
+``adversary_kernel.pt`` (the tabular kernel the adversary applies to this expert,
+:meth:`~neural_samm.adversaries.Adversary.induced_kernel`: for the critic, argmin over B(s)
+of max_a Q), which ``neural-samm irl`` with
 ``demos.source: <dir>`` starts from. ``checkpoints/`` and ``tb/`` stay beside them (not
 shipped in ``models/``).
 """
@@ -43,43 +45,59 @@ import torch
 import yaml
 from torch import Tensor, nn
 
-from ..adversaries import CriticAdversary, make_adversary
+from ..adversaries import Adversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
 from ..data import Demonstrations, load_demonstrations, record_demonstrations, save_demonstrations
+from ..registry import ADVERSARIES
 from ..samdp import PerturbationKernel
 from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
 
 __all__ = [
-    "ENV_ATTACKS",
     "DeepExpert",
     "LoadedExpert",
-    "env_attack_kind",
+    "attack_kinds",
+    "deep_adversary",
     "load_deep_expert",
     "train_deep_expert",
 ]
 
-#: env kind -> adversary.kind -> the environment attack (neural_samm.adversaries.env_attacks)
-ENV_ATTACKS = {
-    "grid": {"none": "none", "uniform": "uniform", "rs": "rs", "critic": "critic"},
-    "cartpole": {"none": "none", "uniform": "eps_ball", "critic": "pgd"},
-}
 MODEL_FILES = ("card.yaml", "config.yaml", "metrics.json", "q_network.pt", "demos.pt")
 GRID_FILES = ("policy.pt", "adversary_kernel.pt")
 
 
 def _family(cfg: ExperimentConfig) -> str:
-    return "cartpole" if cfg.env.kind == "cartpole" else "grid"
+    """The environment face a deep expert on this env meets: ``grid`` or ``continuous``."""
+    return "continuous" if cfg.env.kind == "cartpole" else "grid"
 
 
-def env_attack_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
-    """The environment attack of ``adversary.kind`` (or ``kind``) on the config's env."""
+def attack_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """The registered adversary kinds that can attack a DQN learner on the config's env
+    (those with its face whose environment face needs at most the learner's Q-network)."""
+    return kinds_for(_family(cfg), provided=frozenset({"q_network"}))
+
+
+def deep_adversary(cfg: ExperimentConfig, kind: str | None = None,
+                   problem: Problem | None = None) -> Adversary:
+    """The adversary ``kind`` (default ``adversary.kind``) for a deep expert on the config's
+    env, with the config's adversary keys that the kind takes.
+
+    Raises:
+        ConfigError: the kind cannot attack a DQN learner there (naming those that can).
+    """
     kind = cfg.adversary.kind if kind is None else kind
-    table = ENV_ATTACKS[_family(cfg)]
-    if kind not in table:
+    allowed = attack_kinds(cfg)
+    if kind not in allowed:
         raise ConfigError([f"adversary.kind: {kind!r} cannot attack a deep expert on "
-                           f"{cfg.env.kind}; allowed: {', '.join(table)}"], cfg.name)
-    return table[kind]
+                           f"{cfg.env.kind}; allowed: {', '.join(allowed)}"], cfg.name)
+    fields = ADVERSARIES[kind].Params.model_fields
+    params = {k: v for k, v in _adversary_options(cfg).items() if k in fields}
+    return make_adversary(kind, grid=None if problem is None else problem.grid, **params)
+
+
+def _adversary_options(cfg: ExperimentConfig) -> dict:
+    """The config's adversary keys (the continuous radius and PGD steps)."""
+    return {"eps": cfg.dqn.eps, "pgd_steps": cfg.dqn.pgd_steps}
 
 
 def cartpole_env(num_envs: int = 1):
@@ -108,15 +126,14 @@ def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: 
 
 
 def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int):
-    """``q_network -> Transform`` for an env attack kind, or ``None`` for ``none``."""
-    from ..adversaries import observation_attack_factory
-
+    """``q_network -> Transform`` of an adversary kind's environment face, or ``None`` for
+    ``none`` (no transform at all)."""
     if kind == "none":
         return None
+    adversary = deep_adversary(cfg, kind, problem)
     if problem is None:
-        return observation_attack_factory(kind, eps=cfg.dqn.eps, steps=cfg.dqn.pgd_steps,
-                                          seed=seed)
-    return observation_attack_factory(kind, grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
+        return adversary.attack_factory(seed=seed)
+    return adversary.attack_factory(grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
 
 
 def _dqn_config(cfg: ExperimentConfig):
@@ -135,6 +152,13 @@ def _dqn_config(cfg: ExperimentConfig):
         raise ConfigError([f"dqn: {exc}"], cfg.name) from None
 
 
+def _env_attack_name(cfg, problem, kind: str, q_network: nn.Module) -> str:
+    """The name of the environment strategy the kind uses here (``pgd`` for the critic on
+    CartPole)."""
+    build = _attack(cfg, problem, kind, 0)
+    return "none" if build is None else build(q_network).attack.name
+
+
 def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, seed: int):
     env = _make_env(cfg, problem, batch, seed)
     build = _attack(cfg, problem, kind, seed)
@@ -148,18 +172,8 @@ def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
         return q_network(obs).double()
 
 
-def induced_kernel(problem: Problem, kind: str, q: Tensor) -> PerturbationKernel:
-    """The tabular kernel an adversary applies to an expert with Q-table ``q [S, A]``: the
-    fixed kernels of uniform / rs, and for the critic argmin over B(s) of max_a Q."""
-    if kind == "none":
-        return PerturbationKernel.identity(problem.samdp.num_states)
-    if kind == "critic":
-        return CriticAdversary("value").attack(problem.samdp, values=q.max(1).values)
-    return make_adversary(kind, grid=problem.grid).attack(problem.samdp)
-
-
 #: ``dqn`` keys each env family ignores (they must stay at their defaults there)
-_UNUSED_DQN_KEYS = {"cartpole": ("num_envs", "obs", "max_steps"),
+_UNUSED_DQN_KEYS = {"continuous": ("num_envs", "obs", "max_steps"),
                     "grid": ("eps", "pgd_steps")}
 
 
@@ -171,7 +185,8 @@ def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
     changed = [k for k in _UNUSED_DQN_KEYS[family]
                if getattr(cfg.dqn, k) != getattr(default, k)]
     if changed:
-        raise ConfigError([f"dqn.{k}: not used by a {family} expert" for k in changed],
+        who = "cartpole" if family == "continuous" else "grid"
+        raise ConfigError([f"dqn.{k}: not used by a {who} expert" for k in changed],
                           cfg.name)
 
 
@@ -230,8 +245,8 @@ def _evaluate(cfg, problem, q_network, seed: int) -> dict:
     """Return, success rate (episodes ended by ``terminated``) and length under every
     attack of the env, from rollouts of the recorded (epsilon-greedy) expert."""
     out = {}
-    for kind in ENV_ATTACKS[_family(cfg)]:
-        d = _record(cfg, problem, env_attack_kind(cfg, kind), q_network,
+    for kind in attack_kinds(cfg):
+        d = _record(cfg, problem, kind, q_network,
                     cfg.dqn.eval_episodes, cfg.dqn.max_steps if problem is not None else 500,
                     seed)
         returns = (d.reward * d.valid).sum(1)
@@ -260,7 +275,8 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
 
     torch.set_num_threads(1)
     require_own_expert(cfg, "train-expert")
-    kind = env_attack_kind(cfg)
+    kind = cfg.adversary.kind
+    deep_adversary(cfg, kind)  # refuses a kind that cannot attack a learner here
     _check_unused_dqn_keys(cfg)
     if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true_state":
         raise ConfigError(["env.reward_on: a deep grid expert collects the reward of the true "
@@ -282,7 +298,8 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
                "frames_per_second": result.frames_per_second,
                "final_epsilon": result.epsilon, "adversary": cfg.adversary.kind,
-               "env_attack": kind, "evaluation": _evaluate(cfg, problem, q_network,
+               "env_attack": _env_attack_name(cfg, problem, kind, q_network),
+               "evaluation": _evaluate(cfg, problem, q_network,
                                                            cfg.seed + 1)}
     demos = _record(cfg, problem, kind, q_network, cfg.dqn.demo_episodes,
                     cfg.dqn.demo_max_steps, cfg.seed + 2)
@@ -295,7 +312,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         eps = cfg.dqn.demo_epsilon  # the epsilon-greedy observation policy of the demos
         policy = (1 - eps) * torch.nn.functional.one_hot(q.argmax(1), q.shape[1]).double() \
             + eps / q.shape[1]
-        kernel = induced_kernel(problem, cfg.adversary.kind, q)
+        kernel = deep_adversary(cfg, kind, problem).induced_kernel(problem.samdp, q)
         torch.save(policy, out / "policy.pt")
         torch.save({"index": kernel.index, "weight": kernel.weight},
                    out / "adversary_kernel.pt")

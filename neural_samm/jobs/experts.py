@@ -1,14 +1,15 @@
 """The expert job: an expert per adversary on the configured grid, and its values.
 
 For each adversary kind the (exact) expert is the best policy in the model the learner
-will use:
+will use; the kind says which (its ``expert`` attribute,
+:data:`neural_samm.adversaries.base.EXPERT_SOLVES`):
 
-- ``none``: value iteration on the clean MDP (Eq. 2);
-- ``uniform``, ``rs``: the best response to that fixed adversary;
-- ``critic``: the best response to the critic adversary of the clean expert (the critic
-  reads a fixed value table, so the expert is optimal against the kernel it demonstrates
+- ``clean`` (``none``): value iteration on the clean MDP (Eq. 2);
+- ``best_response`` (``uniform``, ``rs``, ``critic``, and any kind by default): the best
+  response to the kind's kernel against the clean expert (the critic reads the clean
+  expert's fixed value table, so the expert is optimal against the kernel it demonstrates
   under);
-- ``optimal``: RSO (Eq. 8) against its own optimal adversary.
+- ``robust`` (``optimal``): RSO (Eq. 8) against its own optimal adversary.
 
 Each expert is reported by three values: under its own adversary, without attack, and
 under the optimal adversary for its policy (its worst case).
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..adversaries import ADVERSARY_KINDS
+from ..registry import ADVERSARIES
 from ..irl import SOLVER_KINDS
 from ..rl import (
     PolicyResult,
@@ -73,14 +74,15 @@ def train_expert(problem: Problem, adversary: str, *, seed: int = 0, solver: str
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
     clean = value_iteration(samdp, reward)
     modified = solver == "modified_sarsa"
-    if adversary == "none":
+    model = problem.adversary(adversary)
+    if model.expert == "clean":
         kernel = samdp.as_kernel(None)
         result = clean if solver == "exact" else _sarsa_expert(problem, None, modified=modified,
                                                                seed=seed)
-    elif adversary == "optimal" and solver == "exact":
+    elif model.expert == "robust" and solver == "exact":
         result = rso_optimize(samdp, reward, reward_on=reward_on, seed=seed)
         kernel = result.adversary.sparse
-    elif adversary == "optimal":  # Algorithm 2 with SARSA as the RL step
+    elif model.expert == "robust":  # Algorithm 2 with SARSA as the RL step
         kernel, best = samdp.as_kernel(None), None
         for i in range(rounds):
             result = _sarsa_expert(problem, kernel, modified=modified, seed=seed * 100 + i)
@@ -90,8 +92,7 @@ def train_expert(problem: Problem, adversary: str, *, seed: int = 0, solver: str
             kernel = adv.sparse
         result, kernel = best[0], best[1].sparse
     else:
-        kernel = problem.adversary(adversary).attack(samdp, policy=clean.policy, reward=reward,
-                                                     reward_on=reward_on)
+        kernel = model.attack(samdp, policy=clean.policy, reward=reward, reward_on=reward_on)
         if solver == "exact":
             result = best_response(samdp, reward, kernel, reward_on=reward_on, seed=seed)
         else:
@@ -104,9 +105,11 @@ def train_expert(problem: Problem, adversary: str, *, seed: int = 0, solver: str
                                                 reward_on=reward_on).value)
 
 
-def expert_table(problem: Problem, adversaries=ADVERSARY_KINDS, *, seed: int = 0,
+def expert_table(problem: Problem, adversaries=None, *, seed: int = 0,
                  solver: str = "exact") -> list[Expert]:
-    """One expert per adversary kind."""
+    """One expert per adversary kind (default: every registered kind with a tabular face)."""
+    if adversaries is None:
+        adversaries = [k for k, cls in ADVERSARIES.items() if "tabular" in cls.faces]
     return [train_expert(problem, kind, seed=seed, solver=solver) for kind in adversaries]
 
 

@@ -1,0 +1,230 @@
+"""Attacks on continuous observations: an L-inf ball of radius ``eps`` in raw units.
+
+- :class:`EpsBallAttack`: uniform noise in the ball (the continuous "Uniform");
+- :class:`PGDAttack`: projected gradient descent on a Q-network (Zhang et al. 2020,
+  SA-DQN's attack); the critic adversary's continuous face.
+
+Every attack checks ``|obs_hat - obs|_inf <= eps`` (+ ``BALL_TOLERANCE``) and raises
+:class:`RuntimeError` otherwise (not an ``assert``, so it survives ``python -O``). The ball
+is in raw observation units, never after a running normaliser (attack strength would drift
+with the normaliser's statistics).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from .env_attacks import EnvAttack, Perturbation, check_q_network, generator
+
+__all__ = ["BALL_TOLERANCE", "PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
+           "project_ball"]
+
+#: slack of the eps-ball check (raw observation units)
+BALL_TOLERANCE = 1e-6
+
+
+def _check_eps(eps) -> float:
+    try:
+        value = float(eps)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if isinstance(eps, bool) or not math.isfinite(value) or value < 0:
+        raise ValueError(f"eps must be a finite number >= 0 (raw observation units), "
+                         f"got {eps!r}")
+    return value
+
+
+def _as_bound(value, like: Tensor) -> Tensor | None:
+    if value is None:
+        return None
+    return torch.as_tensor(value, dtype=torch.float64, device=like.device)
+
+
+def project_ball(x: Tensor, observation: Tensor, eps: float, low=None, high=None) -> Tensor:
+    """Project ``x`` onto {y : |y - obs|_inf <= eps} (and into [low, high] where that
+    keeps it in the ball), exactly in the observation's dtype.
+
+    Computed in float64 and rounded to ``observation.dtype``; entries the rounding pushes
+    out of the ball are stepped back towards the observation with ``nextafter``.
+
+    Args:
+        x, observation: ``[*B, *obs]`` floating tensors.
+        eps: the radius (raw units).
+        low, high: optional bounds broadcastable to ``[*obs]``.
+    """
+    od = observation.detach().to(torch.float64)
+    xd = x.detach().to(torch.float64)
+    lo, hi = _as_bound(low, od), _as_bound(high, od)
+    if lo is not None:
+        xd = torch.maximum(xd, lo)
+    if hi is not None:
+        xd = torch.minimum(xd, hi)
+    xd = torch.minimum(torch.maximum(xd, od - eps), od + eps)
+    out = xd.to(observation.dtype)
+    target = observation.detach()
+    for _ in range(8):
+        bad = (out.to(torch.float64) - od).abs() > eps
+        if not bool(bad.any()):
+            break
+        out = torch.where(bad, torch.nextafter(out, target), out)
+    return out
+
+
+def check_ball(observation_hat: Tensor, observation: Tensor, eps: float, who: str) -> None:
+    """Raise :class:`RuntimeError` unless ``|obs_hat - obs|_inf <= eps + BALL_TOLERANCE``."""
+    if observation_hat.shape != observation.shape:
+        raise RuntimeError(f"{who} changed the observation shape: "
+                           f"{tuple(observation.shape)} -> {tuple(observation_hat.shape)}")
+    if observation.numel() == 0:
+        return
+    gap = float((observation_hat.detach().to(torch.float64)
+                 - observation.detach().to(torch.float64)).abs().max())
+    if not gap <= eps + BALL_TOLERANCE:  # also catches NaN
+        raise RuntimeError(f"{who} left the L-inf ball: |obs_hat - obs|_inf = {gap:.6g} > "
+                           f"eps = {eps:.6g}")
+
+
+def _check_float(observation: Tensor, who: str) -> None:
+    if not observation.is_floating_point():
+        raise ValueError(f"{who} needs floating-point (continuous) observations, got "
+                         f"{observation.dtype}; use a grid attack for discrete ones")
+
+
+class EpsBallAttack(EnvAttack):
+    """Uniform noise in the L-inf ball of radius ``eps`` (raw observation units): the
+    continuous analogue of the paper's Uniform perturbation (Appendix B.2, item 1).
+
+    obs_hat = clip(obs + U[-eps, eps]^d, low, high), kept inside the ball.
+
+    Args:
+        eps: radius >= 0.
+        low, high: optional bounds of valid observations (scalars or ``[*obs]``).
+        seed: seed of the attack's ``torch.Generator``.
+    """
+
+    name = "eps_ball"
+
+    def __init__(self, eps: float, low=None, high=None, *, seed: int | None = None):
+        self.eps = _check_eps(eps)
+        self.low, self.high = low, high
+        self.generator = generator(seed)
+
+    def perturb(self, observation: Tensor, state: Tensor | None = None) -> Perturbation:
+        _check_float(observation, "EpsBallAttack")
+        u = torch.rand(observation.shape, generator=self.generator, dtype=torch.float64)
+        noise = (2 * u - 1).to(observation.device) * self.eps
+        out = project_ball(observation.to(torch.float64) + noise, observation, self.eps,
+                           self.low, self.high)
+        check_ball(out, observation, self.eps, "EpsBallAttack")
+        return Perturbation(out, None)
+
+    def __repr__(self) -> str:
+        return f"EpsBallAttack(eps={self.eps})"
+
+
+PGD_OBJECTIVES = ("clean_action_q", "target_cross_entropy")
+
+
+class PGDAttack(EnvAttack):
+    """Projected gradient descent in the L-inf ball of radius ``eps`` (raw observation
+    units) against a Q-network, as in SA-DQN (Zhang et al. 2020).
+
+    Objective (minimised by the adversary), with Q0 = Q(obs) the clean Q-values:
+
+    - ``targeted=False`` (``"clean_action_q"``): Q(obs_hat, a*) with a* = argmax_a Q0, the
+      Q-value of the clean greedy action (so the agent's action looks worse);
+    - ``targeted=True`` (``"target_cross_entropy"``): the cross-entropy
+      -log softmax(Q(obs_hat))[a_w] towards the worst clean action a_w = argmin_a Q0.
+
+    Steps: ``x <- Proj(x - step_size * sign(grad))`` from ``x = obs`` (or a uniform random
+    start with ``random_start``); the attack returns the iterate with the lowest objective
+    (the start included), so the objective never exceeds its value at the start. Gradients
+    are taken only with respect to the observation (the network's ``.grad`` is untouched)
+    under ``torch.enable_grad()`` (collectors run under ``no_grad``) and outside inference
+    mode. The Q-network is read at every call (live weights).
+
+    Args:
+        q_network: callable ``[*B, *obs] -> [*B, A]``.
+        eps: radius >= 0.
+        steps: number of gradient steps >= 1.
+        step_size: default ``2.5 * eps / steps``.
+        targeted: see above.
+        low, high: optional bounds of valid observations.
+        random_start: start from a uniform point of the ball instead of obs.
+        seed: seed of the random start.
+    """
+
+    name = "pgd"
+
+    def __init__(self, q_network: nn.Module, eps: float, steps: int = 10,
+                 step_size: float | None = None, targeted: bool = False, *, low=None,
+                 high=None, random_start: bool = False, seed: int | None = None):
+        self.q_network = check_q_network(q_network)
+        self.eps = _check_eps(eps)
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+        self.steps = steps
+        if step_size is None:
+            step_size = 2.5 * self.eps / steps
+        try:
+            step = float(step_size)
+        except (TypeError, ValueError):
+            step = float("nan")
+        if not math.isfinite(step) or step < 0:
+            raise ValueError(f"step_size must be a finite number >= 0, got {step_size!r}")
+        self.step_size = step
+        self.targeted = bool(targeted)
+        self.objective = PGD_OBJECTIVES[int(self.targeted)]
+        self.low, self.high = low, high
+        self.random_start = bool(random_start)
+        self.generator = generator(seed)
+
+    def _loss(self, q: Tensor, target: Tensor) -> Tensor:
+        """``[*B]`` the adversary's objective (lower is better for it)."""
+        if self.targeted:
+            return -torch.log_softmax(q, -1).gather(-1, target).squeeze(-1)
+        return q.gather(-1, target).squeeze(-1)
+
+    def perturb(self, observation: Tensor, state: Tensor | None = None) -> Perturbation:
+        _check_float(observation, "PGDAttack")
+        with torch.inference_mode(False), torch.enable_grad():
+            obs = observation.detach().clone()
+            with torch.no_grad():
+                q0 = self.q_network(obs)
+            if q0.dim() < 1:
+                raise ValueError("q_network must return Q-values [..., A]")
+            target = (q0.argmin(-1) if self.targeted else q0.argmax(-1)).unsqueeze(-1)
+            event = obs.dim() - (q0.dim() - 1)
+            x = obs
+            if self.random_start:
+                u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64)
+                x = project_ball(obs.to(torch.float64) + (2 * u - 1).to(obs.device) * self.eps,
+                                 obs, self.eps, self.low, self.high)
+            best, best_loss = x.detach().clone(), None
+            for t in range(self.steps + 1):
+                x = x.detach().requires_grad_(t < self.steps)
+                loss = self._loss(self.q_network(x), target)
+                if best_loss is None:
+                    best_loss = loss.detach().clone()
+                else:
+                    better = loss.detach() < best_loss
+                    best_loss = torch.where(better, loss.detach(), best_loss)
+                    best = torch.where(better.reshape(*better.shape, *([1] * event)),
+                                       x.detach(), best)
+                if t == self.steps:
+                    break
+                (grad,) = torch.autograd.grad(loss.sum(), x)
+                x = project_ball(x.detach() - self.step_size * grad.sign(), obs, self.eps,
+                                 self.low, self.high)
+        best = best.detach()
+        check_ball(best, observation, self.eps, "PGDAttack")
+        return Perturbation(best, None)
+
+    def __repr__(self) -> str:
+        return (f"PGDAttack(eps={self.eps}, steps={self.steps}, step_size={self.step_size}, "
+                f"targeted={self.targeted})")
+
+

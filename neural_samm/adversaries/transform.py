@@ -1,0 +1,125 @@
+"""The TorchRL face of the environment attacks: :class:`ObservationAttack`."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded
+from torchrl.envs import Transform
+
+from .env_attacks import EnvAttack
+
+__all__ = ["ObservationAttack"]
+
+
+class ObservationAttack(Transform):
+    """TorchRL transform that shows the agent a perturbed observation.
+
+    At reset and at every step it replaces ``in_key`` with ``attack``'s perturbation of it
+    (so "observation" and ("next", "observation") are perturbed consistently and a DQN loss
+    needs no change), keeps the clean observation under ``clean_key`` and, for grid attacks,
+    writes the shown state nu(s) under ``shown_key`` (int64, ``[*B]``). Grid attacks read
+    the true state from ``state_key`` (``GridEnv`` writes it); without it they recover it
+    from the clean observation.
+
+    Both new keys are declared in the observation spec. Under a collector (``no_grad``)
+    gradient attacks open ``enable_grad`` themselves. An attack holding a Q-network calls
+    it at every step (live weights in one process; copies in ``ParallelEnv`` workers go
+    stale).
+
+    Args:
+        attack: an :class:`EnvAttack` (an adversary's :meth:`~Adversary.env_attack`).
+        in_key: the observation key perturbed.
+        clean_key: where the clean observation goes.
+        state_key: the true-state key read by grid attacks.
+        shown_key: where grid attacks write nu(s).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from neural_samm.samdp import paper_grid
+        >>> from neural_samm.adversaries import make_adversary
+        >>> from neural_samm.samdp.torch_env import GridEnv
+        >>> grid = paper_grid()
+        >>> attack = make_adversary("uniform").observation_attack(grid=grid, obs_mode="coords",
+        ...                                                       seed=0)
+        >>> env = TransformedEnv(GridEnv(grid, batch_size=(64,), obs_mode="coords", seed=0),
+        ...                      attack)
+        >>> td = env.rollout(10)
+        >>> td["observation"].shape, td["clean_observation"].shape, td["shown_state"].shape
+        (torch.Size([64, 10, 2]), torch.Size([64, 10, 2]), torch.Size([64, 10]))
+    """
+
+    #: the keyword arguments naming tensordict keys (``Adversary.observation_attack``
+    #: passes them through)
+    KEY_ARGUMENTS = ("in_key", "clean_key", "state_key", "shown_key")
+
+    def __init__(self, attack: EnvAttack, *, in_key: str = "observation",
+                 clean_key: str = "clean_observation", state_key: str = "state",
+                 shown_key: str = "shown_state"):
+        if not isinstance(attack, EnvAttack):
+            raise ValueError(f"attack must be an EnvAttack (an adversary's env_attack), got "
+                             f"{type(attack).__name__}")
+        keys = {"in_key": in_key, "clean_key": clean_key, "state_key": state_key,
+                "shown_key": shown_key}
+        for name, key in keys.items():
+            if not isinstance(key, str) or not key:
+                raise ValueError(f"{name} must be a non-empty string, got {key!r}")
+        if len({in_key, clean_key, shown_key}) != 3:
+            raise ValueError(f"in_key, clean_key and shown_key must differ; got {in_key!r}, "
+                             f"{clean_key!r}, {shown_key!r}")
+        super().__init__(in_keys=[in_key], out_keys=[in_key])
+        self.attack = attack
+        self.in_key, self.clean_key = in_key, clean_key
+        self.state_key, self.shown_key = state_key, shown_key
+
+    def _perturb_td(self, td: TensorDictBase) -> TensorDictBase:
+        obs = td.get(self.in_key, None)
+        if obs is None:
+            raise KeyError(f"ObservationAttack: key {self.in_key!r} not found in {td}")
+        state = td.get(self.state_key, None) if self.attack.needs_state else None
+        out = self.attack.perturb(obs, state)
+        td.set(self.clean_key, obs)
+        td.set(self.in_key, out.observation)
+        if self.attack.is_grid:
+            shown = out.shown_state
+            if state is not None:
+                shown = shown.reshape(state.shape)
+            td.set(self.shown_key, shown)
+        return td
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._perturb_td(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase,
+               tensordict_reset: TensorDictBase) -> TensorDictBase:
+        # perturbs every sub-env; for partial resets TorchRL keeps the old (already
+        # perturbed) entries of the sub-envs that were not reset
+        return self._perturb_td(tensordict_reset)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Perturb ``in_key`` of a tensordict outside an environment."""
+        return self._perturb_td(tensordict)
+
+    def transform_observation_spec(self, observation_spec):
+        if self.in_key not in observation_spec.keys():
+            raise KeyError(f"ObservationAttack: {self.in_key!r} is not in the observation spec "
+                           f"(keys: {list(observation_spec.keys())})")
+        obs_spec = observation_spec[self.in_key]
+        observation_spec[self.clean_key] = obs_spec.clone()
+        if self.attack.is_grid:
+            if self.state_key in observation_spec.keys():
+                observation_spec[self.shown_key] = observation_spec[self.state_key].clone()
+            else:
+                obs_mode = self.attack.obs_mode
+                event = {"index": 0, "coords": 1, "one_hot": 1, "image": 3}[obs_mode]
+                shape = obs_spec.shape[: len(obs_spec.shape) - event]
+                observation_spec[self.shown_key] = Bounded(
+                    0, self.attack.num_states - 1, shape=shape, dtype=torch.int64,
+                    device=obs_spec.device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (f"ObservationAttack({self.attack!r}, in_key={self.in_key!r}, "
+                f"clean_key={self.clean_key!r})")
+
+
