@@ -19,8 +19,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..registry import ADVERSARIES
 from ..irl import SOLVER_KINDS
+from ..registry import ADVERSARIES
 from ..rl import (
     PolicyResult,
     best_response,
