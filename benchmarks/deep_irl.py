@@ -111,7 +111,7 @@ def main() -> None:
                                 file=sys.stderr, flush=True))
         out["learners"][name] = {
             "distances": [it.distance for it in res.history], "selected": res.selected,
-            "seconds": time.perf_counter() - t, "evaluation": evaluate(res.q_network)}
+            "seconds": time.perf_counter() - t, "evaluation": evaluate(res.model)}
         print(f"[deep_irl] {name}: {out['learners'][name]['evaluation']}", file=sys.stderr,
               flush=True)
     out["total_seconds"] = time.perf_counter() - t0

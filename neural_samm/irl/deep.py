@@ -1,18 +1,18 @@
 """SAMM-IRL beyond tabular worlds: Algorithm 3 with a deep (DQN) inner solver.
 
-The loop is the paper's Algorithm 3 with Abbeel & Ng's projection step (Eq. 30-31), over
-any TorchRL environment:
+The one outer loop of :mod:`neural_samm.irl.loop` (by default with Abbeel & Ng's projection
+step, Eq. 30-31, and the ``closest`` rule) over any TorchRL environment; this module builds
+its ``evaluate(w)``:
 
 1. mu~^(0): believed feature expectations (Eq. 11) of a uniformly random policy, estimated
    from ``episodes`` rollouts under the fixed adversary;
-2. for i = 1..iterations: w^(i) = (mu~_E - mu_bar^(i-1)) / ||.|| (projection step);
-   train a DQN (:func:`neural_samm.rl.dqn.train_dqn`, warm-started from the previous
-   iteration's Q-network) on the reward r_t = w^(i) . phi(o_t) of the *shown* observation
-   (:class:`FeatureReward`; the believed reward of SAMM-IRL) with the fixed adversary in
-   the environment (the expert's adversary, Figure 3b); estimate mu~^(i) from rollouts of
-   its greedy policy under the same adversary; mu_bar^(i) by Eq. 30-31;
-3. return the w (and policy) whose mu~ came closest to mu~_E (the ``closest`` rule of
-   :func:`~neural_samm.irl.samm_irl`).
+2. ``evaluate(w^(i))``: train a DQN (:func:`neural_samm.rl.dqn.train_dqn`, warm-started
+   from the previous iteration's Q-network) on the reward r_t = w^(i) . phi(o_t) of the
+   *shown* observation (:class:`FeatureReward`; the believed reward of SAMM-IRL) with the
+   fixed adversary in the environment (the expert's adversary, Figure 3b), and estimate
+   mu~^(i) from rollouts of its greedy policy under the same adversary;
+3. the result (:class:`~neural_samm.irl.IRLResult`) reports the w, greedy ``policy`` and
+   Q-network (``model``) whose mu~ came closest to mu~_E.
 
 With ``clean=True`` the learner trains and is measured without the adversary: the
 Max-Margin IRL baseline (Algorithm 1) on the same expert data. Evaluate the result by the
@@ -28,19 +28,17 @@ on grids ``"shown_state"`` with a feature-table lookup), and the same entry is w
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.envs import EnvBase, Transform
 
 from ..data import empirical_feature_expectations, record_demonstrations
 from ..rl.dqn import DQNConfig, train_dqn
-from .max_margin import projection_step
+from .loop import IRLIteration, IRLResult, Iterate, max_margin_loop
 
-__all__ = ["DeepIRLIteration", "DeepIRLResult", "FeatureReward", "deep_samm_irl",
-           "rollout_feature_expectations"]
+__all__ = ["FeatureReward", "deep_samm_irl", "rollout_feature_expectations"]
 
 
 class FeatureReward(Transform):
@@ -75,41 +73,14 @@ def rollout_feature_expectations(env: EnvBase, policy, features: Callable[[Tenso
     return empirical_feature_expectations(demos, features)[1]
 
 
-@dataclass(frozen=True)
-class DeepIRLIteration:
-    """One pass: ``w`` (None for i = 0), ``believed_mu [k]``, ``distance`` to mu~_E,
-    the projection ``margin`` ||mu~_E - mu_bar||, and the DQN's ``frames_per_second``."""
-
-    index: int
-    w: Tensor | None
-    believed_mu: Tensor
-    distance: float
-    margin: float
-    frames_per_second: float
-
-
-@dataclass(frozen=True)
-class DeepIRLResult:
-    """The selected ``w`` and its greedy ``policy`` / ``q_network``, and the history."""
-
-    w: Tensor
-    policy: nn.Module
-    q_network: nn.Module
-    history: tuple[DeepIRLIteration, ...]
-    selected: int
-
-    @property
-    def final_distance(self) -> float:
-        return self.history[self.selected].distance
-
-
 def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor], Tensor],
                   expert_mu: Tensor, *, attack: Callable[[], Transform] | None = None,
                   feature_key: str = "observation", dqn: DQNConfig | None = None,
                   num_envs: int = 1, iterations: int = 8, episodes: int = 32,
                   max_steps: int = 500, gamma: float | None = None, clean: bool = False,
-                  tol: float = 1e-4, seed: int = 0,
-                  progress: Callable[[DeepIRLIteration], None] | None = None) -> DeepIRLResult:
+                  qp: str = "projection", select: str = "closest", tol: float = 1e-4,
+                  seed: int = 0, progress: Callable[[IRLIteration], None] | None = None
+                  ) -> IRLResult:
     """SAMM-IRL (Algorithm 3) with a DQN inner solver; see the module docs.
 
     Args:
@@ -123,12 +94,20 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
         dqn: the inner DQN's hyper-parameters (``frames`` per IRL iteration); default
             :meth:`DQNConfig.cartpole` with 10k frames.
         num_envs: sub-envs the DQN trains on.
-        iterations, tol: at most ``iterations`` QP steps; stop when ||mu~_E - mu_bar|| < tol.
+        iterations, tol: at most ``iterations`` weight steps; stop when the margin
+            (projection: ||mu~_E - mu_bar||) falls below tol.
+        qp: the weight step, ``projection`` (Eq. 30-31) or ``max_margin`` (the QP).
+        select: ``closest`` or ``last`` (deep policies cannot be mixed).
         episodes, max_steps: rollouts per mu~ estimate (one episode per sub-env).
         gamma: discount of the feature expectations (default ``dqn.gamma``).
         clean: train and measure the learner without the adversary (Max-Margin IRL).
         seed: seeds the DQN of iteration i with ``seed + i`` and the rollouts.
         progress: called with each iterate.
+
+    Returns:
+        :class:`~neural_samm.irl.IRLResult` (method ``deep_samm``, or ``deep_max_margin``
+        with ``clean``): ``policy`` the selected greedy actor, ``model`` its Q-network, and
+        each iterate's ``info["frames_per_second"]`` of its DQN.
     """
     cfg = dqn or DQNConfig.cartpole(frames=10_240, checkpoint_every=None)
     gamma = cfg.gamma if gamma is None else gamma
@@ -154,34 +133,19 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
     mu0 = rollout_feature_expectations(env(episodes, seed_=seed), None, features,
                                        max_steps=max_steps, gamma=gamma,
                                        feature_key=feature_key)
-    history = [DeepIRLIteration(0, None, mu0, float((mu_E - mu0).norm()), float("nan"), 0.0)]
-    if progress:
-        progress(history[0])
-    mu_bar, q_prev, best = mu0, None, None
-    for i in range(1, iterations + 1):
-        if i > 1:
-            _, mu_bar, _ = projection_step(mu_E, mu_bar, history[-1].believed_mu)
-        w = mu_E - mu_bar
-        margin = float(w.norm())
-        if margin < tol:
-            break
-        w = w / margin
-        res = train_dqn(lambda w=w, i=i: env(num_envs, w, seed + i),
-                        cfg.replace(seed=seed + i), init_q_network=q_prev, progress=False)
-        q_prev = res.q_network
+
+    def evaluate(w: Tensor, history) -> Iterate:
+        """A DQN for r = w . phi (warm-started), and mu~ from rollouts of its greedy policy."""
+        i = len(history)
+        res = train_dqn(lambda: env(num_envs, w, seed + i), cfg.replace(seed=seed + i),
+                        init_q_network=history[-1].model, progress=False)
         mu = rollout_feature_expectations(env(episodes, seed_=seed + 1000 + i), res.policy,
                                           features, max_steps=max_steps, gamma=gamma,
                                           feature_key=feature_key)
-        it = DeepIRLIteration(i, w, mu, float((mu_E - mu).norm()), margin,
-                              res.frames_per_second)
-        history.append(it)
-        if progress:
-            progress(it)
-        if best is None or it.distance < best[0].distance:
-            best = (it, res)
-    if best is None:
-        raise RuntimeError("deep_samm_irl stopped before its first iteration: the random "
-                           "policy already matches mu~_E within tol")
-    it, res = best
-    return DeepIRLResult(w=it.w, policy=res.policy, q_network=res.q_network,
-                         history=tuple(history), selected=it.index)
+        return Iterate(res.policy, mu, model=res.q_network,
+                       info={"frames_per_second": res.frames_per_second})
+
+    return max_margin_loop(mu_E, evaluate, initial=Iterate(None, mu0), weight_step=qp,
+                           select=select, iterations=iterations, tol=tol, eps=None,
+                           progress=progress, method="deep_max_margin" if clean else "deep_samm",
+                           options={"qp": qp, "feature_key": feature_key, "clean": clean})

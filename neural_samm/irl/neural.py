@@ -5,9 +5,10 @@ Believed feature expectations over embeddings are linear in the feature table:
     mu~_pi(theta) = sum_s d_pi(s) sum_o nu(o | s) phi_theta(obs(o)) = b_pi . phi_theta(obs)
 
 with b_pi(o) = sum_s d_pi(s) nu(o | s), the discounted frequency with which o is *shown*.
-So the loop keeps, for the expert and every learner policy, its shown-state occupancy b
-(exact, or the discounted counts of the demonstrations), and recomputes every mu~ from the
-current encoder.
+So the loop (the one outer loop of :mod:`neural_samm.irl.loop`) keeps, for the expert and
+every learner policy, its shown-state occupancy b (exact, or the discounted counts of the
+demonstrations), and with joint training re-reads every mu~ in the current encoder before
+each weight step (the loop's ``measure``).
 
 Joint training (``joint=True``): a first pass of ``iterations`` QP steps in which, after
 each QP step and with w fixed, the encoder takes a few Adam steps on
@@ -30,19 +31,19 @@ frozen encoder.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 from ..features import FeatureMap
 from ..samdp import PerturbationKernel, TabularSAMDP, occupancy
-from .max_margin import max_margin_step, projection_step
-from .samm import IRLIteration, IRLResult, samm_irl
+from .loop import IRLIteration, IRLResult, Iterate, max_margin_loop
+from .samm import initial_policy, samm_irl
 from .solvers import InnerSolver, make_inner_solver
 
-__all__ = ["NeuralIRLResult", "neural_samm_irl", "shown_occupancy"]
+__all__ = ["neural_samm_irl", "shown_occupancy"]
 
 
 def shown_occupancy(samdp: TabularSAMDP, policy: Tensor,
@@ -53,26 +54,6 @@ def shown_occupancy(samdp: TabularSAMDP, policy: Tensor,
                                           (d.unsqueeze(1) * kernel.weight).reshape(-1))
 
 
-@dataclass(frozen=True)
-class NeuralIRLResult:
-    """A neural SAMM-IRL run: the loop's :class:`IRLResult` (with the final encoder's
-    features), the final feature table ``features [S, k]``, and the joint objective per
-    iteration (``joint_objective``; empty without joint training)."""
-
-    result: IRLResult
-    features: Tensor
-    joint_objective: tuple[float, ...]
-
-    @property
-    def w(self) -> Tensor:
-        return self.result.w
-
-    @property
-    def recovered_reward(self) -> Tensor:
-        """``[S]`` r(s) = w . phi_theta(obs(s))."""
-        return self.features @ self.result.w
-
-
 def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tensor,
                     expert_shown: Tensor, *, adversary_kernel=None, inner: str = "best_response",
                     solver: InnerSolver | None = None, qp: str = "projection",
@@ -81,7 +62,7 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
                     joint_steps: int = 20, joint_lr: float = 1e-2, delta: float = 1.0,
                     joint_anchor: float = 0.0, joint_params: str = "all",
                     seed: int = 0, progress: Callable[[IRLIteration], None] | None = None
-                    ) -> NeuralIRLResult:
+                    ) -> IRLResult:
     """Neural SAMM-IRL (Algorithm 3 over phi_theta; see the module docs).
 
     Args:
@@ -99,65 +80,74 @@ def neural_samm_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tens
         joint_anchor: weight of the drift penalty from the initial feature table (0: none).
         joint_params: ``all`` parameters or only the ``head`` (last Linear).
         delta: the adversary's perturbation radius in observation units (Lemma 1).
-        progress: called with each new iterate.
+        progress: called with each new iterate (of the reported run).
+
+    Returns:
+        :class:`~neural_samm.irl.IRLResult` (method ``neural_samm``) on the final encoder's
+        table: ``features [S, k]``, ``recovered_reward`` = features @ w, and
+        ``joint_objective`` (the joint pass's objective per update; empty without it).
     """
     kernel = samdp.as_kernel(adversary_kernel)
     solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed)
     b_E = torch.as_tensor(expert_shown, dtype=torch.float64)
     if b_E.shape != (samdp.num_states,):
         raise ValueError(f"expert_shown must be [S]={samdp.num_states}, got {tuple(b_E.shape)}")
-    horizon = 1.0 / (1.0 - samdp.gamma)
 
     def table() -> Tensor:
         with torch.no_grad():
             return encoder(observations).to(torch.float64)
 
-    if not joint:
-        phi = table()
-        result = samm_irl(samdp, phi, b_E @ phi, adversary_kernel=kernel, inner=inner,
-                          solver=solve, qp=qp, select=select, reward_on=reward_on,
-                          iterations=iterations, tol=tol, seed=seed, method="neural_samm",
-                          progress=progress)
-        return NeuralIRLResult(result=result, features=phi, joint_objective=())
-    gen = torch.Generator().manual_seed(int(seed))
-    S, A = samdp.num_states, samdp.num_actions
-    policy = torch.softmax(torch.randn(S, A, generator=gen, dtype=torch.float64), 1)
-    shown = [shown_occupancy(samdp, policy, kernel)]
-    policies = [policy]
-    joint_log: list[float] = []
-    mu_bar = None
-    phi0 = table().float()
-    for i in range(1, iterations + 1):
-        phi = table()
-        mus = torch.stack(shown) @ phi
-        mu_E = b_E @ phi
-        if qp == "max_margin":
-            step = max_margin_step(mu_E, mus, solver="nnls", tol=tol)
-            if step.converged:
-                break
-            w, margin = step.w, step.margin
-        else:
-            mu_bar = mus[0] if i == 1 else projection_step(mu_E, mu_bar, mus[-1])[1]
-            w = mu_E - mu_bar
-            margin = float(w.norm())
-            if margin < tol:
-                break
-            w = w / margin
-        joint_log.append(_joint_update(encoder, observations, b_E, torch.stack(shown), w,
-                                       horizon=horizon, delta=delta, steps=joint_steps,
-                                       lr=joint_lr, anchor=joint_anchor, anchor_table=phi0,
-                                       params=joint_params))
-        phi = table()
-        result = solve(phi @ w, kernel, policies[-1])
-        policies.append(result.policy)
-        shown.append(shown_occupancy(samdp, result.policy, kernel))
-    # the w of each iterate belongs to the encoder of its time: refit on the final one
+    joint_log: tuple[float, ...] = ()
+    if joint:
+        joint_log = _joint_pass(samdp, encoder, observations, b_E, kernel, solve, table,
+                                qp=qp, iterations=iterations, tol=tol, seed=seed,
+                                steps=joint_steps, lr=joint_lr, delta=delta,
+                                anchor=joint_anchor, params=joint_params)
+    # the w of each joint iterate belongs to the encoder of its time: refit on the final one
     phi = table()
     result = samm_irl(samdp, phi, b_E @ phi, adversary_kernel=kernel, inner=inner,
                       solver=solve, qp=qp, select=select, reward_on=reward_on,
                       iterations=iterations, tol=tol, seed=seed, method="neural_samm",
                       progress=progress)
-    return NeuralIRLResult(result=result, features=phi, joint_objective=tuple(joint_log))
+    return dataclasses.replace(result, features=phi, joint_objective=joint_log)
+
+
+def _joint_pass(samdp, encoder, observations, b_E, kernel, solve, table, *, qp, iterations,
+                tol, seed, steps, lr, delta, anchor, params) -> tuple[float, ...]:
+    """The joint pass: the loop with a joint encoder update before each inner solve.
+
+    Every mu~ is b . phi_theta (b: a policy's shown-state occupancy), so ``measure`` re-reads
+    the expert's and every learner's mu~ in the current encoder before each weight step.
+    Returns the joint objective after each update.
+    """
+    horizon = 1.0 / (1.0 - samdp.gamma)
+    phi0 = table().float()
+    log: list[float] = []
+
+    def shown_of(history) -> Tensor:
+        return torch.stack([h.info["shown"] for h in history])
+
+    def measure(history) -> tuple[Tensor, Tensor]:
+        phi = table()
+        return b_E @ phi, shown_of(history) @ phi
+
+    def evaluate(w: Tensor, history) -> Iterate:
+        log.append(_joint_update(encoder, observations, b_E, shown_of(history), w,
+                                 horizon=horizon, delta=delta, steps=steps, lr=lr,
+                                 anchor=anchor, anchor_table=phi0, params=params))
+        phi = table()
+        result = solve(phi @ w, kernel, history[-1].policy)
+        shown = shown_occupancy(samdp, result.policy, kernel)
+        return Iterate(result.policy, shown @ phi, value=float(result.value),
+                       info={"shown": shown})
+
+    policy = initial_policy(samdp, "random", seed=seed)
+    shown = shown_occupancy(samdp, policy, kernel)
+    max_margin_loop(b_E @ table(), evaluate, initial=Iterate(policy, shown @ table(),
+                                                             info={"shown": shown}),
+                    weight_step=qp, iterations=iterations, tol=tol, eps=None,
+                    measure=measure, method="neural_samm_joint")
+    return tuple(log)
 
 
 def _joint_update(encoder: FeatureMap, observations: Tensor, b_E: Tensor, shown: Tensor,

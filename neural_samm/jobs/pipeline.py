@@ -118,7 +118,7 @@ def _joint_samm(problem: Problem, expert: Expert, irl: IRLConfig, demos: DemosCo
                           iterations=irl.iterations, tol=irl.tol, joint=True,
                           joint_steps=f.joint_steps, joint_lr=f.joint_lr, delta=delta,
                           seed=seed, progress=progress)
-    return out.result, out.features
+    return out, out.features
 
 
 def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
