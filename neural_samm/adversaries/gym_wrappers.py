@@ -47,7 +47,7 @@ class ObservationAttackWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, attack: EnvAttack, *, state_key: str = "state"):
         if not isinstance(attack, EnvAttack):
-            raise ValueError(f"attack must be an EnvAttack (see make_env_attack), got "
+            raise ValueError(f"attack must be an EnvAttack (an adversary's env_attack), got "
                              f"{type(attack).__name__}")
         super().__init__(env)
         self.attack = attack
