@@ -532,3 +532,146 @@ def test_views_and_to():
         assert torch.equal(getattr(moved, name), getattr(demos, name))
     with pytest.raises(dataclasses.FrozenInstanceError):
         demos.gamma = 0.1  # type: ignore[misc]
+
+
+# ---------------------------------------------------------------- episodes: index, cat, device
+
+
+def _fields_equal(a: Demonstrations, b: Demonstrations) -> bool:
+    return a.gamma == b.gamma and all(
+        getattr(a, n).dtype == getattr(b, n).dtype and torch.equal(getattr(a, n), getattr(b, n))
+        for n in DEMONSTRATION_FIELDS)
+
+
+def test_indexing_selects_episodes():
+    samdp, kernel, policy, phi = _grid_setup(terminal_goal=True)
+    demos = sample_demonstrations(samdp, policy, kernel, episodes=12, max_steps=40, seed=4,
+                                  reward=phi[:, 0])
+    assert len(demos) == 12
+    head = demos[:5]
+    assert len(head) == 5 and head.horizon == demos.horizon and head.gamma == demos.gamma
+    for n in DEMONSTRATION_FIELDS:
+        assert torch.equal(getattr(head, n), getattr(demos, n)[:5]), n
+    # an int keeps the episode axis; negative ints count from the end
+    assert _fields_equal(demos[3], demos[3:4]) and _fields_equal(demos[-1], demos[11:12])
+    assert _fields_equal(demos[torch.tensor(3)], demos[3:4])
+    # index lists, long tensors and bool masks pick the same rows as on each tensor
+    picked = demos[[7, 0, 7]]
+    assert picked.state.tolist() == [demos.state[7].tolist(), demos.state[0].tolist(),
+                                     demos.state[7].tolist()]
+    assert _fields_equal(picked, demos[torch.tensor([7, 0, 7])])
+    ended = demos.done.any(1)  # the episodes that reached the goal: a mixed mask
+    assert 0 < int(ended.sum()) < 12
+    assert _fields_equal(demos[ended], demos[ended.nonzero()[:, 0]])
+    assert bool(demos[ended].done.any(1).all()) and not bool(demos[~ended].done.any())
+    # per-episode estimates of a selection are those rows of the whole
+    sums = discounted_feature_sums(demos, phi)
+    for whole, part in zip(sums, discounted_feature_sums(picked, phi), strict=True):
+        torch.testing.assert_close(part, whole[[7, 0, 7]], rtol=0, atol=0)
+    torch.testing.assert_close(discounted_return(demos[ended]),
+                               discounted_return(demos)[ended], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("index, exc, match", [
+    ((slice(None), slice(0, 2)), TypeError, "episodes only"),
+    (1.0, TypeError, "float"),
+    (2, IndexError, "out of range"),
+    (-3, IndexError, "out of range"),
+    ([0, 5], IndexError, "out of range"),
+    (slice(1, 1), IndexError, "selects none"),
+    (torch.tensor([True, False, True]), IndexError, r"\[N\]=\[2\]"),
+    (torch.zeros(2, 2, dtype=torch.long), IndexError, r"\[n\]"),
+    (torch.tensor([False, False]), IndexError, "selects none"),
+])
+def test_indexing_errors(index, exc, match):
+    demos = Demonstrations(**_demo())
+    with pytest.raises(exc, match=match):
+        demos[index]
+
+
+def test_cat_joins_episodes_and_pads_the_shorter_horizon():
+    samdp, kernel, policy, phi = _grid_setup(terminal_goal=True)
+    a = sample_demonstrations(samdp, policy, kernel, episodes=40, max_steps=30, seed=1,
+                              reward=phi[:, 1])
+    b = sample_demonstrations(samdp, policy, kernel, episodes=25, max_steps=6, seed=2,
+                              reward=phi[:, 1])
+    assert a.horizon == 30 and b.horizon == 6  # the horizons differ
+    both = torch.cat([a, b])
+    assert _fields_equal(both, Demonstrations.cat([a, b]))
+    assert len(both) == 65 and both.horizon == 30 and both.gamma == 0.9
+    for n in DEMONSTRATION_FIELDS:
+        assert torch.equal(getattr(both, n)[:40], getattr(a, n)), n
+        assert torch.equal(getattr(both, n)[40:, :6], getattr(b, n)), n
+        assert not bool(getattr(both, n)[40:, 6:].any()), n  # padding is zeros / False
+    assert both.lengths.tolist() == a.lengths.tolist() + b.lengths.tolist()
+    assert both.num_steps == a.num_steps + b.num_steps
+    # every estimate of an episode is unchanged; the mean is the episode-weighted mean
+    for whole, pa, pb in zip(discounted_feature_sums(both, phi), discounted_feature_sums(a, phi),
+                             discounted_feature_sums(b, phi), strict=True):
+        torch.testing.assert_close(whole, torch.cat([pa, pb]), rtol=0, atol=0)
+    mu, mu_tilde = empirical_feature_expectations(both, phi)
+    (mu_a, mut_a), (mu_b, mut_b) = (empirical_feature_expectations(d, phi) for d in (a, b))
+    torch.testing.assert_close(mu, (40 * mu_a + 25 * mu_b) / 65)
+    torch.testing.assert_close(mu_tilde, (40 * mut_a + 25 * mut_b) / 65)
+    # (a padded row sums more zeros in another order: equal up to rounding)
+    torch.testing.assert_close(discounted_return(both),
+                               torch.cat([discounted_return(a), discounted_return(b)]))
+    # equal horizons need no padding; one part is itself; dim=0 may be spelled out
+    assert _fields_equal(torch.cat((a[:10], a[10:]), dim=0), a)
+    assert _fields_equal(torch.cat([b]), b)
+    # observations join too
+    obs = Demonstrations(**_demo(state=torch.rand(2, 3, 4), observed=torch.rand(2, 3, 4)))
+    joined = torch.cat([obs, obs[1]])
+    assert joined.state.shape == (3, 3, 4) and torch.equal(joined.observed[2], obs.observed[1])
+
+
+def test_cat_errors_name_the_field():
+    demos = Demonstrations(**_demo())
+    with pytest.raises(ValueError, match=r"Demonstrations\.gamma differs"):
+        torch.cat([demos, Demonstrations(**_demo(gamma=0.5))])
+    with pytest.raises(ValueError, match=r"Demonstrations\.state"):
+        torch.cat([demos, Demonstrations(**_demo(state=torch.rand(2, 3),
+                                                 observed=torch.rand(2, 3)))])
+    with pytest.raises(ValueError, match=r"Demonstrations\.state"):
+        torch.cat([Demonstrations(**_demo(state=torch.rand(2, 3, 4),
+                                          observed=torch.rand(2, 3, 4))),
+                   Demonstrations(**_demo(state=torch.rand(2, 3, 5),
+                                          observed=torch.rand(2, 3, 5)))])
+    with pytest.raises(TypeError, match="part 1 is a Tensor"):
+        torch.cat([demos, torch.zeros(2, 3)])
+    with pytest.raises(ValueError, match="dim 0"):
+        torch.cat([demos, demos], dim=1)
+    with pytest.raises(ValueError, match="at least one part"):
+        Demonstrations.cat([])
+    with pytest.raises(TypeError):
+        torch.stack([demos, demos])  # only cat is defined on demonstrations
+
+
+def test_to_moves_every_field_and_keeps_numbers():
+    samdp, kernel, policy, phi = _grid_setup()
+    demos = sample_demonstrations(samdp, policy, kernel, episodes=30, max_steps=20, seed=4,
+                                  reward=phi[:, 2])
+    targets = ["cpu", torch.device("cpu")] + (["cuda"] if torch.cuda.is_available() else [])
+    for device in targets:
+        moved = demos.to(device)
+        assert moved.device.type == torch.device(device).type
+        for n in DEMONSTRATION_FIELDS:
+            t = getattr(moved, n)
+            assert t.device == moved.device and t.dtype == getattr(demos, n).dtype, n
+            assert torch.equal(t.cpu(), getattr(demos, n)), n
+        for x, y in zip(empirical_feature_expectations(moved, phi),
+                        empirical_feature_expectations(demos, phi), strict=True):
+            assert x.device == moved.device
+            torch.testing.assert_close(x.cpu(), y)
+        assert _fields_equal(moved[:4].to("cpu"), demos[:4])
+        assert _fields_equal(torch.cat([moved, moved]).to("cpu"), torch.cat([demos, demos]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_load_onto_a_gpu(tmp_path):
+    demos = Demonstrations(**_demo())
+    loaded = load_demonstrations(save_demonstrations(demos.to("cuda"), tmp_path / "d.pt"),
+                                 device="cuda")
+    assert loaded.device.type == "cuda" and _fields_equal(loaded.to("cpu"), demos)
+    assert torch.load(tmp_path / "d.pt", weights_only=True)["state"].device.type == "cpu"
+

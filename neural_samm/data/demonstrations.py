@@ -14,6 +14,7 @@ are observations ``[N, T, *obs]`` (float). The estimators of Eq. 10-11 live in
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +47,10 @@ class Demonstrations:
 
     Padding steps hold zeros. Every tensor lives on the same device.
 
+    Episodes are the rows: ``len(demos)`` is N, ``demos[:10]``, ``demos[[0, 3]]`` and
+    ``demos[mask]`` select episodes (:meth:`__getitem__`), ``torch.cat([d1, d2])`` joins
+    them, padding to the longer horizon (:meth:`cat`), ``demos.to("cuda")`` moves them.
+
     Raises:
         TypeError: a field is not a tensor (or gamma not a number).
         ValueError: naming the field whose shape, dtype or content is wrong.
@@ -58,6 +63,9 @@ class Demonstrations:
         ...                    valid=torch.tensor([[True, True, False]]), gamma=0.9)
         >>> d.num_episodes, d.lengths.tolist(), d.num_steps
         (1, [2], 2)
+        >>> both = torch.cat([d, d[0]])
+        >>> len(both), both.horizon, both[1].lengths.tolist()
+        (2, 3, [2])
     """
 
     state: Tensor
@@ -185,6 +193,107 @@ class Demonstrations:
         """A copy with every tensor on ``device``."""
         return Demonstrations(**{n: getattr(self, n).to(device) for n in DEMONSTRATION_FIELDS},
                               gamma=self.gamma)
+
+    # ---------------------------------------------------------------- episodes
+    def __len__(self) -> int:
+        return self.num_episodes
+
+    def __getitem__(self, episodes: int | slice | Sequence[int] | Tensor) -> Demonstrations:
+        """The episodes ``episodes`` selects, with the same horizon T and gamma.
+
+        ``episodes`` indexes the episode axis only: an int (that one episode, kept as N=1),
+        a slice, a sequence or integer tensor of indices, or a bool mask ``[N]``. A slice
+        gives views of these tensors, the other forms copies.
+
+        Raises:
+            TypeError: a tuple (the time axis is not indexed) or a float index.
+            IndexError: an index out of range, a mask that is not ``[N]``, or a selection
+                of no episode.
+        """
+        N = self.num_episodes
+        if isinstance(episodes, tuple):
+            raise TypeError("Demonstrations index episodes only (demos[3], demos[:10], "
+                            f"demos[mask]); got the tuple {episodes!r}")
+        if isinstance(episodes, slice):
+            index: slice | Tensor = episodes
+        else:
+            index = torch.as_tensor(episodes, device=self.device)
+            if index.dtype == torch.bool:
+                if index.shape != (N,):
+                    raise IndexError(f"a bool mask over episodes must be [N]=[{N}], "
+                                     f"got {tuple(index.shape)}")
+            elif index.is_floating_point() or index.is_complex():
+                raise TypeError(f"Demonstrations index episodes with ints, slices or bool "
+                                f"masks; got {index.dtype}")
+            elif index.dim() > 1:
+                raise IndexError(f"episode indices must be one int or [n], got "
+                                 f"{tuple(index.shape)}")
+            else:
+                index = index.long().reshape(-1)
+                if index.numel() and not bool(((index >= -N) & (index < N)).all()):
+                    raise IndexError(f"episode index out of range for {N} episodes: "
+                                     f"{index.tolist()}")
+        fields = {n: getattr(self, n)[index] for n in DEMONSTRATION_FIELDS}
+        if fields["action"].shape[0] == 0:
+            raise IndexError(f"{episodes!r} selects none of the {N} episodes")
+        return Demonstrations(**fields, gamma=self.gamma)
+
+    @staticmethod
+    def cat(parts: Sequence[Demonstrations]) -> Demonstrations:
+        """The episodes of ``parts`` in order, padded to the longest horizon.
+
+        ``torch.cat(parts)`` does the same. A part with a shorter horizon gets padding steps
+        (zeros, ``valid`` and ``done`` False) at its end, so every estimate of an episode is
+        the same as in its part.
+
+        Raises:
+            TypeError: a part is not :class:`Demonstrations`.
+            ValueError: the parts differ in gamma, device, or the per-step shape or dtype of
+                ``state``; or there are no parts.
+        """
+        parts = list(parts)
+        if not parts:
+            raise ValueError("Demonstrations.cat needs at least one part")
+        for i, part in enumerate(parts):
+            if not isinstance(part, Demonstrations):
+                raise TypeError(f"Demonstrations.cat: part {i} is a {type(part).__name__}, "
+                                "not Demonstrations")
+        first = parts[0]
+        step = (first.state.shape[2:], first.state.dtype)
+        for i, part in enumerate(parts[1:], start=1):
+            if part.gamma != first.gamma:
+                raise ValueError(f"Demonstrations.gamma differs: {first.gamma} in part 0, "
+                                 f"{part.gamma} in part {i}")
+            if part.device != first.device:
+                raise ValueError(f"Demonstrations.action is on {first.device} in part 0, on "
+                                 f"{part.device} in part {i}; move them to one device")
+            if (part.state.shape[2:], part.state.dtype) != step:
+                raise ValueError(f"Demonstrations.state: part 0 has steps of shape "
+                                 f"{tuple(step[0])} {step[1]}, part {i} of shape "
+                                 f"{tuple(part.state.shape[2:])} {part.state.dtype}")
+        T = max(part.horizon for part in parts)
+
+        def padded(x: Tensor) -> Tensor:
+            if x.shape[1] == T:
+                return x
+            return torch.cat([x, x.new_zeros(x.shape[0], T - x.shape[1], *x.shape[2:])], 1)
+
+        return Demonstrations(**{n: torch.cat([padded(getattr(p, n)) for p in parts])
+                                 for n in DEMONSTRATION_FIELDS}, gamma=first.gamma)
+
+    @classmethod
+    def __torch_function__(cls, func, types, args=(), kwargs=None):
+        """``torch.cat([d1, d2])`` (along episodes) is :meth:`cat`; other torch functions
+        are not defined on demonstrations."""
+        if func is not torch.cat:
+            return NotImplemented
+        kwargs = dict(kwargs or {})
+        parts, *rest = args
+        dim = rest[0] if rest else kwargs.pop("dim", 0)
+        if dim != 0 or len(rest) > 1 or kwargs:
+            raise ValueError("torch.cat of Demonstrations joins episodes (dim 0) and takes no "
+                             f"other argument; got dim={dim!r}, {list(kwargs)}")
+        return cls.cat(parts)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write to ``path``; see :func:`~neural_samm.data.save_demonstrations`."""
