@@ -675,3 +675,82 @@ def test_load_onto_a_gpu(tmp_path):
     assert loaded.device.type == "cuda" and _fields_equal(loaded.to("cpu"), demos)
     assert torch.load(tmp_path / "d.pt", weights_only=True)["state"].device.type == "cpu"
 
+
+# ---------------------------------------------------------------- old files and foreign objects
+
+_REPO = os.path.join(os.path.dirname(__file__), os.pardir)
+
+#: what the loader of the first (single-file) demonstrations module returned for the shipped
+#: files: shape, dtype and the first 16 hex digits of the SHA-256 of each field's bytes
+_SHIPPED = {
+    "models/grid_critic_dqn/demos.pt": (0.9, {
+        "state": ((256, 50), torch.int64, "4527cbb22fccbbc6"),
+        "observed": ((256, 50), torch.int64, "972412fb623b67f9"),
+        "action": ((256, 50), torch.int64, "e747055cec7f8c70"),
+        "reward": ((256, 50), torch.float64, "f05512f4f9949dc6"),
+        "done": ((256, 50), torch.bool, "1385fa3d64044782"),
+        "valid": ((256, 50), torch.bool, "614f5f4b61120bc6"),
+    }),
+    "models/cartpole_critic_dqn/demos.pt": (0.99, {
+        "state": ((32, 127, 4), torch.float32, "bf8e738c4fbe18fd"),
+        "observed": ((32, 127, 4), torch.float32, "60b0fa9e43b62d6d"),
+        "action": ((32, 127), torch.int64, "c00dd3376626fa0c"),
+        "reward": ((32, 127), torch.float64, "0a5abd8f4e29621d"),
+        "done": ((32, 127), torch.bool, "439e01d0eda166c0"),
+        "valid": ((32, 127), torch.bool, "d7db32759490ec91"),
+    }),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_SHIPPED))
+def test_shipped_files_load_as_before(name):
+    import hashlib
+
+    path = os.path.join(_REPO, name)
+    gamma, fields = _SHIPPED[name]
+    demos = load_demonstrations(path)
+    assert demos.gamma == gamma and demos.device == torch.device("cpu")
+    raw = torch.load(path, weights_only=True)
+    assert set(raw) == {*DEMONSTRATION_FIELDS, "gamma", "version"} and int(raw["version"]) == 1
+    for n, (shape, dtype, digest) in fields.items():
+        t = getattr(demos, n)
+        assert tuple(t.shape) == shape and t.dtype == dtype, n
+        assert hashlib.sha256(t.contiguous().numpy().tobytes()).hexdigest()[:16] == digest, n
+        assert torch.equal(t, raw[n]), n  # the loader hands back the stored tensor as is
+    # the shipped episodes are complete rows: one terminal or horizon cut each
+    assert bool((demos.done.sum(1) <= 1).all()) and demos.num_steps == int(raw["valid"].sum())
+
+
+@pytest.mark.parametrize("value, what", [
+    ("state", "str"),
+    ([torch.zeros(2, 3, dtype=torch.long)], "list"),
+    ({"index": torch.zeros(2, 3, dtype=torch.long)}, "dict"),
+    ("tensordict", "TensorDict"),
+])
+def test_load_refuses_fields_that_are_not_tensors(tmp_path, value, what):
+    # strings, lists and dicts (and TensorDicts, which tensordict registers as safe) pass
+    # torch.load(weights_only=True); the loader still refuses them, naming the field
+    if value == "tensordict":
+        from tensordict import TensorDict
+
+        value = TensorDict(index=torch.zeros(2, 3, dtype=torch.long), batch_size=[2, 3])
+    raw = torch.load(save_demonstrations(Demonstrations(**_demo()), tmp_path / "d.pt"),
+                     weights_only=True)
+    torch.save({**raw, "state": value}, tmp_path / "odd.pt")
+    assert not isinstance(torch.load(tmp_path / "odd.pt", weights_only=True)["state"],
+                          torch.Tensor)
+    with pytest.raises(ValueError, match=f"field state must be a tensor, got {what}"):
+        load_demonstrations(tmp_path / "odd.pt")
+
+
+def test_load_refuses_a_whole_file_that_is_an_object(tmp_path):
+    from tensordict import TensorDict
+
+    demos = Demonstrations(**_demo())
+    torch.save(TensorDict({n: getattr(demos, n) for n in DEMONSTRATION_FIELDS},
+                          batch_size=[2, 3]), tmp_path / "td.pt")
+    with pytest.raises(ValueError, match="TensorDict, not a dict of tensors"):
+        load_demonstrations(tmp_path / "td.pt")
+    torch.save(demos, tmp_path / "pickled.pt")  # the dataclass itself: a pickled object
+    with pytest.raises(ValueError, match="weights_only"):
+        load_demonstrations(tmp_path / "pickled.pt")
