@@ -9,6 +9,30 @@ to a common length T; ``valid`` marks the real steps. The tabular sampler
 SA-MDP ``state``/``observed`` are state indices ``[N, T]`` (long), for an environment they
 are observations ``[N, T, *obs]`` (float). The estimators of Eq. 10-11 live in
 :mod:`neural_samm.data.estimators`, the file format in :mod:`neural_samm.data.files`.
+
+Why a frozen dataclass and not a tensordict ``@tensorclass`` (measured with tensordict
+0.15.7, torch 2.13 CPU, issue 9; a prototype with the same fields, checks and file):
+
+- import: ``import neural_samm.data`` takes 1.3 s; with the tensorclass 2.6 s, because
+  ``tensordict`` imports ``torch._dynamo`` (about 1 s of ``python -X importtime``). It does
+  not import torchrl, but every tabular user would pay the second.
+- code: the type is 218 lines as a tensorclass, 201 as this dataclass before indexing and
+  joining were added. The checks with field-named errors stay as they are (tensordict's own
+  are ``RuntimeError: batch dimension mismatch ... for key 'valid'``), and so does the file:
+  ``torch.save`` of a tensorclass is refused by ``torch.load(weights_only=True)`` and
+  ``.save`` writes a memmap folder. A tensorclass also needs its own ``__init__`` (the batch
+  size from ``action``; gamma as a non-tensor) and a ``__post_init__`` for rebuilds.
+- what it gives: ``demos[:10]``, ``torch.cat`` and ``.to`` come free but do not fit episodes:
+  ``demos[3]`` drops the episode axis, ``demos[1:1]`` is an empty set whose means are NaN,
+  ``torch.cat`` of two horizons is a size-mismatch error, of two gammas a list of gammas;
+  and the type gains about 370 public attributes, most of them meaningless here
+  (``demos + 1`` silently turns ``valid`` into a long tensor).
+- speed: :func:`~neural_samm.data.empirical_feature_expectations` on 500 x 100 grid
+  episodes takes 3.2-3.4 ms either way (field access 0.45 us instead of 0.03 us).
+
+So episodes are selected and joined here, in about 100 lines: :meth:`Demonstrations.__getitem__`
+(an int keeps the episode axis, selecting no episode is an error) and
+:meth:`Demonstrations.cat`, also ``torch.cat`` (pads to the longest horizon, one gamma).
 """
 
 from __future__ import annotations
