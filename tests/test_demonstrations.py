@@ -555,6 +555,8 @@ def test_indexing_selects_episodes():
     # an int keeps the episode axis; negative ints count from the end
     assert _fields_equal(demos[3], demos[3:4]) and _fields_equal(demos[-1], demos[11:12])
     assert _fields_equal(demos[torch.tensor(3)], demos[3:4])
+    # iterating yields the episodes one by one; joining them gives the set back
+    assert [len(e) for e in demos] == [1] * 12 and _fields_equal(torch.cat(list(demos)), demos)
     # index lists, long tensors and bool masks pick the same rows as on each tensor
     picked = demos[[7, 0, 7]]
     assert picked.state.tolist() == [demos.state[7].tolist(), demos.state[0].tolist(),

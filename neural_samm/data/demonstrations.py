@@ -72,8 +72,9 @@ class Demonstrations:
     Padding steps hold zeros. Every tensor lives on the same device.
 
     Episodes are the rows: ``len(demos)`` is N, ``demos[:10]``, ``demos[[0, 3]]`` and
-    ``demos[mask]`` select episodes (:meth:`__getitem__`), ``torch.cat([d1, d2])`` joins
-    them, padding to the longer horizon (:meth:`cat`), ``demos.to("cuda")`` moves them.
+    ``demos[mask]`` select episodes (:meth:`__getitem__`; iterating yields them one by one),
+    ``torch.cat([d1, d2])`` joins them, padding to the longer horizon (:meth:`cat`), and
+    ``demos.to("cuda")`` moves them.
 
     Raises:
         TypeError: a field is not a tensor (or gamma not a number).
