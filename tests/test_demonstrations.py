@@ -532,3 +532,227 @@ def test_views_and_to():
         assert torch.equal(getattr(moved, name), getattr(demos, name))
     with pytest.raises(dataclasses.FrozenInstanceError):
         demos.gamma = 0.1  # type: ignore[misc]
+
+
+# ---------------------------------------------------------------- episodes: index, cat, device
+
+
+def _fields_equal(a: Demonstrations, b: Demonstrations) -> bool:
+    return a.gamma == b.gamma and all(
+        getattr(a, n).dtype == getattr(b, n).dtype and torch.equal(getattr(a, n), getattr(b, n))
+        for n in DEMONSTRATION_FIELDS)
+
+
+def test_indexing_selects_episodes():
+    samdp, kernel, policy, phi = _grid_setup(terminal_goal=True)
+    demos = sample_demonstrations(samdp, policy, kernel, episodes=12, max_steps=40, seed=4,
+                                  reward=phi[:, 0])
+    assert len(demos) == 12
+    head = demos[:5]
+    assert len(head) == 5 and head.horizon == demos.horizon and head.gamma == demos.gamma
+    for n in DEMONSTRATION_FIELDS:
+        assert torch.equal(getattr(head, n), getattr(demos, n)[:5]), n
+    # an int keeps the episode axis; negative ints count from the end
+    assert _fields_equal(demos[3], demos[3:4]) and _fields_equal(demos[-1], demos[11:12])
+    assert _fields_equal(demos[torch.tensor(3)], demos[3:4])
+    # iterating yields the episodes one by one; joining them gives the set back
+    assert [len(e) for e in demos] == [1] * 12 and _fields_equal(torch.cat(list(demos)), demos)
+    # index lists, long tensors and bool masks pick the same rows as on each tensor
+    picked = demos[[7, 0, 7]]
+    assert picked.state.tolist() == [demos.state[7].tolist(), demos.state[0].tolist(),
+                                     demos.state[7].tolist()]
+    assert _fields_equal(picked, demos[torch.tensor([7, 0, 7])])
+    ended = demos.done.any(1)  # the episodes that reached the goal: a mixed mask
+    assert 0 < int(ended.sum()) < 12
+    assert _fields_equal(demos[ended], demos[ended.nonzero()[:, 0]])
+    assert bool(demos[ended].done.any(1).all()) and not bool(demos[~ended].done.any())
+    # per-episode estimates of a selection are those rows of the whole
+    sums = discounted_feature_sums(demos, phi)
+    for whole, part in zip(sums, discounted_feature_sums(picked, phi), strict=True):
+        torch.testing.assert_close(part, whole[[7, 0, 7]], rtol=0, atol=0)
+    torch.testing.assert_close(discounted_return(demos[ended]),
+                               discounted_return(demos)[ended], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("index, exc, match", [
+    ((slice(None), slice(0, 2)), TypeError, "episodes only"),
+    (1.0, TypeError, "float"),
+    (2, IndexError, "out of range"),
+    (-3, IndexError, "out of range"),
+    ([0, 5], IndexError, "out of range"),
+    (slice(1, 1), IndexError, "selects none"),
+    (torch.tensor([True, False, True]), IndexError, r"\[N\]=\[2\]"),
+    (torch.zeros(2, 2, dtype=torch.long), IndexError, r"\[n\]"),
+    (torch.tensor([False, False]), IndexError, "selects none"),
+])
+def test_indexing_errors(index, exc, match):
+    demos = Demonstrations(**_demo())
+    with pytest.raises(exc, match=match):
+        demos[index]
+
+
+def test_cat_joins_episodes_and_pads_the_shorter_horizon():
+    samdp, kernel, policy, phi = _grid_setup(terminal_goal=True)
+    a = sample_demonstrations(samdp, policy, kernel, episodes=40, max_steps=30, seed=1,
+                              reward=phi[:, 1])
+    b = sample_demonstrations(samdp, policy, kernel, episodes=25, max_steps=6, seed=2,
+                              reward=phi[:, 1])
+    assert a.horizon == 30 and b.horizon == 6  # the horizons differ
+    both = torch.cat([a, b])
+    assert _fields_equal(both, Demonstrations.cat([a, b]))
+    assert len(both) == 65 and both.horizon == 30 and both.gamma == 0.9
+    for n in DEMONSTRATION_FIELDS:
+        assert torch.equal(getattr(both, n)[:40], getattr(a, n)), n
+        assert torch.equal(getattr(both, n)[40:, :6], getattr(b, n)), n
+        assert not bool(getattr(both, n)[40:, 6:].any()), n  # padding is zeros / False
+    assert both.lengths.tolist() == a.lengths.tolist() + b.lengths.tolist()
+    assert both.num_steps == a.num_steps + b.num_steps
+    # every estimate of an episode is unchanged; the mean is the episode-weighted mean
+    for whole, pa, pb in zip(discounted_feature_sums(both, phi), discounted_feature_sums(a, phi),
+                             discounted_feature_sums(b, phi), strict=True):
+        torch.testing.assert_close(whole, torch.cat([pa, pb]), rtol=0, atol=0)
+    mu, mu_tilde = empirical_feature_expectations(both, phi)
+    (mu_a, mut_a), (mu_b, mut_b) = (empirical_feature_expectations(d, phi) for d in (a, b))
+    torch.testing.assert_close(mu, (40 * mu_a + 25 * mu_b) / 65)
+    torch.testing.assert_close(mu_tilde, (40 * mut_a + 25 * mut_b) / 65)
+    # (a padded row sums more zeros in another order: equal up to rounding)
+    torch.testing.assert_close(discounted_return(both),
+                               torch.cat([discounted_return(a), discounted_return(b)]))
+    # equal horizons need no padding; one part is itself; dim=0 may be spelled out
+    assert _fields_equal(torch.cat((a[:10], a[10:]), dim=0), a)
+    assert _fields_equal(torch.cat([b]), b)
+    # observations join too
+    obs = Demonstrations(**_demo(state=torch.rand(2, 3, 4), observed=torch.rand(2, 3, 4)))
+    joined = torch.cat([obs, obs[1]])
+    assert joined.state.shape == (3, 3, 4) and torch.equal(joined.observed[2], obs.observed[1])
+
+
+def test_cat_errors_name_the_field():
+    demos = Demonstrations(**_demo())
+    with pytest.raises(ValueError, match=r"Demonstrations\.gamma differs"):
+        torch.cat([demos, Demonstrations(**_demo(gamma=0.5))])
+    with pytest.raises(ValueError, match=r"Demonstrations\.state"):
+        torch.cat([demos, Demonstrations(**_demo(state=torch.rand(2, 3),
+                                                 observed=torch.rand(2, 3)))])
+    with pytest.raises(ValueError, match=r"Demonstrations\.state"):
+        torch.cat([Demonstrations(**_demo(state=torch.rand(2, 3, 4),
+                                          observed=torch.rand(2, 3, 4))),
+                   Demonstrations(**_demo(state=torch.rand(2, 3, 5),
+                                          observed=torch.rand(2, 3, 5)))])
+    with pytest.raises(TypeError, match="part 1 is a Tensor"):
+        torch.cat([demos, torch.zeros(2, 3)])
+    with pytest.raises(ValueError, match="dim 0"):
+        torch.cat([demos, demos], dim=1)
+    with pytest.raises(ValueError, match="at least one part"):
+        Demonstrations.cat([])
+    with pytest.raises(TypeError):
+        torch.stack([demos, demos])  # only cat is defined on demonstrations
+
+
+def test_to_moves_every_field_and_keeps_numbers():
+    samdp, kernel, policy, phi = _grid_setup()
+    demos = sample_demonstrations(samdp, policy, kernel, episodes=30, max_steps=20, seed=4,
+                                  reward=phi[:, 2])
+    targets = ["cpu", torch.device("cpu")] + (["cuda"] if torch.cuda.is_available() else [])
+    for device in targets:
+        moved = demos.to(device)
+        assert moved.device.type == torch.device(device).type
+        for n in DEMONSTRATION_FIELDS:
+            t = getattr(moved, n)
+            assert t.device == moved.device and t.dtype == getattr(demos, n).dtype, n
+            assert torch.equal(t.cpu(), getattr(demos, n)), n
+        for x, y in zip(empirical_feature_expectations(moved, phi),
+                        empirical_feature_expectations(demos, phi), strict=True):
+            assert x.device == moved.device
+            torch.testing.assert_close(x.cpu(), y)
+        assert _fields_equal(moved[:4].to("cpu"), demos[:4])
+        assert _fields_equal(torch.cat([moved, moved]).to("cpu"), torch.cat([demos, demos]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_load_onto_a_gpu(tmp_path):
+    demos = Demonstrations(**_demo())
+    loaded = load_demonstrations(save_demonstrations(demos.to("cuda"), tmp_path / "d.pt"),
+                                 device="cuda")
+    assert loaded.device.type == "cuda" and _fields_equal(loaded.to("cpu"), demos)
+    assert torch.load(tmp_path / "d.pt", weights_only=True)["state"].device.type == "cpu"
+
+
+# ---------------------------------------------------------------- old files and foreign objects
+
+_REPO = os.path.join(os.path.dirname(__file__), os.pardir)
+
+#: what the loader of the first (single-file) demonstrations module returned for the shipped
+#: files: shape, dtype and the first 16 hex digits of the SHA-256 of each field's bytes
+_SHIPPED = {
+    "models/grid_critic_dqn/demos.pt": (0.9, {
+        "state": ((256, 50), torch.int64, "4527cbb22fccbbc6"),
+        "observed": ((256, 50), torch.int64, "972412fb623b67f9"),
+        "action": ((256, 50), torch.int64, "e747055cec7f8c70"),
+        "reward": ((256, 50), torch.float64, "f05512f4f9949dc6"),
+        "done": ((256, 50), torch.bool, "1385fa3d64044782"),
+        "valid": ((256, 50), torch.bool, "614f5f4b61120bc6"),
+    }),
+    "models/cartpole_critic_dqn/demos.pt": (0.99, {
+        "state": ((32, 127, 4), torch.float32, "bf8e738c4fbe18fd"),
+        "observed": ((32, 127, 4), torch.float32, "60b0fa9e43b62d6d"),
+        "action": ((32, 127), torch.int64, "c00dd3376626fa0c"),
+        "reward": ((32, 127), torch.float64, "0a5abd8f4e29621d"),
+        "done": ((32, 127), torch.bool, "439e01d0eda166c0"),
+        "valid": ((32, 127), torch.bool, "d7db32759490ec91"),
+    }),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_SHIPPED))
+def test_shipped_files_load_as_before(name):
+    import hashlib
+
+    path = os.path.join(_REPO, name)
+    gamma, fields = _SHIPPED[name]
+    demos = load_demonstrations(path)
+    assert demos.gamma == gamma and demos.device == torch.device("cpu")
+    raw = torch.load(path, weights_only=True)
+    assert set(raw) == {*DEMONSTRATION_FIELDS, "gamma", "version"} and int(raw["version"]) == 1
+    for n, (shape, dtype, digest) in fields.items():
+        t = getattr(demos, n)
+        assert tuple(t.shape) == shape and t.dtype == dtype, n
+        assert hashlib.sha256(t.contiguous().numpy().tobytes()).hexdigest()[:16] == digest, n
+        assert torch.equal(t, raw[n]), n  # the loader hands back the stored tensor as is
+    # the shipped episodes are complete rows: one terminal or horizon cut each
+    assert bool((demos.done.sum(1) <= 1).all()) and demos.num_steps == int(raw["valid"].sum())
+
+
+@pytest.mark.parametrize("value, what", [
+    ("state", "str"),
+    ([torch.zeros(2, 3, dtype=torch.long)], "list"),
+    ({"index": torch.zeros(2, 3, dtype=torch.long)}, "dict"),
+    ("tensordict", "TensorDict"),
+])
+def test_load_refuses_fields_that_are_not_tensors(tmp_path, value, what):
+    # strings, lists and dicts (and TensorDicts, which tensordict registers as safe) pass
+    # torch.load(weights_only=True); the loader still refuses them, naming the field
+    if value == "tensordict":
+        from tensordict import TensorDict
+
+        value = TensorDict(index=torch.zeros(2, 3, dtype=torch.long), batch_size=[2, 3])
+    raw = torch.load(save_demonstrations(Demonstrations(**_demo()), tmp_path / "d.pt"),
+                     weights_only=True)
+    torch.save({**raw, "state": value}, tmp_path / "odd.pt")
+    assert not isinstance(torch.load(tmp_path / "odd.pt", weights_only=True)["state"],
+                          torch.Tensor)
+    with pytest.raises(ValueError, match=f"field state must be a tensor, got {what}"):
+        load_demonstrations(tmp_path / "odd.pt")
+
+
+def test_load_refuses_a_whole_file_that_is_an_object(tmp_path):
+    from tensordict import TensorDict
+
+    demos = Demonstrations(**_demo())
+    torch.save(TensorDict({n: getattr(demos, n) for n in DEMONSTRATION_FIELDS},
+                          batch_size=[2, 3]), tmp_path / "td.pt")
+    with pytest.raises(ValueError, match="TensorDict, not a dict of tensors"):
+        load_demonstrations(tmp_path / "td.pt")
+    torch.save(demos, tmp_path / "pickled.pt")  # the dataclass itself: a pickled object
+    with pytest.raises(ValueError, match="weights_only"):
+        load_demonstrations(tmp_path / "pickled.pt")
