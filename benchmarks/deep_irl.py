@@ -72,6 +72,7 @@ def main() -> None:
     torch.set_num_threads(1)
 
     from neural_samm.adversaries import ObservationAttack, PGDAttack
+    from neural_samm.config import parse_config
     from neural_samm.data import empirical_feature_expectations
     from neural_samm.features import BoxRBFFeatures
     from neural_samm.irl.deep import deep_samm_irl
@@ -80,8 +81,8 @@ def main() -> None:
 
     t0 = time.perf_counter()
     expert = load_deep_expert(args.model)
-    dqn_card = expert.card["config"]["dqn"]
-    eps, steps = float(dqn_card["eps"]), int(dqn_card["pgd_steps"])
+    attack = parse_config(expert.card["config"]).adversary.params  # the card's PGD attack
+    eps, steps = attack.eps, attack.pgd_steps
     features = BoxRBFFeatures(per_dim=5)
     mu_E = empirical_feature_expectations(expert.demos, features)[1]
 

@@ -76,16 +76,32 @@ ablate:                     # neural-samm ablate: feature sets x adversaries x s
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3
-dqn:                        # neural-samm train-expert: a deep expert trained against adversary.kind
-  preset: auto              # auto | grid | cartpole (neural_samm.rl.DQNConfig presets)
-  frames: null              # null: the preset's
-  checkpoint_every: null    # null: the preset's
+dqn:                        # neural-samm train-expert: a deep expert trained against the adversary
+  preset: auto              # auto | grid | cartpole (neural_samm.config.DQNConfig presets)
   num_envs: 16              # batched grid sub-environments
   obs: coords               # coords | image
   max_steps: 100
-  eps: 0.1                  # CartPole attacks: L-inf radius in raw observation units
-  pgd_steps: 10
   eval_episodes: 200
   demo_episodes: 256
   demo_max_steps: 100
   demo_epsilon: 0.05        # the recorded expert acts epsilon-greedily
+  # the DQN hyper-parameters (DQNConfig); null: the preset's value (docs/config.md lists both)
+  frames: null
+  frames_per_batch: null
+  init_random_frames: null
+  buffer_size: null
+  batch_size: null
+  updates_per_batch: null
+  lr: null
+  gamma: null
+  double_dqn: null
+  loss_function: null
+  target_update: null
+  target_update_every: null
+  tau: null
+  eps_start: null
+  eps_end: null
+  eps_frames: null
+  hidden: null
+  max_grad_norm: null
+  checkpoint_every: null

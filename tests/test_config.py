@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
 import pickle
 import stat
+from pathlib import Path
 
+import pydantic
 import pytest
 import yaml
 
 from neural_samm.config import (
-    ADVERSARY_KINDS,
     ENV_KINDS,
     EXPERT_SOLVERS,
     FEATURE_KINDS,
@@ -34,6 +34,9 @@ from neural_samm.config import (
     load_config,
     parse_config,
 )
+from neural_samm.registry import ADVERSARIES
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _error(mapping, overrides=(), **kwargs) -> ConfigError:
@@ -85,7 +88,7 @@ def test_null_sections_mean_defaults():
 def test_choice_constants():
     assert ENV_KINDS == ("grid", "objectworld", "cartpole")
     assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf", "learned")
-    assert ADVERSARY_KINDS == ("none", "uniform", "rs", "critic", "optimal")
+    assert ADVERSARIES.names()[:5] == ("none", "uniform", "rs", "critic", "optimal")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
     assert IRL_METHODS == ("samm", "max_margin")
     assert IRL_INNER == ("best_response", "robust")
@@ -96,7 +99,7 @@ def test_choice_constants():
 
 def test_configs_are_frozen_hashable_and_use_tuples():
     cfg = parse_config({"env": {"danger": [[0, 1]]}, "true_weights": [1, 0, 0, 0, 0]})
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         cfg.seed = 1  # type: ignore[misc]
     assert isinstance(cfg.env.danger, tuple) and isinstance(cfg.env.danger[0], tuple)
     assert isinstance(cfg.env.goal, tuple)
@@ -113,9 +116,10 @@ def test_python_construction_validates_and_normalises():
     with pytest.raises(ConfigError, match=r"env\.rows: 1 is out of range; must be an integer >= 2"):
         EnvConfig(rows=1)
     with pytest.raises(ConfigError, match=r"irl\.iterations"):
-        dataclasses.replace(IRLConfig(), iterations=0)
-    with pytest.raises(ConfigError, match=r"env: expected an instance of EnvConfig, got dict"):
-        ExperimentConfig(env={"rows": 5})  # type: ignore[arg-type]
+        IRLConfig().replace(iterations=0)
+    with pytest.raises(ConfigError, match=r"env: expected a mapping, got int 3"):
+        ExperimentConfig(env=3)  # type: ignore[arg-type]
+    assert ExperimentConfig(env={"rows": 6}).env == EnvConfig(rows=6)  # a mapping is validated
     with pytest.raises(ConfigError, match=r"true_weights"):
         ExperimentConfig(true_weights=(1.0, 2.0))
 
@@ -179,7 +183,7 @@ def test_dump_load_round_trip(tmp_path, cfg):
     assert [p.name for p in path.parent.iterdir()] == ["exp.yaml"]  # no temp file left
     # Overwriting keeps a single file too, and keeps the permissions.
     path.chmod(0o600)
-    dump_config(dataclasses.replace(cfg, seed=99), path)
+    dump_config(cfg.replace(seed=99), path)
     assert load_config(path).seed == 99
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert [p.name for p in path.parent.iterdir()] == ["exp.yaml"]
@@ -193,7 +197,7 @@ def test_load_name_defaults_to_file_stem(tmp_path):
     assert load_config(path).name == "explicit"
     empty = tmp_path / "empty.yaml"
     empty.write_text("")
-    assert load_config(empty) == dataclasses.replace(ExperimentConfig(), name="empty")
+    assert load_config(empty) == ExperimentConfig().replace(name="empty")
 
 
 def test_load_reads_yaml_quirks(tmp_path):
@@ -541,13 +545,21 @@ def test_multiple_bad_overrides_reported_with_other_errors():
     assert any(e.startswith("env.rows: 1 is out of range") for e in err.errors)
 
 
-def test_module_docstring_example_is_the_defaults():
-    import neural_samm.config as module
+def _keys(value):
+    """The nested key structure of a plain config mapping."""
+    return {k: _keys(v) for k, v in value.items()} if isinstance(value, dict) else None
 
-    doc = module.__doc__
-    example = doc.split("::\n\n", 1)[1].split("\nThe public API", 1)[0]
-    cfg = parse_config(yaml.safe_load(example))
-    assert cfg == dataclasses.replace(ExperimentConfig(), name="paper_grid")
+
+def test_paper_gridworld_yaml_is_the_default_written_out():
+    path = ROOT / "configs" / "paper_gridworld.yaml"
+    default = ExperimentConfig().replace(name="paper_gridworld")
+    assert load_config(path) == default
+    # every key is written out: the defaults' keys, the dqn keys left to the preset included
+    full = default.model_dump(mode="json")
+    written = config_to_dict(default)
+    full["adversary"] = written["adversary"]  # no continuous-observation keys on a grid
+    full["demos"] = written["demos"]  # exact: the sampled counts and the source do not apply
+    assert _keys(yaml.safe_load(path.read_text())) == _keys(full)
 
 
 def test_reproduce_section_defaults_and_errors():

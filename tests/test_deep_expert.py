@@ -110,8 +110,9 @@ def test_a_model_directory_must_match_the_world(tiny, change, match):
     model's (a different gamma would discount mu~_E and the learner differently)."""
     cfg, _, out = tiny
     raw = config_to_dict(cfg)
-    for key, value in change.items():
-        raw[key] = {**raw[key], **value} if isinstance(value, dict) else value
+    for key, value in change.items():  # an adversary's keys are its kind's: replace it whole
+        raw[key] = {**raw[key], **value} if isinstance(value, dict) and key != "adversary" \
+            else value
     other = parse_config(raw)
     with pytest.raises(ValueError, match=match):
         expert_from_model(other, build_problem(other), out)

@@ -15,7 +15,9 @@ from neural_samm.jobs.reproduce import reproduce
 
 
 def test_config_kinds_match_the_registries():
-    assert config.ADVERSARY_KINDS == adversaries.ADVERSARY_KINDS
+    # every built-in adversary kind is a valid adversary.kind (the config reads the registry)
+    for kind in adversaries.ADVERSARY_KINDS:
+        assert parse_config({}, [f"adversary.kind={kind}"]).adversary.kind == kind
     # every feature kind a config accepts is buildable, with the size the config assumes
     assert set(config.FEATURE_KINDS) <= set(features.FEATURE_KINDS)
     cfg = parse_config({})

@@ -22,7 +22,6 @@ compares cells.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import os
 import time
@@ -71,9 +70,9 @@ class AblateResult:
 def cell_config(cfg: ExperimentConfig, feature_set: FeatureSet) -> ExperimentConfig:
     """``cfg`` with the learner's features replaced by ``feature_set``, the truth kept."""
     truth = cfg.features.resolved_true_kind(cfg.env)
-    features = dataclasses.replace(feature_set.features,
-                                   true_kind="auto" if truth == "objectworld" else truth)
-    return dataclasses.replace(cfg, features=features)
+    features = feature_set.features.replace(
+        true_kind="auto" if truth == "objectworld" else truth)
+    return cfg.replace(features=features)
 
 
 _EXPERTS: dict[tuple, Expert] = {}

@@ -32,7 +32,6 @@ shipped in ``models/``).
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import os
 import platform
@@ -96,8 +95,8 @@ def deep_adversary(cfg: ExperimentConfig, kind: str | None = None,
 
 
 def _adversary_options(cfg: ExperimentConfig) -> dict:
-    """The config's adversary keys (the continuous radius and PGD steps)."""
-    return {"eps": cfg.dqn.eps, "pgd_steps": cfg.dqn.pgd_steps}
+    """The config's adversary keys (e.g. the continuous radius and PGD steps)."""
+    return cfg.adversary.options()
 
 
 def cartpole_env(num_envs: int = 1):
@@ -137,19 +136,16 @@ def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int
 
 
 def _dqn_config(cfg: ExperimentConfig):
-    from ..rl.dqn import DQNConfig
+    """The DQNConfig of the ``dqn`` section (its preset and the keys it sets, the run's seed)."""
+    return cfg.dqn.to_dqn_config(cfg.env, seed=cfg.seed)
 
-    preset = cfg.dqn.resolved_preset(cfg.env)
-    base = DQNConfig.cartpole() if preset == "cartpole" else DQNConfig.grid()
-    changes = {"seed": cfg.seed}
-    if cfg.dqn.frames is not None:
-        changes["frames"] = cfg.dqn.frames
-    if cfg.dqn.checkpoint_every is not None:
-        changes["checkpoint_every"] = cfg.dqn.checkpoint_every
-    try:
-        return base.replace(**changes)
-    except ValueError as exc:
-        raise ConfigError([f"dqn: {exc}"], cfg.name) from None
+
+def _trainable(dqn_cfg):
+    """``dqn_cfg`` as the class :func:`train_dqn` checks for (until ``neural_samm.rl``
+    imports :class:`neural_samm.config.DQNConfig` instead of defining its own)."""
+    from ..rl import dqn
+
+    return dqn_cfg if isinstance(dqn_cfg, dqn.DQNConfig) else dqn.DQNConfig(**dict(dqn_cfg))
 
 
 def _env_attack_name(cfg, problem, kind: str, q_network: nn.Module) -> str:
@@ -172,21 +168,10 @@ def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
         return q_network(obs).double()
 
 
-#: ``dqn`` keys each env family ignores (they must stay at their defaults there)
-_UNUSED_DQN_KEYS = {"continuous": ("num_envs", "obs", "max_steps"),
-                    "grid": ("eps", "pgd_steps")}
-
-
 def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
-    from ..config import DQNSectionConfig
-
-    default = DQNSectionConfig()
-    family = _family(cfg)
-    changed = [k for k in _UNUSED_DQN_KEYS[family]
-               if getattr(cfg.dqn, k) != getattr(default, k)]
+    changed = cfg.dqn.unused_keys(cfg.env)
     if changed:
-        who = "cartpole" if family == "continuous" else "grid"
-        raise ConfigError([f"dqn.{k}: not used by a {who} expert" for k in changed],
+        raise ConfigError([f"dqn.{k}: not used by a {cfg.env.kind} expert" for k in changed],
                           cfg.name)
 
 
@@ -291,7 +276,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     batch = cfg.dqn.num_envs
-    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
+    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), _trainable(dqn_cfg),
                        adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
                        checkpoint_dir=out / "checkpoints", resume=resume, progress=progress)
     q_network = result.q_network.eval()
@@ -330,7 +315,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         "q_network": {"obs_shape": obs_shape, "num_actions": 2 if problem is None else 4,
                       "hidden": list(dqn_cfg.hidden), "obs_mode": None if problem is None
                       else cfg.dqn.obs},
-        "dqn": dataclasses.asdict(dqn_cfg) | {"hidden": list(dqn_cfg.hidden)},
+        "dqn": dqn_cfg.model_dump(mode="json"),
         "metrics": metrics,
         "versions": _versions(),
         "files": files,

@@ -1,0 +1,220 @@
+"""DQN hyper-parameters (:class:`DQNConfig`, with its presets) and the ``dqn`` section.
+
+:class:`DQNConfig` is what :func:`neural_samm.rl.dqn.train_dqn` trains with (DQN, Mnih et
+al. 2015; double DQN, van Hasselt et al. 2016). The ``dqn`` section of an experiment
+(:data:`DQNSectionConfig`) is a ``preset`` (``grid`` / ``cartpole``; ``auto``: by
+``env.kind``), every :class:`DQNConfig` field but ``seed`` (``null``: the preset's value;
+the DQN's seed is the experiment's) and the train-expert job's own keys.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Annotated, Any, ClassVar, Literal, get_args
+
+from pydantic import Field, ValidationInfo, create_model, field_validator
+from pydantic_core import PydanticCustomError
+
+from .base import ConfigModel
+from .fields import Bool, Float, NonNegInt, PosInt, listed
+
+__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "PRESETS", "TARGET_UPDATES",
+           "DQNConfig", "DQNSectionConfig"]
+
+LossFunction = Literal["l2", "l1", "smooth_l1"]
+LOSS_FUNCTIONS: tuple[str, ...] = get_args(LossFunction)
+TargetUpdate = Literal["hard", "soft"]
+TARGET_UPDATES: tuple[str, ...] = get_args(TargetUpdate)
+#: Hyper-parameter presets of deep experts (``dqn.preset``).
+DQNPreset = Literal["auto", "grid", "cartpole"]
+DQN_PRESETS: tuple[str, ...] = get_args(DQNPreset)
+#: Observations a deep grid expert can read (``dqn.obs``).
+DQNGridObs = Literal["coords", "image"]
+DQN_GRID_OBS: tuple[str, ...] = get_args(DQNGridObs)
+Probability = Annotated[Float, Field(ge=0, le=1)]
+
+
+class DQNConfig(ConfigModel):
+    """Hyper-parameters of :func:`~neural_samm.rl.dqn.train_dqn` (DQN, Mnih et al. 2015;
+    double DQN, van Hasselt et al. 2016). All counts are in environment frames unless they
+    say "updates". The defaults are :meth:`cartpole`'s (rl-baselines3-zoo's CartPole-v1 DQN)
+    with a 50k frame budget; :meth:`grid` is the batched 5 x 5 grid's.
+
+    Raises:
+        ConfigError: (a ``ValueError``) naming each bad field (``DQNConfig.lr: ...``).
+
+    Examples:
+        >>> DQNConfig.grid(frames=1000).total_frames  # rounded up to whole batches
+        1024
+        >>> DQNConfig.cartpole().replace(lr=1e-3).lr
+        0.001
+    """
+
+    section: ClassVar[str] = "DQNConfig"
+
+    frames: PosInt = Field(50_000, description="total environment frames; rounded up to a "
+                                               "whole number of batches")
+    frames_per_batch: PosInt = Field(256, description="frames collected between two training "
+                                     "phases (SB3's train_freq); a multiple of the env's "
+                                     "batch size")
+    init_random_frames: NonNegInt = Field(1024, description="frames of uniformly random "
+                                          "actions before learning starts (SB3's "
+                                          "learning_starts); a multiple of frames_per_batch")
+    buffer_size: PosInt = Field(100_000, description="replay-buffer capacity (transitions)")
+    batch_size: PosInt = Field(64, description="minibatch size of one gradient update")
+    updates_per_batch: PosInt = Field(128, description="gradient updates after each batch "
+                                      "(SB3's gradient_steps)")
+    lr: Float = Field(2.3e-3, gt=0, description="Adam learning rate")
+    gamma: Probability = Field(0.99, description="discount factor")
+    double_dqn: Bool = Field(True, description="the double-DQN target (van Hasselt et al. "
+                                               "2016)")
+    loss_function: LossFunction = Field("smooth_l1", description="TD-error loss (smooth_l1: "
+                                                                 "Huber)")
+    target_update: TargetUpdate = Field("hard", description="hard: copy every "
+                                        "target_update_every updates; soft: Polyak averaging "
+                                        "with tau after every update")
+    target_update_every: PosInt = Field(128, description="updates between hard copies")
+    tau: Float = Field(0.005, gt=0, le=1, description="soft-update rate")
+    eps_start: Probability = Field(1.0, description="epsilon of the epsilon-greedy behaviour "
+                                                    "policy at the start")
+    eps_end: Probability = Field(0.04, description="epsilon at the end of its decay")
+    eps_frames: PosInt = Field(8_000, description="frames over which epsilon decays linearly")
+    hidden: Annotated[tuple[PosInt, ...],
+                      listed("a non-empty list of layer widths, e.g. [256, 256]",
+                             min_length=1)] = Field(
+        (256, 256), description="hidden layer widths of the Q-network (MLP, or the CNN's head)")
+    max_grad_norm: Annotated[Float, Field(gt=0)] | None = Field(
+        10.0, description="clip the gradient norm to this (null: no clipping)")
+    checkpoint_every: PosInt | None = Field(
+        10_240, description="frames between checkpoint boundaries, where the env is reseeded "
+                            "(a multiple of frames_per_batch; null: none)")
+    seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
+
+    @field_validator("init_random_frames", "checkpoint_every")
+    @classmethod
+    def _whole_batches(cls, value: int | None, info: ValidationInfo) -> int | None:
+        batch = info.data.get("frames_per_batch")
+        if value is not None and batch is not None and value % batch:
+            raise PydanticCustomError("config_multiple", "{value} must be a multiple of "
+                                      "frames_per_batch ({batch})",
+                                      {"value": value, "batch": batch})
+        return value
+
+    @property
+    def total_frames(self) -> int:
+        """``frames`` rounded up to whole batches: the frames ``train_dqn`` collects."""
+        return -(-self.frames // self.frames_per_batch) * self.frames_per_batch
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> DQNConfig:
+        """The ``grid`` or ``cartpole`` preset (:data:`PRESETS`) with ``overrides``."""
+        return cls(**{**PRESETS[name], **overrides})
+
+    @classmethod
+    def cartpole(cls, **overrides: Any) -> DQNConfig:
+        """rl-baselines3-zoo's tuned CartPole-v1 DQN (``hyperparams/dqn.yml``): lr 2.3e-3,
+        batch 64, buffer 1e5, learning starts ~1k, gamma 0.99, train every 256 frames with
+        128 gradient steps, target copied before each training phase, epsilon 1 -> 0.04
+        over 16% of 50k frames, MLP [256, 256], Huber loss, gradient norm <= 10 (SB3's
+        defaults). ``learning_starts`` is 1024 here (a multiple of the batch)."""
+        return cls.preset("cartpole", **overrides)
+
+    @classmethod
+    def grid(cls, **overrides: Any) -> DQNConfig:
+        """For the batched 5 x 5 grid (:class:`~neural_samm.samdp.GridEnv` with 16 sub-envs,
+        coords or image observations): 20k frames, gamma 0.9 (the paper's, Table 3),
+        batches of 256 frames with 32 updates of 128 (utd 16), soft target (tau 0.02),
+        epsilon 1 -> 0.05 over 6k frames, MLP [64, 64]."""
+        return cls.preset("grid", **overrides)
+
+
+#: The presets: field values that differ by environment (the others are the defaults).
+PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    "cartpole": MappingProxyType(dict(
+        frames=50_000, frames_per_batch=256, init_random_frames=1024, buffer_size=100_000,
+        batch_size=64, updates_per_batch=128, lr=2.3e-3, gamma=0.99, double_dqn=True,
+        loss_function="smooth_l1", target_update="hard", target_update_every=128,
+        eps_start=1.0, eps_end=0.04, eps_frames=8_000, hidden=(256, 256), max_grad_norm=10.0,
+        checkpoint_every=10_240)),
+    "grid": MappingProxyType(dict(
+        frames=20_480, frames_per_batch=256, init_random_frames=512, buffer_size=50_000,
+        batch_size=128, updates_per_batch=32, lr=1e-3, gamma=0.9, double_dqn=True,
+        loss_function="smooth_l1", target_update="soft", tau=0.02, target_update_every=1,
+        eps_start=1.0, eps_end=0.05, eps_frames=6_144, hidden=(64, 64), max_grad_norm=10.0,
+        checkpoint_every=5_120)),
+})
+
+#: The :class:`DQNConfig` fields a ``dqn`` section sets (the seed is the experiment's).
+DQN_KEYS: tuple[str, ...] = tuple(k for k in DQNConfig.model_fields if k != "seed")
+#: ``dqn`` job keys an env family ignores (they must stay at their defaults there)
+IGNORED_BY = MappingProxyType({"cartpole": ("num_envs", "obs", "max_steps")})
+
+
+class _DQNSection(ConfigModel):
+    """``dqn``: a deep expert trained against the adversary (``neural-samm train-expert``).
+
+    The DQN hyper-parameters are ``preset``'s unless set here (every :class:`DQNConfig`
+    field; the DQN's seed is the experiment's ``seed``).
+
+    On grids the expert sees ``obs`` in ``num_envs`` batched sub-environments, episodes of
+    at most ``max_steps`` steps, and collects the true reward ``phi_true(s) .
+    true_weights``; the adversary is ``adversary`` (its environment face). The trained
+    expert acts epsilon-greedily with ``demo_epsilon`` (a deterministic policy can be
+    trapped in cycles by a deterministic adversary): it is evaluated on ``eval_episodes``
+    episodes under every attack of its env and records ``demo_episodes`` demonstrations of
+    at most ``demo_max_steps`` steps through its adversary.
+
+    In Python, :meth:`to_dqn_config` gives the :class:`DQNConfig` the job trains with. The
+    keys and their ranges are in ``docs/config.md``.
+    """
+
+    section: ClassVar[str] = "dqn"
+
+    preset: DQNPreset = Field("auto", description="the DQNConfig preset the hyper-parameters "
+                              "start from; auto: cartpole on env.kind cartpole, else grid")
+    num_envs: PosInt = Field(16, description="batched grid sub-environments (grids only)")
+    obs: DQNGridObs = Field("coords", description="what a grid expert observes (grids only)")
+    max_steps: PosInt = Field(100, description="steps per grid episode (grids only)")
+    eval_episodes: PosInt = Field(200, description="evaluation episodes under each attack")
+    demo_episodes: PosInt = Field(256, description="recorded demonstrations")
+    demo_max_steps: PosInt = Field(100, description="steps per recorded demonstration")
+    demo_epsilon: Probability = Field(0.05, description="the recorded expert acts "
+                                                        "epsilon-greedily with this epsilon")
+
+    def resolved_preset(self, env: Any) -> str:
+        """``preset`` with ``auto`` resolved by the env kind (an ``EnvConfig``)."""
+        if self.preset != "auto":
+            return self.preset
+        return "cartpole" if env.kind == "cartpole" else "grid"
+
+    def dqn_fields(self, env: Any, *, seed: int = 0) -> dict[str, Any]:
+        """The :class:`DQNConfig` fields: the preset's, then those set here, and ``seed``."""
+        given = {k: getattr(self, k) for k in DQN_KEYS if getattr(self, k) is not None}
+        return {**PRESETS[self.resolved_preset(env)], **given, "seed": seed}
+
+    def to_dqn_config(self, env: Any, *, seed: int = 0) -> DQNConfig:
+        """The :class:`DQNConfig` the train-expert job trains with on ``env``."""
+        return DQNConfig(**self.dqn_fields(env, seed=seed))
+
+    def unused_keys(self, env: Any) -> tuple[str, ...]:
+        """The job keys set away from their defaults that ``env``'s family ignores."""
+        defaults = type(self).model_fields
+        return tuple(k for k in IGNORED_BY.get(env.kind, ())
+                     if getattr(self, k) != defaults[k].default)
+
+
+def _preset_field(name: str) -> tuple[Any, Any]:
+    """A :class:`DQNConfig` field as a ``dqn`` key: the same type and bounds, or null."""
+    f = DQNConfig.model_fields[name]
+    declared = Annotated[(f.annotation, *f.metadata)] if f.metadata else f.annotation
+    null = "; here null means the preset's" if "null" in (f.description or "") \
+        else " (null: the preset's)"
+    return declared | None, Field(None, description=f"{f.description}{null}")
+
+
+#: The ``dqn`` section: :class:`_DQNSection`'s keys plus every :class:`DQNConfig` field
+#: but ``seed`` as an optional key (declared from DQNConfig, so the two cannot drift).
+DQNSectionConfig = create_model("DQNSectionConfig", __base__=_DQNSection,
+                                __module__=__name__, __doc__=_DQNSection.__doc__,
+                                **{name: _preset_field(name) for name in DQN_KEYS})

@@ -1,0 +1,143 @@
+"""The whole experiment: the top-level keys, one model per section, and the rules that
+join sections (the true reward's length, adversary keys per environment, joint training,
+the resolved DQN hyper-parameters)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Annotated, Any, ClassVar
+
+from pydantic import Field, ValidationInfo, field_validator, model_validator
+
+from .adversary import AdversaryConfig, continuous_only
+from .base import ConfigModel
+from .dqn import DQNConfig, DQNSectionConfig
+from .env import CONTINUOUS_ENV_KINDS, EnvConfig
+from .errors import Issues, nested
+from .features import FeaturesConfig, feature_dim
+from .fields import Float, NonEmptyStr, NonNegInt, listed
+from .irl import DemosConfig, ExpertConfig, IRLConfig
+from .jobs import AblateConfig, ReproduceConfig
+
+__all__ = ["PAPER_TRUE_WEIGHTS", "SECTIONS", "ExperimentConfig"]
+
+#: The paper's true reward weights w* (Table 4), in ``paper_grid`` feature order.
+PAPER_TRUE_WEIGHTS: tuple[float, ...] = (0.68, 0.34, 0.34, -0.51, -0.17)
+
+
+class ExperimentConfig(ConfigModel):
+    """A whole experiment: the top-level keys plus one model per section.
+
+    Every key is optional; the defaults are the paper's 5x5 grid-world set-up (Section 6
+    and Appendix B of ``samm_irl.txt``), written out in ``configs/paper_gridworld.yaml``.
+    Every key, its type, default and allowed values: ``docs/config.md``.
+    """
+
+    name: NonEmptyStr = Field("experiment", description="the run's name (default: the "
+                                                        "config file's stem)")
+    seed: NonNegInt = Field(0, description="seed of the run (every generator is made from it)")
+    env: EnvConfig = Field(default_factory=EnvConfig, description="the world")
+    features: FeaturesConfig = Field(default_factory=FeaturesConfig,
+                                     description="the learner's reward features phi")
+    true_weights: Annotated[tuple[Float, ...],
+                            listed("a list of numbers", empty="must not be empty")] = Field(
+        PAPER_TRUE_WEIGHTS, validate_default=True,
+        description="the expert's reward weights w*, one per feature of features.true_kind "
+                    "(not used on an objectworld)")
+    adversary: AdversaryConfig = Field(default_factory=AdversaryConfig, validate_default=True,
+                                       description="the state-perturbation adversary nu")
+    expert: ExpertConfig = Field(default_factory=ExpertConfig,
+                                 description="how the expert's policy is computed")
+    demos: DemosConfig = Field(default_factory=DemosConfig,
+                               description="how the expert's feature expectations are obtained")
+    irl: IRLConfig = Field(default_factory=IRLConfig, validate_default=True,
+                           description="the IRL loop")
+    reproduce: ReproduceConfig = Field(default_factory=ReproduceConfig,
+                                       description="the paper reproduction's grid")
+    ablate: AblateConfig = Field(default_factory=AblateConfig,
+                                 description="the feature ablation's grid")
+    dqn: DQNSectionConfig = Field(default_factory=DQNSectionConfig, validate_default=True,
+                                  description="a deep expert (train-expert)")
+
+    section: ClassVar[str] = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _null_sections(cls, data: Any) -> Any:
+        """A ``null`` section means its defaults."""
+        if isinstance(data, dict):
+            return {k: v for k, v in data.items() if not (v is None and k in SECTIONS)}
+        return data
+
+    @field_validator("true_weights")
+    @classmethod
+    def _one_weight_per_true_feature(cls, weights: tuple[float, ...],
+                                     info: ValidationInfo) -> tuple[float, ...]:
+        env, features = info.data.get("env"), info.data.get("features")
+        if features is None:
+            return weights
+        issues = Issues(in_field=True)
+        true_kind = features.resolved_true_kind(env)
+        if true_kind == "objectworld":
+            if weights != PAPER_TRUE_WEIGHTS:
+                issues.add(("true_weights",), "not used on an objectworld (its true reward is "
+                                              "the object rule of neural_samm.samdp.ObjectWorld); "
+                                              "leave it out")
+            if features.true_kind != "auto":
+                issues.add(("features", "true_kind"), f"must be auto on an objectworld, got "
+                                                      f"{features.true_kind!r}")
+        else:
+            dim = feature_dim(true_kind, env)
+            if dim is not None and len(weights) != dim:
+                how = f" (rows*cols = {env.rows}*{env.cols})" if true_kind == "one_hot" else ""
+                which = (f"features.kind {true_kind!r} has" if features.kind == true_kind else
+                         f"the true reward's features (features.true_kind) {true_kind!r} have")
+                issues.add(("true_weights",), f"has {len(weights)} weights but {which} {dim} "
+                                              f"features{how}; must have length {dim}")
+        issues.raise_any()
+        return weights
+
+    @field_validator("adversary")
+    @classmethod
+    def _keys_of_the_env(cls, adversary: AdversaryConfig,
+                         info: ValidationInfo) -> AdversaryConfig:
+        env = info.data.get("env")
+        if env is None or env.kind in CONTINUOUS_ENV_KINDS:
+            return adversary
+        issues = Issues(in_field=True)
+        fields = type(adversary.params).model_fields
+        for key in continuous_only(type(adversary.params)):
+            if getattr(adversary.params, key) != fields[key].default:
+                issues.add(("adversary", key),
+                           f"only used with continuous observations (env.kind "
+                           f"{' | '.join(CONTINUOUS_ENV_KINDS)}); env.kind is {env.kind!r}: "
+                           f"leave it out or at its default {fields[key].default!r}")
+        issues.raise_any()
+        return adversary
+
+    @field_validator("irl")
+    @classmethod
+    def _joint_needs_a_fixed_adversary(cls, irl: IRLConfig, info: ValidationInfo) -> IRLConfig:
+        features = info.data.get("features")
+        issues = Issues(in_field=True)
+        if features is not None and features.joint and irl.adversary_mode != "fixed":
+            issues.add(("features", "joint"), "joint encoder training runs with "
+                                              "irl.adversary_mode fixed only; got "
+                                              f"{irl.adversary_mode!r}")
+        issues.raise_any()
+        return irl
+
+    @field_validator("dqn")
+    @classmethod
+    def _resolved_dqn(cls, dqn: Any, info: ValidationInfo) -> Any:
+        env = info.data.get("env")
+        if env is not None:  # the preset's values with those set: a valid DQNConfig
+            nested(DQNConfig, dqn.dqn_fields(env, seed=info.data.get("seed", 0)))
+        return dqn
+
+
+#: Section name -> its model, in file order.
+SECTIONS: Mapping[str, type[ConfigModel]] = MappingProxyType(
+    {name: f.annotation for name, f in ExperimentConfig.model_fields.items()
+     if isinstance(f.annotation, type) and issubclass(f.annotation, ConfigModel)})

@@ -1,0 +1,115 @@
+"""``expert``, ``demos`` and ``irl``: the expert's solver, its demonstrations, the IRL loop."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal, get_args
+
+from pydantic import Field, model_validator
+
+from .base import ConfigModel
+from .errors import Issues
+from .fields import Bool, Float, NonEmptyStr, PosInt
+
+__all__ = ["EXPERT_SOLVERS", "IRL_ADVERSARY_MODES", "IRL_INNER", "IRL_METHODS", "IRL_QP",
+           "IRL_SELECT", "DemosConfig", "ExpertConfig", "IRLConfig"]
+
+#: Solvers for the expert's policy (``expert.solver``, ``irl.solver``).
+ExpertSolver = Literal["exact", "sarsa", "modified_sarsa"]
+EXPERT_SOLVERS: tuple[str, ...] = get_args(ExpertSolver)
+#: IRL algorithms (``irl.method``).
+IRLMethod = Literal["samm", "max_margin"]
+IRL_METHODS: tuple[str, ...] = get_args(IRLMethod)
+#: Inner policy optimisation of each IRL iteration (``irl.inner``).
+IRLInner = Literal["best_response", "robust"]
+IRL_INNER: tuple[str, ...] = get_args(IRLInner)
+#: Weight update of each IRL iteration (``irl.qp``).
+IRLQP = Literal["max_margin", "projection"]
+IRL_QP: tuple[str, ...] = get_args(IRLQP)
+#: Which iterate IRL returns (``irl.select``).
+IRLSelect = Literal["last", "closest", "mixture"]
+IRL_SELECT: tuple[str, ...] = get_args(IRLSelect)
+#: Whether the observer's adversary is held fixed or re-derived (``irl.adversary_mode``).
+IRLAdversaryMode = Literal["fixed", "adaptive"]
+IRL_ADVERSARY_MODES: tuple[str, ...] = get_args(IRLAdversaryMode)
+
+
+class ExpertConfig(ConfigModel):
+    """``expert``: how the expert's policy is computed (exact, Sarsa or modified Sarsa)."""
+
+    section: ClassVar[str] = "expert"
+
+    solver: ExpertSolver = Field("exact", description="exact (value iteration / RSO), sarsa, "
+                                                      "or the paper's modified Sarsa (Eq. 66)")
+
+
+class DemosConfig(ConfigModel):
+    """``demos``: how the expert's feature expectations are obtained.
+
+    Exactly (``exact: true``, the default), from ``episodes`` sampled trajectories of at
+    most ``max_steps`` steps (``exact: false``, both counts required; ``exact`` is inferred
+    false when a count is given), or from the recorded demonstrations of a model directory
+    written by ``neural-samm train-expert`` (``source``; the IRL job then starts from its
+    ``demos.pt`` and ``adversary_kernel.pt`` instead of training an expert).
+    """
+
+    section: ClassVar[str] = "demos"
+
+    exact: Bool = Field(True, description="exact feature expectations (default: false when "
+                                          "episodes or max_steps or source is given)")
+    episodes: PosInt | None = Field(None, description="sampled demonstrations (exact: false)")
+    max_steps: PosInt | None = Field(None, description="steps per sampled demonstration "
+                                                       "(exact: false)")
+    source: NonEmptyStr | None = Field(None, description="a train-expert model directory "
+                                                         "(models/<name>) to start from")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _infer_exact(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("exact") is None:
+            given = [data.get(k) is not None for k in ("episodes", "max_steps", "source")]
+            data = {**data, "exact": not any(given)}
+        return data
+
+    @model_validator(mode="after")
+    def _one_mode(self) -> DemosConfig:
+        issues = Issues(in_field=False)
+        if self.source is not None:
+            if self.exact or self.episodes is not None or self.max_steps is not None:
+                issues.add(("source",), "recorded demonstrations replace exact and sampled "
+                                        "ones; leave out demos.exact, demos.episodes and "
+                                        "demos.max_steps")
+        else:
+            for key in ("episodes", "max_steps"):
+                value = getattr(self, key)
+                if self.exact and value is not None:
+                    issues.add((key,), "not allowed when demos.exact is true; use either "
+                                       "{exact: true} or {episodes: N, max_steps: M} "
+                                       "(optionally with exact: false)")
+                elif not self.exact and value is None:
+                    issues.add((key,), "required when demos.exact is false; must be an "
+                                       "integer >= 1")
+        issues.raise_any()
+        return self
+
+
+class IRLConfig(ConfigModel):
+    """``irl``: the IRL loop (Algorithm 1 / Algorithm 3 of the paper)."""
+
+    section: ClassVar[str] = "irl"
+
+    method: IRLMethod = Field("samm", description="SAMM-IRL (Algorithm 3) or the clean "
+                                                  "max-margin baseline")
+    iterations: PosInt = Field(30, description="at most this many IRL iterations")
+    inner: IRLInner = Field("best_response", description="policy optimisation of each "
+                            "iteration: best response to the fixed adversary, or robust (RSO)")
+    qp: IRLQP = Field("projection", description="weight update: the max-margin QP or Abbeel & "
+                                                "Ng's projection method")
+    select: IRLSelect = Field("closest", description="the returned iterate: the last, the one "
+                              "whose mu~ came closest to mu~_E, or the mixture")
+    tol: Float = Field(1e-6, gt=0, description="stop when the margin / distance is below this")
+    adversary_mode: IRLAdversaryMode = Field(
+        "fixed", description="the observer's adversary: the expert's, held fixed, or "
+                             "re-derived for each policy (adaptive)")
+    inner_steps: PosInt = Field(100, description="ascent steps of each exact inner solve")
+    inner_restarts: PosInt = Field(2, description="starts of each exact inner solve")
+    solver: ExpertSolver = Field("exact", description="the inner forward solver")

@@ -1,0 +1,70 @@
+"""Old spellings of a config mapping, accepted for one release with a DeprecationWarning.
+
+- ``dqn.eps`` / ``dqn.pgd_steps`` (the CartPole attack's radius and PGD steps) are now the
+  adversary's keys ``adversary.eps`` / ``adversary.pgd_steps``. On a grid they were never
+  read, so their old defaults are dropped there.
+- ``env.reward_on: true`` is ``true_state`` (renamed in :class:`~.env.EnvConfig` itself, so
+  Python construction reads it too).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any
+
+from ..registry import ADVERSARIES
+from .adversary import DEFAULT_KIND, params_model
+from .env import CONTINUOUS_ENV_KINDS
+
+__all__ = ["MOVED", "migrate"]
+
+#: old place -> (new place, the old default)
+MOVED: Mapping[tuple[str, str], tuple[tuple[str, str], Any]] = MappingProxyType({
+    ("dqn", "eps"): (("adversary", "eps"), 0.1),
+    ("dqn", "pgd_steps"): (("adversary", "pgd_steps"), 10),
+})
+
+
+def _takes(kind: Any, key: str) -> bool:
+    return kind in ADVERSARIES and key in params_model(kind).model_fields
+
+
+def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """``raw`` with the moved keys at their new places, and the problems found.
+
+    A moved key whose new place is given too, with another value, is a problem; so is one
+    set away from its old default on an environment that never read it.
+    """
+    issues: list[str] = []
+    env = raw.get("env")
+    continuous = isinstance(env, Mapping) and env.get("kind") in CONTINUOUS_ENV_KINDS
+    for (old_section, old_key), ((section, key), old_default) in MOVED.items():
+        source = raw.get(old_section)
+        target = raw.get(section)
+        target = {} if target is None else target
+        if not isinstance(source, Mapping) or old_key not in source \
+                or not isinstance(target, Mapping):
+            continue
+        old, new = f"{old_section}.{old_key}", f"{section}.{key}"
+        warnings.warn(f"{old} is moved to {new}; the old place will be refused in the next "
+                      "release", DeprecationWarning, stacklevel=3)
+        source, target = dict(source), dict(target)
+        value = source.pop(old_key)
+        raw = {**raw, old_section: source}
+        if key in target:
+            if target[key] != value:
+                issues.append(f"{old}: given twice, here ({value!r}) and as {new} "
+                              f"({target[key]!r}); keep {new} only")
+            continue
+        if not continuous and value == old_default:
+            continue  # a grid never read it
+        if not continuous:
+            issues.append(f"{old}: not used by a grid expert (now {new}, for continuous "
+                          "observations only)")
+            continue
+        if _takes(target.get("kind", DEFAULT_KIND), key) or value != old_default:
+            target[key] = value
+        raw[section] = target
+    return raw, issues
