@@ -140,6 +140,9 @@ config:
   - -0.17
   adversary:
     kind: critic
+    eps: 0.05
+    mode: value
+    pgd_steps: 1
   expert:
     solver: exact
   demos:
@@ -206,13 +209,11 @@ config:
     seeds: 3
   dqn:
     preset: cartpole
-    frames: 50000
     num_envs: 16
     obs: coords
     max_steps: 100
-    eps: 0.05
-    pgd_steps: 1
     eval_episodes: 20
     demo_episodes: 32
     demo_max_steps: 500
     demo_epsilon: 0.05
+    frames: 50000

@@ -38,7 +38,7 @@ features:
   joint_steps: 20
   joint_lr: 0.01
 true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]
-adversary: {kind: critic}
+adversary: {kind: critic, eps: 0.05, mode: value, pgd_steps: 1}
 expert: {solver: exact}
 demos: {exact: true}
 irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
@@ -67,6 +67,5 @@ ablate:
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3
-dqn: {preset: cartpole, frames: 50000, num_envs: 16, obs: coords, max_steps: 100,
-  eps: 0.05, pgd_steps: 1, eval_episodes: 20, demo_episodes: 32, demo_max_steps: 500,
-  demo_epsilon: 0.05}
+dqn: {preset: cartpole, num_envs: 16, obs: coords, max_steps: 100, eval_episodes: 20,
+  demo_episodes: 32, demo_max_steps: 500, demo_epsilon: 0.05, frames: 50000}

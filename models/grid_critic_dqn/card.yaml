@@ -120,7 +120,7 @@ config:
     perturb_radius: 1
     perturb_goal: false
     terminal_goal: true
-    reward_on: 'true'
+    reward_on: true_state
     objects: []
     n_colours: 2
   features:
@@ -148,6 +148,7 @@ config:
   - 0.0
   adversary:
     kind: critic
+    mode: value
   expert:
     solver: exact
   demos:
@@ -217,8 +218,6 @@ config:
     num_envs: 16
     obs: coords
     max_steps: 50
-    eps: 0.1
-    pgd_steps: 10
     eval_episodes: 256
     demo_episodes: 256
     demo_max_steps: 50

@@ -19,7 +19,7 @@ env:
   perturb_radius: 1
   perturb_goal: false
   terminal_goal: true
-  reward_on: 'true'
+  reward_on: true_state
   objects: []
   n_colours: 2
 features:
@@ -38,7 +38,7 @@ features:
   joint_steps: 20
   joint_lr: 0.01
 true_weights: [1.0, 0.0, 0.0, -1.0, 0.0]
-adversary: {kind: critic}
+adversary: {kind: critic, mode: value}
 expert: {solver: exact}
 demos: {exact: true}
 irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
@@ -67,5 +67,5 @@ ablate:
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3
-dqn: {preset: grid, num_envs: 16, obs: coords, max_steps: 50, eps: 0.1, pgd_steps: 10,
-  eval_episodes: 256, demo_episodes: 256, demo_max_steps: 50, demo_epsilon: 0.05}
+dqn: {preset: grid, num_envs: 16, obs: coords, max_steps: 50, eval_episodes: 256,
+  demo_episodes: 256, demo_max_steps: 50, demo_epsilon: 0.05}
