@@ -106,6 +106,7 @@ def test_configs_are_frozen_hashable_and_use_tuples():
     assert isinstance(cfg.true_weights, tuple)
     assert all(isinstance(w, float) for w in cfg.true_weights)
     assert hash(cfg) == hash(parse_config(config_to_dict(cfg)))
+    assert pickle.loads(pickle.dumps(cfg)) == cfg  # process pools send configs to workers
 
 
 def test_python_construction_validates_and_normalises():
@@ -203,7 +204,8 @@ def test_load_name_defaults_to_file_stem(tmp_path):
 def test_load_reads_yaml_quirks(tmp_path):
     path = tmp_path / "q.yaml"
     path.write_text("irl:\n  tol: 1e-4\nenv:\n  reward_on: true\n  slip: 0\n")
-    cfg = load_config(path)
+    with pytest.warns(DeprecationWarning, match=r"env\.reward_on: 'true' is renamed"):
+        cfg = load_config(path)
     assert cfg.irl.tol == 1e-4
     assert cfg.env.reward_on == "true_state"  # the old spelling, renamed
     assert cfg.env.slip == 0.0 and isinstance(cfg.env.slip, float)

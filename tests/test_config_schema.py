@@ -19,6 +19,7 @@ from neural_samm.config import (
     config_to_dict,
     load_config,
     parse_config,
+    schema,
 )
 from neural_samm.config.reference import REGENERATE, render_reference
 from neural_samm.registry import ADVERSARIES
@@ -179,19 +180,37 @@ def test_unused_keys_of_an_env_family():
     assert grid.dqn.unused_keys(grid.env) == ()
 
 
+def _bad_values(node: dict) -> list:
+    """Values a key's JSON schema refuses: another type, and each side of its bounds."""
+    if "enum" in node:
+        return ["bogus"]
+    kind = node.get("type")
+    bad: list = {"integer": [1.5, True], "number": ["0.5", True], "boolean": [1, "yes"],
+                 "array": [64, "x"]}[kind]
+    step = 1 if kind == "integer" else 0.5
+    bad += [node[k] - step for k in ("minimum",) if k in node]
+    bad += [node[k] + step for k in ("maximum",) if k in node]
+    bad += [node[k] for k in ("exclusiveMinimum", "exclusiveMaximum") if k in node]
+    return bad
+
+
+_DQN_SCHEMA = schema.of(DQNConfig)
+_BAD_DQN = [(name, value) for name in DQNConfig.model_fields
+            for value in _bad_values(schema.at(_DQN_SCHEMA, (name,)))]
+
+
 @pytest.mark.parametrize("field, value", [
-    ("frames", 0), ("frames", 1.5), ("frames_per_batch", -1), ("buffer_size", True),
-    ("batch_size", 0), ("updates_per_batch", 0), ("init_random_frames", -256),
-    ("init_random_frames", 100), ("lr", 0.0), ("lr", float("nan")), ("gamma", 1.5),
-    ("double_dqn", 1), ("loss_function", "mse"), ("target_update", "polyak"),
-    ("target_update_every", 0), ("tau", 0.0), ("tau", 1.5), ("eps_start", -0.1),
-    ("eps_end", 2.0), ("eps_frames", 0), ("hidden", ()), ("hidden", 64),
-    ("hidden", (64, 0)), ("max_grad_norm", 0.0), ("checkpoint_every", 0),
-    ("checkpoint_every", 1000), ("seed", -1),
+    *_BAD_DQN, ("lr", float("nan")), ("hidden", ()), ("hidden", (64, 0)),
+    ("init_random_frames", 100), ("checkpoint_every", 1000),  # not whole batches of 256
 ])
 def test_dqn_config_rejects_a_bad_field_naming_it(field, value):
-    with pytest.raises(ValueError, match=rf"DQNConfig\.{field}"):
+    with pytest.raises(ValueError, match=rf"DQNConfig\.{field}(\[\d+\])?: "):
         DQNConfig(**{field: value})
+
+
+def test_every_dqn_field_is_checked():
+    assert {name for name, _ in _BAD_DQN} == set(DQNConfig.model_fields)
+    assert DQNConfig(max_grad_norm=None, checkpoint_every=None).checkpoint_every is None
 
 
 def test_dqn_config_presets_replace_and_rounding():

@@ -46,17 +46,15 @@ def _inside(issues: Issues, loc: tuple, cell: tuple[int, int], data: dict[str, A
     return False
 
 
-def _distinct_cells(issues: Issues, key: str, cells, data: dict[str, Any], *, what: str,
-                    goal_ok: bool) -> None:
-    """Each cell of ``env.<key>`` inside the grid, distinct and (unless ``goal_ok``) not the
-    goal."""
+def _distinct_cells(issues: Issues, key: str, cells, data: dict[str, Any], what: str) -> None:
+    """Each cell of ``env.<key>`` inside the grid, distinct and not the goal."""
     seen: dict[tuple[int, int], int] = {}
     goal = data.get("goal")
     for i, entry in enumerate(cells):
         cell = tuple(entry[:2])
         if not _inside(issues, (key, i), cell, data):
             continue
-        if not goal_ok and cell == goal:
+        if cell == goal:
             issues.add((key, i), f"{list(cell)} is the goal cell; {what} must differ from "
                                  "env.goal")
         elif cell in seen:
@@ -115,26 +113,19 @@ class EnvConfig(ConfigModel):
         issues.raise_any()
         return goal
 
-    @field_validator("danger")
+    @field_validator("danger", "initial")
     @classmethod
-    def _danger_cells(cls, danger: tuple, info: ValidationInfo) -> tuple:
+    def _cells_of_the_grid(cls, cells: tuple, info: ValidationInfo) -> tuple:
         issues = Issues(in_field=True)
-        _distinct_cells(issues, "danger", danger, info.data, what="danger cells", goal_ok=False)
+        what = {"danger": "danger cells", "initial": "initial states"}[info.field_name]
+        _distinct_cells(issues, info.field_name, cells, info.data, what)
+        if info.field_name == "initial":
+            total = math.fsum(p for _, _, p in cells)
+            if abs(total - 1.0) > INITIAL_SUM_TOL:
+                issues.add(("initial",), f"probabilities sum to {total:.10g}; they must sum "
+                                         f"to 1 (within {INITIAL_SUM_TOL:g})")
         issues.raise_any()
-        return danger
-
-    @field_validator("initial")
-    @classmethod
-    def _initial_distribution(cls, initial: tuple, info: ValidationInfo) -> tuple:
-        issues = Issues(in_field=True)
-        _distinct_cells(issues, "initial", initial, info.data, what="initial states",
-                        goal_ok=False)
-        total = math.fsum(p for _, _, p in initial)
-        if abs(total - 1.0) > INITIAL_SUM_TOL:
-            issues.add(("initial",), f"probabilities sum to {total:.10g}; they must sum to 1 "
-                                     f"(within {INITIAL_SUM_TOL:g})")
-        issues.raise_any()
-        return initial
+        return cells
 
     @field_validator("reward_on", mode="before")
     @classmethod

@@ -149,13 +149,19 @@ def nested(model: type[BaseModel], data: Any, *, also: Sequence[str] = ()) -> An
 
 # --------------------------------------------------------------------------- pydantic's errors
 
-_INT = ("int_type", "int_parsing", "int_from_float", "int_parsing_size")
-_FLOAT = ("float_type", "float_parsing")
-_BOOL = ("bool_type", "bool_parsing")
+#: pydantic error type -> what was expected (and what a boolean given for it is not)
+_EXPECTED: dict[str, tuple[str, str]] = {
+    **dict.fromkeys(("int_type", "int_parsing", "int_from_float", "int_parsing_size"),
+                    ("an integer", "integers")),
+    **dict.fromkeys(("float_type", "float_parsing"), ("a number", "numbers")),
+    **dict.fromkeys(("bool_type", "bool_parsing"), ("a boolean (true or false)", "")),
+    "string_type": ("a string", ""),
+    **dict.fromkeys(("dict_type", "model_type", "model_attributes_type", "mapping_type"),
+                    ("a mapping", "")),
+    **dict.fromkeys(("list_type", "tuple_type", "iterable_type", "sequence_str"),
+                    ("a list", "")),
+}
 _RANGE = ("greater_than", "greater_than_equal", "less_than", "less_than_equal", "finite_number")
-_MAPPING = ("dict_type", "model_type", "model_attributes_type", "mapping_type")
-_LIST = ("list_type", "tuple_type", "iterable_type", "sequence_str")
-
 
 def explain(exc: ValidationError, model: type[BaseModel], *,
             also: Sequence[str] = ()) -> list[tuple[Loc, str]]:
@@ -185,16 +191,10 @@ def _message(err: dict[str, Any], node: dict[str, Any]) -> str:
     got = describe(value)
     if kind.startswith("config_"):  # raised by this package's own types, already worded
         return err["msg"]
-    if kind in _INT:
-        hint = " (booleans are not integers)" if isinstance(value, bool) else ""
-        return f"expected an integer, got {got}{hint}"
-    if kind in _FLOAT:
-        hint = " (booleans are not numbers)" if isinstance(value, bool) else ""
-        return f"expected a number, got {got}{hint}"
-    if kind in _BOOL:
-        return f"expected a boolean (true or false), got {got}"
-    if kind == "string_type":
-        return f"expected a string, got {got}"
+    if kind in _EXPECTED:
+        what, not_bool = _EXPECTED[kind]
+        hint = f" (booleans are not {not_bool})" if not_bool and isinstance(value, bool) else ""
+        return f"expected {what}, got {got}{hint}"
     if kind == "literal_error":
         allowed = _schema.choices(node) or ()
         return (f"{shown(value)} is not one of {', '.join(map(str, allowed))}"
@@ -203,10 +203,6 @@ def _message(err: dict[str, Any], node: dict[str, Any]) -> str:
         number = float(value) if node.get("type") == "number" and _is_real(value) else value
         return f"{shown(number)} is out of range; must be " \
                f"{_schema.range_text(node) or 'a finite number'}"
-    if kind in _MAPPING:
-        return f"expected a mapping, got {got}"
-    if kind in _LIST:
-        return f"expected a list, got {got}"
     if kind == "too_short":
         return f"must have at least {ctx.get('min_length')} entries, got {ctx.get('actual_length')}"
     if kind == "too_long":
