@@ -93,7 +93,7 @@ def test_irl_starts_from_a_model_directory(tiny, tmp_path):
                                                                problem.features)[1])
     assert expert.adversary == "critic"
     rc = main(["irl", "--out", str(tmp_path / "irl"), "--quiet", f"demos.source={out}",
-               "env.terminal_goal=true", "env.reward_on=true", "adversary.kind=critic",
+               "env.terminal_goal=true", "env.reward_on=true_state", "adversary.kind=critic",
                "true_weights=[1,0,0,-1,0]", "irl.iterations=3"])
     assert rc == 0 and (tmp_path / "irl" / "metrics.json").exists()
 
@@ -131,7 +131,8 @@ def test_unused_dqn_keys_are_refused(tmp_path):
                          "dqn": {"num_envs": 8}})
     with pytest.raises(ConfigError, match=r"dqn\.num_envs: not used by a cartpole expert"):
         train_deep_expert(cart, tmp_path / "c", progress=False)
-    with pytest.raises(ConfigError, match=r"dqn\.eps: not used by a grid expert"):
+    with pytest.raises(ConfigError, match=r"dqn\.eps: not used by a grid expert"), \
+            pytest.warns(DeprecationWarning, match=r"dqn\.eps is moved to adversary\.eps"):
         train_deep_expert(_grid_cfg(eps=0.3), tmp_path / "g", progress=False)
 
 
