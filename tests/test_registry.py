@@ -106,3 +106,22 @@ def test_a_toy_kind_trains_its_expert(toy_kind):
     ref = best_response(problem.samdp, problem.true_reward, kernel,
                         reward_on=problem.reward_on, seed=0)
     assert expert.value_attacked == pytest.approx(ref.value, abs=1e-9)
+
+
+def test_a_toy_kind_runs_through_the_config_and_neural_samm_irl(toy_kind, tmp_path, capsys):
+    import json
+
+    from neural_samm.cli import main
+    from neural_samm.config import parse_config
+
+    cfg = parse_config({"adversary": {"kind": toy_kind}})
+    assert cfg.adversary.kind == toy_kind
+    out = tmp_path / "run"
+    assert main(["irl", "--quiet", "--out", str(out), f"adversary.kind={toy_kind}",
+                 "irl.iterations=3"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["adversary"] == toy_kind and metrics["iterations"] >= 1
+    assert -1.0 <= metrics["scc"] <= 1.0
+    assert main(["irl", "--quiet", "--out", str(tmp_path / "bad"),
+                 "adversary.kind=last_shfit"]) == 2
+    assert "did you mean 'last_shift'" in capsys.readouterr().err

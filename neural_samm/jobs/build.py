@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from ..adversaries import Adversary, make_adversary
-from ..config import ConfigError, EnvConfig, ExperimentConfig, FeaturesConfig
+from ..config import AdversaryConfig, ConfigError, EnvConfig, ExperimentConfig, FeaturesConfig
 from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
@@ -55,6 +55,8 @@ class Problem:
         reward_on: ``"believed"`` or ``"true_state"``.
         features_config: the ``features`` section (``joint`` training happens in IRL).
         observations: ``[S, *obs]`` every state's observation in the learner's mode.
+        adversary_config: the ``adversary`` section: its kind's keys (e.g. the critic's
+            ``mode``) apply whenever that kind is built here.
     """
 
     grid: GridWorld
@@ -67,10 +69,14 @@ class Problem:
     reward_on: str
     features_config: FeaturesConfig
     observations: Tensor
+    adversary_config: AdversaryConfig | None = None
 
     def adversary(self, kind: str) -> Adversary:
-        """The adversary of a config name on this grid."""
-        return make_adversary(kind, grid=self.grid)
+        """The adversary of a config name on this grid, with the config's keys for it (the
+        ``adversary`` section's, when it is that kind; the kind's defaults otherwise)."""
+        section = self.adversary_config
+        options = section.options() if section is not None and section.kind == kind else {}
+        return make_adversary(kind, grid=self.grid, **options)
 
 
 def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, *,
@@ -128,7 +134,7 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None) -> Problem:
     return Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
                    true_features=true_phi, true_weights=w, true_reward=true_phi @ w,
                    reward_on=cfg.env.reward_on, features_config=cfg.features,
-                   observations=obs)
+                   observations=obs, adversary_config=cfg.adversary)
 
 
 def require_own_expert(cfg: ExperimentConfig, job: str) -> None:
