@@ -1,6 +1,6 @@
 """DQN hyper-parameters (:class:`DQNConfig`, with its presets) and the ``dqn`` section.
 
-:class:`DQNConfig` is what :func:`neural_samm.rl.dqn.train_dqn` trains with (DQN, Mnih et
+:class:`DQNConfig` is what :func:`neural_samm.rl.deep.train_dqn` trains with (DQN, Mnih et
 al. 2015; double DQN, van Hasselt et al. 2016). The ``dqn`` section of an experiment
 (:data:`DQNSectionConfig`) is a ``preset`` (``grid`` / ``cartpole``; ``auto``: by
 ``env.kind``), every :class:`DQNConfig` field but ``seed`` (``null``: the preset's value;
@@ -36,7 +36,7 @@ Probability = Annotated[Float, Field(ge=0, le=1)]
 
 
 class DQNConfig(ConfigModel):
-    """Hyper-parameters of :func:`~neural_samm.rl.dqn.train_dqn` (DQN, Mnih et al. 2015;
+    """Hyper-parameters of :func:`~neural_samm.rl.deep.train_dqn` (DQN, Mnih et al. 2015;
     double DQN, van Hasselt et al. 2016). All counts are in environment frames unless they
     say "updates". The defaults are :meth:`cartpole`'s (rl-baselines3-zoo's CartPole-v1 DQN)
     with a 50k frame budget; :meth:`grid` is the batched 5 x 5 grid's.

@@ -6,7 +6,7 @@ its ``evaluate(w)``:
 
 1. mu~^(0): believed feature expectations (Eq. 11) of a uniformly random policy, estimated
    from ``episodes`` rollouts under the fixed adversary;
-2. ``evaluate(w^(i))``: train a DQN (:func:`neural_samm.rl.dqn.train_dqn`, warm-started
+2. ``evaluate(w^(i))``: train a DQN (:func:`neural_samm.rl.deep.train_dqn`, warm-started
    from the previous iteration's Q-network) on the reward r_t = w^(i) . phi(o_t) of the
    *shown* observation (:class:`FeatureReward`; the believed reward of SAMM-IRL) with the
    fixed adversary in the environment (the expert's adversary, Figure 3b), and estimate
@@ -16,7 +16,7 @@ its ``evaluate(w)``:
 
 With ``clean=True`` the learner trains and is measured without the adversary: the
 Max-Margin IRL baseline (Algorithm 1) on the same expert data. Evaluate the result by the
-true return of its policy under attack (:func:`neural_samm.rl.dqn.evaluate_policy`),
+true return of its policy under attack (:func:`neural_samm.rl.deep.evaluate_policy`),
 against the expert's and the baseline's.
 
 Features are a callable on the tensordict entry ``feature_key`` (``"observation"`` for

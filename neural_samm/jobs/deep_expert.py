@@ -140,14 +140,6 @@ def _dqn_config(cfg: ExperimentConfig):
     return cfg.dqn.to_dqn_config(cfg.env, seed=cfg.seed)
 
 
-def _trainable(dqn_cfg):
-    """``dqn_cfg`` as the class :func:`train_dqn` checks for (until ``neural_samm.rl``
-    imports :class:`neural_samm.config.DQNConfig` instead of defining its own)."""
-    from ..rl.deep import DQNConfig
-
-    return dqn_cfg if isinstance(dqn_cfg, DQNConfig) else DQNConfig(**dict(dqn_cfg))
-
-
 def _env_attack_name(cfg, problem, kind: str, q_network: nn.Module) -> str:
     """The name of the environment strategy the kind uses here (``pgd`` for the critic on
     CartPole)."""
@@ -276,7 +268,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
     batch = cfg.dqn.num_envs
-    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), _trainable(dqn_cfg),
+    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
                        adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
                        checkpoint_dir=out / "checkpoints", resume=resume, progress=progress)
     q_network = result.q_network.eval()
