@@ -19,16 +19,31 @@ env:
   reward_on: believed       # the paper's Appendix A.4; see ../shared notes "Keep the reward..."
   objects: []               # env.kind objectworld only: [[row, col, colour], ...]
   n_colours: 2
+layouts:                    # env.kind grid_family | objectworld_family (and encoders pretrained
+                            # across layouts): the family generator and its tune / report split
+  rows: null                # [lo, hi]; null: 7-10 on grids, 10-16 on object worlds
+  cols: null                # null: square layouts
+  n_danger: null            # null: 3-6 on grids, 0 on object worlds
+  n_initial: null           # null: 2-4
+  goal: anywhere            # anywhere | corner | border
+  n_objects: null           # object worlds; null: 6-12
+  tune: [0, 20]             # settings are chosen on these layouts [lo, hi)
+  report: [1000, 1020]      # numbers are reported from these
+  use: report
+  index: null               # irl on a family: the layout (null: the first of `use`)
+  transfer: true            # transfer_scc / transfer_evd on the next layout of the same role
 features:
   kind: paper_grid          # goal reached, horizontal/vertical direction, danger, near boundary
   true_kind: auto           # the true reward's features: here paper_grid
   # the keys below apply to kind: learned (docs/neural.md)
-  encoder: mlp              # mlp (coords | one_hot), cnn or local (image)
+  encoder: mlp              # mlp (coords | one_hot), cnn, local or coord (image)
   obs: auto                 # auto: coords for mlp, image for cnn
   dim: 8
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: none            # none | autoencoder | dynamics | neighbourhood | presence
+  pretrain: none            # none | autoencoder | dynamics | neighbourhood | presence | rewards
+  pretrain_on: auto         # layout | tune (across layouts.tune); auto: tune for rewards
+  pretrain_weights: null    # pretrain rewards: the tune rule's weights (null: true_weights)
   pretrain_steps: 300
   pretrain_episodes: 200
   pretrain_radius: 3        # image window of neighbourhood / presence

@@ -86,7 +86,7 @@ def test_null_sections_mean_defaults():
 
 
 def test_choice_constants():
-    assert ENV_KINDS == ("grid", "objectworld", "cartpole")
+    assert ENV_KINDS == ("grid", "objectworld", "cartpole", "grid_family", "objectworld_family")
     assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf", "learned")
     assert ADVERSARIES.names()[:5] == ("none", "uniform", "rs", "critic", "optimal")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
@@ -166,7 +166,8 @@ def test_dict_round_trip(cfg):
 def test_config_to_dict_shape():
     plain = config_to_dict(ExperimentConfig())
     assert list(plain) == [
-        "name", "seed", "env", "features", "true_weights", "adversary", "expert", "demos", "irl",
+        "name", "seed", "env", "layouts", "features", "true_weights", "adversary", "expert",
+        "demos", "irl",
         "reproduce", "ablate", "dqn",
     ]
     assert plain["demos"] == {"exact": True}
@@ -312,7 +313,7 @@ def test_error_names_the_file(tmp_path):
 
 def test_unknown_key_top_level():
     msg = _message({"seeed": 1})
-    assert "seeed: unknown key; allowed: name, seed, env, features, true_weights" in msg
+    assert "seeed: unknown key; allowed: name, seed, env, layouts, features, true_weights" in msg
     assert "did you mean 'seed'?" in msg
 
 

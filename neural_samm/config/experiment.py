@@ -19,6 +19,7 @@ from .features import FeaturesConfig, feature_dim
 from .fields import Float, NonEmptyStr, NonNegInt, listed
 from .irl import DemosConfig, ExpertConfig, IRLConfig
 from .jobs import AblateConfig, ReproduceConfig
+from .layouts import LayoutsConfig
 
 __all__ = ["PAPER_TRUE_WEIGHTS", "SECTIONS", "ExperimentConfig"]
 
@@ -38,6 +39,9 @@ class ExperimentConfig(ConfigModel):
                                                         "config file's stem)")
     seed: NonNegInt = Field(0, description="seed of the run (every generator is made from it)")
     env: EnvConfig = Field(default_factory=EnvConfig, description="the world")
+    layouts: LayoutsConfig = Field(default_factory=LayoutsConfig,
+                                   description="a family of layouts and its tune / report "
+                                               "split")
     features: FeaturesConfig = Field(default_factory=FeaturesConfig,
                                      description="the learner's reward features phi")
     true_weights: Annotated[tuple[Float, ...],
@@ -70,6 +74,32 @@ class ExperimentConfig(ConfigModel):
             return {k: v for k, v in data.items() if not (v is None and k in SECTIONS)}
         return data
 
+    @field_validator("layouts")
+    @classmethod
+    def _a_family_that_generates(cls, layouts: LayoutsConfig,
+                                 info: ValidationInfo) -> LayoutsConfig:
+        env = info.data.get("env")
+        if env is None or env.world == "cartpole":
+            return layouts
+        from ..samdp.families import GridFamily, ObjectWorldFamily
+
+        issues = Issues(in_field=True)
+        family = ObjectWorldFamily if env.world == "objectworld" else GridFamily
+        extra = {"n_colours": env.n_colours} if env.world == "objectworld" else {}
+        try:
+            family(**layouts.family_spec(env.world), **extra)
+        except ValueError as exc:
+            issues.add(("layouts",), str(exc))
+        if not env.is_family:
+            defaults = LayoutsConfig.model_fields
+            for key in ("use", "index"):
+                if getattr(layouts, key) != defaults[key].default:
+                    issues.add(("layouts", key), f"only used with a family env (env.kind "
+                                                 f"grid_family | objectworld_family); env.kind "
+                                                 f"is {env.kind!r}")
+        issues.raise_any()
+        return layouts
+
     @field_validator("true_weights")
     @classmethod
     def _one_weight_per_true_feature(cls, weights: tuple[float, ...],
@@ -79,6 +109,9 @@ class ExperimentConfig(ConfigModel):
             return weights
         issues = Issues(in_field=True)
         true_kind = features.resolved_true_kind(env)
+        if env is not None and env.is_family and true_kind == "one_hot":
+            issues.add(("features", "true_kind"), "a family's layouts differ in size: its true "
+                                                  "reward cannot be one weight per cell")
         if true_kind == "objectworld":
             if weights != PAPER_TRUE_WEIGHTS:
                 issues.add(("true_weights",), "not used on an objectworld (its true reward is "

@@ -27,18 +27,26 @@ TrueFeatureKind = Literal["auto", "paper_grid", "one_hot", "rbf"]
 TRUE_FEATURE_KINDS: tuple[str, ...] = get_args(TrueFeatureKind)
 #: Learned encoders and the observation modes each reads (first: the default).
 LEARNED_ENCODER_OBS: Mapping[str, tuple[str, ...]] = MappingProxyType(
-    {"mlp": ("coords", "one_hot"), "cnn": ("image",), "local": ("image",)})
-Encoder = Literal["mlp", "cnn", "local"]
+    {"mlp": ("coords", "one_hot"), "cnn": ("image",), "local": ("image",),
+     "coord": ("image",)})
+Encoder = Literal["mlp", "cnn", "local", "coord"]
 #: Observation modes of a grid state.
 ObservationKind = Literal["coords", "one_hot", "image"]
 OBSERVATION_KINDS: tuple[str, ...] = get_args(ObservationKind)
 #: Self-supervised pretraining objectives (``features.pretrain``).
-PretrainObjective = Literal["none", "autoencoder", "dynamics", "neighbourhood", "presence"]
+PretrainObjective = Literal["none", "autoencoder", "dynamics", "neighbourhood", "presence",
+                            "rewards"]
 PRETRAIN_OBJECTIVES: tuple[str, ...] = get_args(PretrainObjective)
+#: Objectives that can train across the tune layouts of a family (``pretrain_on: tune``);
+#: ``rewards`` (the tune layouts' known rewards) trains only there.
+ACROSS_OBJECTIVES: tuple[str, ...] = ("presence", "rewards")
+PretrainOn = Literal["auto", "layout", "tune"]
+#: Encoders that read layouts of any size (they can be trained across a family).
+SIZE_AGNOSTIC_ENCODERS: tuple[str, ...] = ("coord",)
 #: The keys only a learned encoder reads (they must stay at their defaults otherwise).
 LEARNED_KEYS = ("encoder", "obs", "dim", "hidden", "spectral_norm", "pretrain",
-                "pretrain_steps", "pretrain_episodes", "pretrain_radius", "joint",
-                "joint_steps", "joint_lr")
+                "pretrain_on", "pretrain_weights", "pretrain_steps", "pretrain_episodes",
+                "pretrain_radius", "joint", "joint_steps", "joint_lr")
 
 #: Number of features of the paper's grid feature map (goal reached, horizontal and vertical
 #: direction to the goal, danger zone, boundary proximity).
@@ -50,7 +58,7 @@ PAPER_GRID_NUM_FEATURES = 5
 FEATURE_DIMS: Mapping[str, Callable[[EnvConfig | None], int | None]] = MappingProxyType(
     {
         "paper_grid": lambda env: PAPER_GRID_NUM_FEATURES,
-        "one_hot": lambda env: None if env is None else env.rows * env.cols,
+        "one_hot": lambda env: None if env is None or env.is_family else env.rows * env.cols,
         "rbf": lambda env: 9,  # the default 3 x 3 lattice of centres
     }
 )
@@ -93,8 +101,17 @@ class FeaturesConfig(ConfigModel):
     spectral_norm: Bool = Field(False, description="learned only: spectral-normalised layers "
                                                    "(a certified Lipschitz bound)")
     pretrain: PretrainObjective = Field(
-        "none", description="learned only: self-supervised pretraining objective (none: "
-                            "frozen at its random initialisation)")
+        "none", description="learned only: pretraining objective (none: frozen at its random "
+                            "initialisation; rewards: the tune layouts' known rewards in the "
+                            "features' span, across layouts only)")
+    pretrain_on: PretrainOn = Field(
+        "auto", description="learned only: pretrain on this layout's exploration data or "
+                            "across the layouts.tune layouts of its family (auto: tune for "
+                            "rewards, layout otherwise)")
+    pretrain_weights: Annotated[tuple[Float, ...], listed("a list of numbers")] | None = Field(
+        None, description="learned only, pretrain rewards: the tune layouts' reward weights "
+                          "on the true features (null: true_weights); another rule measures "
+                          "the encoder off its training family")
     pretrain_steps: PosInt = Field(300, description="learned only: Adam steps of pretraining")
     pretrain_episodes: PosInt = Field(200, description="learned only: exploration episodes "
                                                        "of pretraining data")
@@ -139,8 +156,26 @@ class FeaturesConfig(ConfigModel):
     @model_validator(mode="after")
     def _learned_only(self) -> FeaturesConfig:
         issues = Issues(in_field=False)
-        if self.encoder == "local" and self.spectral_norm:
-            issues.add(("spectral_norm",), "encoder 'local' has no spectral-norm option")
+        if self.encoder in ("local", "coord") and self.spectral_norm:
+            issues.add(("spectral_norm",), f"encoder {self.encoder!r} has no spectral-norm "
+                                           "option")
+        elif self.kind == "learned" and self.pretrained_on == "tune" and \
+                self.pretrain not in ACROSS_OBJECTIVES:
+            issues.add(("pretrain_on",), f"only {' and '.join(ACROSS_OBJECTIVES)} train across "
+                                         f"layouts; features.pretrain is {self.pretrain!r}")
+        elif self.kind == "learned" and self.pretrain == "rewards" and \
+                self.pretrained_on != "tune":
+            issues.add(("pretrain_on",), "the rewards objective trains across the tune layouts "
+                                         "only (pretrain_on: tune or auto)")
+        elif self.kind == "learned" and self.pretrained_on == "tune" and \
+                self.encoder not in SIZE_AGNOSTIC_ENCODERS:
+            issues.add(("encoder",), f"training across layouts needs an encoder that reads any "
+                                     f"layout size ({', '.join(SIZE_AGNOSTIC_ENCODERS)}); got "
+                                     f"{self.encoder!r}")
+        elif self.pretrain == "none" and self.pretrain_on != "auto":
+            issues.add(("pretrain_on",), "only used with a pretrain objective")
+        elif self.pretrain_weights is not None and self.pretrain != "rewards":
+            issues.add(("pretrain_weights",), "only used with pretrain rewards")
         elif self.kind != "learned":
             defaults = type(self).model_fields
             for key in LEARNED_KEYS:
@@ -155,6 +190,16 @@ class FeaturesConfig(ConfigModel):
         return self.kind == "learned"
 
     @property
+    def pretrained_on(self) -> str:
+        """``layout``, ``tune`` or ``none``: where the encoder is pretrained (``pretrain_on``
+        with ``auto`` resolved)."""
+        if self.pretrain == "none":
+            return "none"
+        if self.pretrain_on != "auto":
+            return self.pretrain_on
+        return "tune" if self.pretrain == "rewards" else "layout"
+
+    @property
     def observation(self) -> str:
         """The observation mode the encoder reads (``obs`` with ``auto`` resolved)."""
         return LEARNED_ENCODER_OBS[self.encoder][0] if self.obs == "auto" else self.obs
@@ -166,7 +211,7 @@ class FeaturesConfig(ConfigModel):
     def resolved_true_kind(self, env: EnvConfig | None = None) -> str:
         """The handcrafted kind of the true reward (``true_kind`` with ``auto`` resolved;
         ``objectworld`` on an objectworld env)."""
-        if env is not None and env.kind == "objectworld":
+        if env is not None and env.world == "objectworld":
             return "objectworld"
         if self.true_kind != "auto":
             return self.true_kind

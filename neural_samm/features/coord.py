@@ -1,0 +1,123 @@
+"""A size-agnostic image encoder that knows where things are: :class:`CoordEncoder`.
+
+A feature map that is to hold up on layouts it never saw must be one function of the
+observation for every layout: of any size, wherever the goal and the danger cells are. The
+encoders of :mod:`.learned` are not (an MLP on coordinates or one-hot cells, and the CNN
+with a Linear over the flattened map, give each cell its own weight; the local encoder sees
+only a window around the agent, so it cannot tell where a goal five cells away lies).
+
+:class:`CoordEncoder` reads ``image`` observations ``[..., C, H, W]`` (channel 0 the agent's
+one-hot cell, the others static maps: goal, danger, object colours) of any ``H, W``:
+
+1. CoordConv inputs (Liu et al. 2018, "An intriguing failing of convolutional neural
+   networks and the CoordConv solution"): the image plus the cell's row and column scaled to
+   [0, 1] and a constant "inside the grid" plane, so the zero padding marks the walls;
+2. ``3 x 3`` convolutions with ReLUs (size kept), read out at the agent's cell: what
+   surrounds the agent;
+3. for every static channel, its centre of mass relative to the agent, in the same [0, 1]
+   units: where the goal (or the danger, or each colour) lies as seen from the agent;
+4. an MLP on (2, 3 and the agent's own scaled position) with a sigmoid head: k features in
+   [0, 1].
+
+Every part is a function of the observation only, so the same encoder applies on any layout
+of a family (trained on some, frozen on others). No Lipschitz bound is certified (the
+agent-gated readout is bilinear in the image).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .base import FeatureMap
+from .learned import _seeded
+
+__all__ = ["CoordEncoder"]
+
+
+def _positive_ints(values, name: str) -> tuple[int, ...]:
+    values = tuple(values)
+    if not values or any(isinstance(v, bool) or not isinstance(v, int) or v < 1
+                         for v in values):
+        raise ValueError(f"CoordEncoder: {name} must be a non-empty list of ints >= 1, got "
+                         f"{values}")
+    return values
+
+
+class CoordEncoder(FeatureMap):
+    """phi(img) = sigmoid(MLP[h(agent cell), agent position, static channels' centres
+    relative to the agent]) on ``image`` observations of any size (see the module docs).
+
+    Args:
+        in_channels: image channels (3 on grids: agent, goal, danger; 3 + colours on object
+            worlds).
+        dim: k, the number of features.
+        channels: output channels of the 3 x 3 convolutions.
+        hidden: widths of the MLP.
+        seed: seeds the initialisation (torch's global RNG is left untouched).
+    """
+
+    obs_mode = "image"
+
+    def __init__(self, *, in_channels: int = 3, dim: int = 8,
+                 channels: Sequence[int] = (32, 32), hidden: Sequence[int] = (64, 64),
+                 seed: int = 0):
+        if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
+            raise ValueError(f"CoordEncoder: dim must be an int >= 1, got {dim!r}")
+        if isinstance(in_channels, bool) or not isinstance(in_channels, int) or in_channels < 2:
+            raise ValueError(f"CoordEncoder: in_channels must be an int >= 2 (the agent and at "
+                             f"least one static map), got {in_channels!r}")
+        super().__init__(tuple(f"z{i}" for i in range(dim)))
+        channels, hidden = _positive_ints(channels, "channels"), _positive_ints(hidden, "hidden")
+        self.in_channels, self.seed = in_channels, seed
+        with _seeded(seed):
+            widths = (in_channels + 3, *channels)
+            self.convs = nn.ModuleList(nn.Conv2d(a, b, 3, padding=1)
+                                       for a, b in itertools.pairwise(widths))
+            n_in = channels[-1] + 2 + 2 * (in_channels - 1)
+            layers: list[nn.Module] = []
+            for width in hidden:
+                layers += [nn.Linear(n_in, width), nn.ReLU()]
+                n_in = width
+            layers.append(nn.Linear(n_in, dim))
+            self.mlp = nn.Sequential(*layers)
+
+    def frozen(self) -> CoordEncoder:
+        """Fix the encoder in place (no gradients, eval mode) and return it."""
+        self.requires_grad_(False)
+        self.eval()
+        return self
+
+    def forward(self, obs: Tensor) -> Tensor:
+        if obs.dim() < 3 or obs.shape[-3] != self.in_channels:
+            raise ValueError(f"CoordEncoder reads image [..., {self.in_channels}, rows, cols]; "
+                             f"got {tuple(obs.shape)}")
+        lead, (C, H, W) = obs.shape[:-3], obs.shape[-3:]
+        dtype = self.mlp[-1].weight.dtype
+        img = obs.to(dtype).reshape(-1, C, H, W)
+        n = img.shape[0]
+        rows = torch.linspace(0, 1, H, dtype=dtype, device=img.device) if H > 1 else \
+            torch.zeros(1, dtype=dtype, device=img.device)
+        cols = torch.linspace(0, 1, W, dtype=dtype, device=img.device) if W > 1 else \
+            torch.zeros(1, dtype=dtype, device=img.device)
+        coords = torch.stack(torch.meshgrid(rows, cols, indexing="ij"))  # [2, H, W]
+        planes = torch.cat([coords, torch.ones(1, H, W, dtype=dtype, device=img.device)])
+        x = torch.cat([img, planes.expand(n, 3, H, W)], 1)
+        for conv in self.convs:
+            x = torch.relu(conv(x))
+        agent = img[:, :1]  # [n, 1, H, W]
+        h_agent = (x * agent).sum((-2, -1))
+        at = (coords * agent).sum((-2, -1))  # [n, 2] the agent's scaled position
+        static = img[:, 1:]  # [n, C - 1, H, W]
+        mass = static.sum((-2, -1)).clamp_min(1e-6).unsqueeze(-1)  # [n, C - 1, 1]
+        centre = torch.einsum("nchw,dhw->ncd", static, coords) / mass  # [n, C - 1, 2]
+        relative = (centre - at.unsqueeze(1)) * (mass > 1e-5)  # absent channel: 0
+        z = self.mlp(torch.cat([h_agent, at, relative.flatten(1)], 1))
+        return torch.sigmoid(z).reshape(*lead, self.dim)
+
+    def extra_repr(self) -> str:
+        channels = tuple(c.out_channels for c in self.convs)
+        return f"{super().extra_repr()}, in_channels={self.in_channels}, channels={channels}"
