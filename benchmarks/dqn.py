@@ -15,9 +15,9 @@ default), each case trained from scratch with seed 0:
     ``SyncVectorEnv`` (same-step autoreset) behind ``GymWrapper``; same frames and updates
     (256 frames = 32 steps of 8 envs per batch), TorchRL's per-step cost shared by N frames;
   * the same two with a PGD observation attack in the loop
-    (``observation_attack_factory("pgd", eps=--pgd-eps, steps=--pgd-steps)`` from
-    ``neural_samm.adversaries.env_attacks``; it reads the learner's live Q-network at every
-    step, the continuous-observation counterpart of the grid's critic adversary);
+    (the critic adversary's continuous face, ``make_adversary("critic", eps=--pgd-eps,
+    pgd_steps=--pgd-steps).attack_factory()``: it reads the learner's live Q-network at
+    every step, the continuous-observation counterpart of the grid's critic);
   * ``cartpole_sb3_1env`` / ``cartpole_sb3_{N}env``: stable-baselines3's ``DQN`` with the
     same hyper-parameters (``train_freq`` in env steps = 256 frames / N), when it is
     importable (it is not a project dependency: ``pip install stable-baselines3``).
@@ -25,8 +25,8 @@ default), each case trained from scratch with seed 0:
 - the paper's 5 x 5 grid (``paper_grid(terminal_goal=True)``, ``GridEnv`` with 16 sub-envs,
   coords observations), ``DQNConfig.grid()`` (20480 frames): ``grid_torchrl`` clean and
   ``grid_torchrl_critic`` with the critic adversary
-  (``observation_attack_factory("critic", ...)``: argmin over B(s) of max_a Q of the live
-  network, Appendix B.2 item 3).
+  (``make_adversary("critic").attack_factory(grid=..., obs_mode="coords")``: argmin over
+  B(s) of max_a Q of the live network, Appendix B.2 item 3).
 
 Each case reports wall/CPU seconds, the part spent in gradient updates (ours), frames/s and
 the learned policy's quality (CartPole: mean return of 10 deterministic episodes; grid:
@@ -83,9 +83,10 @@ def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
 
     adversary = None
     if attack is not None:
-        from neural_samm.adversaries.env_attacks import observation_attack_factory
+        from neural_samm.adversaries import make_adversary
 
-        adversary = observation_attack_factory("pgd", **attack)
+        adversary = make_adversary("critic", eps=attack["eps"],
+                                   pgd_steps=attack["steps"]).attack_factory()
     cfg = _cartpole_config(frames)
     res, wall, cpu = _timed(lambda: train_dqn(lambda: _cartpole_env(n_envs), cfg,
                                               adversary=adversary, progress=False))
@@ -128,13 +129,13 @@ def run_sb3_cartpole(frames: int, n_envs: int) -> dict:
 
 
 def run_grid(frames: int, critic: bool) -> dict:
-    from neural_samm.adversaries.env_attacks import observation_attack_factory
+    from neural_samm.adversaries import make_adversary
     from neural_samm.rl.deep import DQNConfig, evaluate_policy, train_dqn
     from neural_samm.samdp import paper_grid
     from neural_samm.samdp.torch_env import GridEnv
 
     grid = paper_grid(terminal_goal=True)
-    factory = observation_attack_factory("critic", grid=grid, obs_mode="coords")
+    factory = make_adversary("critic").attack_factory(grid=grid, obs_mode="coords")
     cfg = DQNConfig.grid(frames=frames, eps_frames=max(1, frames * 3 // 10), seed=0)
     res, wall, cpu = _timed(lambda: train_dqn(
         lambda: GridEnv(grid, batch_size=(16,), seed=0), cfg,

@@ -47,7 +47,7 @@ from neural_samm.jobs.pipeline import expert_feature_expectations, run_method
 
 PIPELINES = ("exact", "sarsa", "modified_sarsa")
 METHODS = ("samm", "max_margin")
-ADVERSARIES = ("uniform", "rs", "critic")
+DEFAULT_ADVERSARIES = ("uniform", "rs", "critic")
 
 
 def _log(msg: str) -> None:
@@ -135,7 +135,7 @@ def machine_info() -> dict:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--adversaries", default=",".join(ADVERSARIES),
+    parser.add_argument("--adversaries", default=",".join(DEFAULT_ADVERSARIES),
                         help="comma-separated adversary kinds (default: %(default)s)")
     parser.add_argument("--methods", default=",".join(METHODS),
                         help="comma-separated IRL methods (default: %(default)s)")

@@ -40,10 +40,13 @@ class Registry(Generic[T]):
 
     Args:
         what: what a kind is, for messages (``"adversary kind"``).
+        named: entries carry their own ``name`` attribute, which must equal the name they
+            are registered under.
     """
 
-    def __init__(self, what: str):
+    def __init__(self, what: str, *, named: bool = False):
         self.what = what
+        self.named = named
         self._kinds: dict[str, T] = {}
 
     def register(self, name: str, obj: T | None = None, *, replace: bool = False
@@ -59,6 +62,9 @@ class Registry(Generic[T]):
                              f"digits and underscores; got {name!r}")
 
         def add(item: T) -> T:
+            if self.named and getattr(item, "name", None) != name:
+                raise ValueError(f"{self.what} {name!r}: the class's name attribute is "
+                                 f"{getattr(item, 'name', None)!r}; they must agree")
             if name in self._kinds and not replace and self._kinds[name] is not item:
                 raise ValueError(f"{self.what} {name!r} is already registered "
                                  f"({self._kinds[name]!r})")
@@ -109,4 +115,4 @@ class Registry(Generic[T]):
 
 #: Adversary kinds (``adversary.kind``): :class:`neural_samm.adversaries.Adversary`
 #: subclasses, registered by :mod:`neural_samm.adversaries.registry`.
-ADVERSARIES: Registry = Registry("adversary kind")
+ADVERSARIES: Registry = Registry("adversary kind", named=True)

@@ -205,7 +205,7 @@ def test_load_name_defaults_to_file_stem(tmp_path):
 def test_load_reads_yaml_quirks(tmp_path):
     path = tmp_path / "q.yaml"
     path.write_text("irl:\n  tol: 1e-4\nenv:\n  reward_on: true\n  slip: 0\n")
-    with pytest.warns(DeprecationWarning, match=r"env\.reward_on: 'true' is renamed"):
+    with pytest.warns(FutureWarning, match=r"env\.reward_on: 'true' is renamed"):
         cfg = load_config(path)
     assert cfg.irl.tol == 1e-4
     assert cfg.env.reward_on == "true_state"  # the old spelling, renamed

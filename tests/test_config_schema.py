@@ -72,6 +72,7 @@ class ToyParams(BaseModel):
 class ToyAdversary:
     """A toy kind: the schema reads only its name and Params."""
 
+    name = "toy"
     Params = ToyParams
     summary = "a toy kind registered by a test"
 
@@ -135,7 +136,7 @@ def test_builtin_kind_keys():
     assert "adversary.mode: 'Q' is not one of value, q" in _message(
         {"adversary": {"kind": "critic", "mode": "Q"}})
     # switching kinds with replace starts from the new kind's defaults
-    assert critic.adversary.replace(kind="optimal").options() == {"tol": 1e-10}
+    assert critic.adversary.replace(kind="optimal").options() == {}
 
 
 # --------------------------------------------------------------------------- the dqn section
@@ -256,7 +257,7 @@ def test_old_spellings_load_with_a_deprecation_and_give_the_same_config(tmp_path
                                                                         moved):
     path = tmp_path / "old.yaml"
     path.write_text(old)
-    with pytest.warns(DeprecationWarning) as record:
+    with pytest.warns(FutureWarning) as record:
         cfg = load_config(path)
     assert cfg == load_config(ROOT / "models" / model / "config.yaml")
     texts = [str(w.message) for w in record]
@@ -268,7 +269,7 @@ def test_old_spellings_load_with_a_deprecation_and_give_the_same_config(tmp_path
 
 def test_reward_on_true_reads_as_true_state():
     for value in (True, "true"):
-        with pytest.warns(DeprecationWarning, match=r"env\.reward_on: 'true' is renamed "
+        with pytest.warns(FutureWarning, match=r"env\.reward_on: 'true' is renamed "
                                                     r"'true_state'"):
             assert parse_config({"env": {"reward_on": value}}).env.reward_on == "true_state"
     with warnings.catch_warnings():
@@ -277,15 +278,15 @@ def test_reward_on_true_reads_as_true_state():
 
 
 def test_moved_dqn_keys_in_overrides_and_conflicts():
-    with pytest.warns(DeprecationWarning, match=r"dqn\.eps is moved to adversary\.eps"):
+    with pytest.warns(FutureWarning, match=r"dqn\.eps is moved to adversary\.eps"):
         cfg = parse_config({"env": {"kind": "cartpole"}, "adversary": {"kind": "uniform"}},
                            ["dqn.eps=0.2"])
     assert cfg.adversary.options() == {"eps": 0.2}
-    with pytest.warns(DeprecationWarning):
+    with pytest.warns(FutureWarning):
         msg = _message({"env": {"kind": "cartpole"},
                         "adversary": {"kind": "critic", "eps": 0.3}, "dqn": {"eps": 0.2}})
     assert "dqn.eps: given twice, here (0.2) and as adversary.eps (0.3)" in msg
-    with pytest.warns(DeprecationWarning):
+    with pytest.warns(FutureWarning):
         assert "dqn.eps: not used by a grid expert" in _message({"dqn": {"eps": 0.3}})
 
 

@@ -132,7 +132,7 @@ def test_unused_dqn_keys_are_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"dqn\.num_envs: not used by a cartpole expert"):
         train_deep_expert(cart, tmp_path / "c", progress=False)
     with pytest.raises(ConfigError, match=r"dqn\.eps: not used by a grid expert"), \
-            pytest.warns(DeprecationWarning, match=r"dqn\.eps is moved to adversary\.eps"):
+            pytest.warns(FutureWarning, match=r"dqn\.eps is moved to adversary\.eps"):
         train_deep_expert(_grid_cfg(eps=0.3), tmp_path / "g", progress=False)
 
 
@@ -229,3 +229,20 @@ def test_the_critic_hurts_the_shipped_grid_expert_more_than_uniform_noise():
                                           gamma=problem.samdp.gamma)
         success[kind] = float(demos.done.any(1).double().mean())
     assert success["critic"] < success["uniform"] - 0.1, success
+
+
+def test_a_deep_grid_expert_against_the_goal_distance_adversary(tmp_path):
+    """Any kind with a grid face can attack a DQN learner: against rs the recorded shown
+    states are the tabular goal-distance kernel's choice at every recorded true state, and
+    the model's adversary kernel is that kernel."""
+    from neural_samm.adversaries import GoalDistanceAdversary
+
+    cfg = _grid_cfg().replace(adversary=_grid_cfg().adversary.replace(kind="rs"))
+    expert = train_deep_expert(cfg, tmp_path / "rs", progress=False, command="test")
+    problem = build_problem(cfg)
+    table = GoalDistanceAdversary.from_grid(problem.grid).attack(problem.samdp).shown_state()
+    d = expert.demos
+    assert torch.equal(d.observed[d.valid], table[d.state[d.valid]])
+    loaded = load_deep_expert(tmp_path / "rs")
+    assert torch.equal(loaded.kernel.shown_state(), table)
+    assert set(expert.metrics["evaluation"]) == {"none", "uniform", "rs", "critic"}

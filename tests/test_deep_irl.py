@@ -127,7 +127,7 @@ def test_deep_samm_irl_runs_its_loop_and_warm_starts(grid_world, monkeypatch):
                                           max_steps=20),
                         lambda s: phi[s], mu_E, feature_key="state", dqn=dqn, num_envs=16,
                         iterations=2, episodes=64, max_steps=20, gamma=samdp.gamma, seed=0)
-    assert len(res.history) == 3 and seen[0] is None and seen[1] is not None
+    assert len(res.history) == 3 and seen[0] is None and seen[1] is res.history[1].model
     w1 = res.history[1].w.double()
     mu0 = res.history[0].believed_mu
     torch.testing.assert_close(w1, (mu_E - mu0) / (mu_E - mu0).norm())

@@ -15,9 +15,14 @@ from neural_samm.jobs.reproduce import reproduce
 
 
 def test_config_kinds_match_the_registries():
-    # every built-in adversary kind is a valid adversary.kind (the config reads the registry)
-    for kind in adversaries.ADVERSARY_KINDS:
+    # the kinds a config accepts are exactly the registry's (the config reads the registry)
+    for kind in adversaries.ADVERSARIES.names():
         assert parse_config({}, [f"adversary.kind={kind}"]).adversary.kind == kind
+    assert adversaries.ADVERSARIES.names() == ("none", "uniform", "rs", "critic", "optimal")
+    with pytest.raises(config.ConfigError, match="is not one of none, uniform, rs, critic, "
+                                                 "optimal"):
+        parse_config({}, ["adversary.kind=pgd"])
+    assert dict(config.LEARNED_ENCODER_OBS) == dict(features.LEARNED_ENCODERS)
     # every feature kind a config accepts is buildable, with the size the config assumes
     assert set(config.FEATURE_KINDS) <= set(features.FEATURE_KINDS)
     cfg = parse_config({})

@@ -121,7 +121,16 @@ def test_a_toy_kind_runs_through_the_config_and_neural_samm_irl(toy_kind, tmp_pa
                  "irl.iterations=3"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["adversary"] == toy_kind and metrics["iterations"] >= 1
-    assert -1.0 <= metrics["scc"] <= 1.0
+    # the job ran the toy kind's expert and kernel: the same numbers as the pipeline by hand
+    from neural_samm.jobs import build_problem
+    from neural_samm.jobs.pipeline import run_experiment
+
+    cfg = parse_config({"adversary": {"kind": toy_kind}, "irl": {"iterations": 3}})
+    problem = build_problem(cfg)
+    direct = run_experiment(problem, toy_kind, "samm", cfg.irl, cfg.demos, seed=cfg.seed)
+    assert metrics["scc"] == pytest.approx(direct.scc, abs=1e-12)
+    assert metrics["w"] == pytest.approx(direct.w.tolist(), abs=1e-12)
+    assert torch.equal(direct.expert.kernel.shown_state(), hand_kernel(problem.grid))
     assert main(["irl", "--quiet", "--out", str(tmp_path / "bad"),
                  "adversary.kind=last_shfit"]) == 2
     assert "did you mean 'last_shift'" in capsys.readouterr().err

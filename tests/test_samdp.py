@@ -437,3 +437,31 @@ def test_successor_form_equals_dense_transitions(spec):
         listed = succ[s][P[s].sum(0) > 0].tolist()
         assert len(listed) == len(set(listed))
         assert set(listed) == set(ref[s].nonzero()[:, 1].tolist())
+
+
+def test_the_old_reward_on_spelling_warns_and_means_true_state():
+    """``reward_on="true"`` (renamed ``true_state``: YAML reads an unquoted true as a
+    boolean) still works for one release with a FutureWarning, everywhere it is read."""
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.features import PaperGridFeatures, feature_table
+    from neural_samm.irl import samm_irl
+    from neural_samm.samdp import check_reward_on
+
+    grid = paper_grid()
+    m = grid.build()
+    pi = torch.full((m.num_states, 4), 0.25, dtype=torch.float64)
+    R = torch.linspace(-1, 1, m.num_states, dtype=torch.float64)
+    kernel = make_adversary("uniform").attack(m)
+    with pytest.warns(FutureWarning, match="renamed 'true_state'"):
+        old = policy_evaluation(m, pi, R, kernel, reward_on="true")
+    new = policy_evaluation(m, pi, R, kernel, reward_on="true_state")
+    assert torch.equal(old.v, new.v)
+    with pytest.warns(FutureWarning):
+        assert check_reward_on("true") == "true_state"
+    with pytest.raises(ValueError, match="reward_on must be one of believed, true_state"):
+        make_adversary("critic", mode="q").attack(m, policy=pi, reward=R, reward_on="bogus")
+    phi = feature_table(PaperGridFeatures(grid), grid)
+    with pytest.warns(FutureWarning):
+        res = samm_irl(m, phi, phi.mean(0) * 5, adversary_kernel=kernel, iterations=1,
+                       reward_on="true")
+    assert res.options["reward_on"] == "true_state"

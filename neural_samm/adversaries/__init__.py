@@ -12,7 +12,7 @@ from .._lazy import lazy_exports
 from .base import FACES, Adversary, AdversaryParams
 from .critic import CRITIC_MODES, CriticAdversary
 from .optimal import OptimalAdversary, OptimalAdversaryResult, solve_optimal_adversary
-from .registry import ADVERSARIES, ADVERSARY_KINDS, kinds_for, make_adversary
+from .registry import ADVERSARIES, kinds_for, make_adversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
 
 #: environment-attack names, imported on first use (they import torchrl / gymnasium)
@@ -31,7 +31,6 @@ __getattr__ = lazy_exports(__name__, _LAZY, globals())
 
 __all__ = [
     "ADVERSARIES",
-    "ADVERSARY_KINDS",
     "CRITIC_MODES",
     "FACES",
     "Adversary",

@@ -28,10 +28,10 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
 
-from pydantic import BaseModel, ConfigDict
 from torch import Tensor
 
-from ..samdp import GridWorld, PerturbationKernel, TabularSAMDP
+from ..config.base import ConfigModel
+from ..samdp import GridWorld, PerturbationKernel, TabularSAMDP, check_reward_on
 
 if TYPE_CHECKING:  # the environment face imports torchrl; tabular users do not pay for it
     from torch import nn
@@ -52,15 +52,18 @@ ENV_CONTEXT = ("q_network", "kernel")
 EXPERT_SOLVES = ("clean", "best_response", "robust")
 
 
-class AdversaryParams(BaseModel):
+class AdversaryParams(ConfigModel):
     """The config keys of an adversary kind (none for this base model).
 
-    A kind subclasses it with pydantic fields (type, default, constraints, and a
-    ``description``); a field with ``json_schema_extra={"env": "continuous"}`` is read only
-    by the continuous-observation face, and the config refuses it elsewhere.
+    A kind subclasses it with pydantic fields (the strict types of
+    :mod:`neural_samm.config.fields`, a default, constraints and a ``description``); a field
+    with ``json_schema_extra={"env": "continuous"}`` is read only by the continuous
+    face, one with ``{"env": "discrete"}`` only by the tabular and grid faces, and the config
+    refuses each elsewhere. Bad values raise :class:`~neural_samm.config.ConfigError` (a
+    ``ValueError``) naming ``adversary.<key>`` and what is allowed.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    section: ClassVar[str] = "adversary"
 
 
 class Adversary(ABC):
@@ -112,7 +115,7 @@ class Adversary(ABC):
             raise ValueError(f"the {self.name} adversary has no tabular face "
                              f"(it applies to: {', '.join(sorted(self.faces))})")
         kernel = self._attack(samdp, policy=policy, reward=reward, values=values, q=q,
-                              reward_on=reward_on)
+                              reward_on=check_reward_on(reward_on))
         samdp.check_kernel(kernel)
         return kernel
 
@@ -149,6 +152,9 @@ class Adversary(ABC):
         Raises:
             ValueError: the kind has no face for that world, or lacks an input it needs.
         """
+        if grid is None and obs_mode is not None:
+            raise ValueError(f"obs_mode={obs_mode!r} without a grid: pass grid= for the grid "
+                             "face (no grid means continuous observations)")
         face = "grid" if grid is not None else "continuous"
         if face not in self.faces:
             raise ValueError(f"the {self.name} adversary cannot attack {face} observations "

@@ -8,9 +8,11 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
+from ..config.fields import PosInt
 from ..samdp import PerturbationKernel, policy_evaluation
+from ._select import choose, first_best
 from .base import Adversary, require
-from .simple import ALL_FACES, EpsParams, choose, first_best
+from .simple import ALL_FACES, EpsParams
 
 __all__ = ["CRITIC_MODES", "CriticAdversary", "CriticParams"]
 
@@ -21,9 +23,11 @@ class CriticParams(EpsParams):
     """Config keys of the critic adversary."""
 
     mode: Literal["value", "q"] = Field(
-        "value", description="value: argmin over B(s) of V(s_hat) (the paper's); q: argmin "
-                             "of sum_a pi(a|s_hat) Q(s, a) (true state in the critic)")
-    pgd_steps: int = Field(10, ge=1, json_schema_extra={"env": "continuous"},
+        "value", json_schema_extra={"env": "discrete"},
+        description="value: argmin over B(s) of V(s_hat) (the paper's); q: argmin of "
+                    "sum_a pi(a|s_hat) Q(s, a) (true state in the critic); tabular and grid "
+                    "faces only")
+    pgd_steps: PosInt = Field(10, json_schema_extra={"env": "continuous"},
                            description="signed-gradient steps of the PGD attack on the "
                                        "Q-network (continuous observations only)")
 

@@ -43,7 +43,7 @@ import torch
 from torch import Tensor, nn
 
 from ..samdp import OBSERVATION_MODES, GridWorld, PerturbationKernel
-from .simple import first_best
+from ._select import first_best
 
 __all__ = [
     "CRITIC_TIE_TOL",

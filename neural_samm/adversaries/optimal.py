@@ -16,16 +16,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from pydantic import Field
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
 from ..samdp.operators import _check_policy, _check_reward, _tolerance_reached, check_reward_on
-from .base import Adversary, AdversaryParams, require
-from .simple import choose, first_best
+from ._select import choose, first_best
+from .base import Adversary, require
 
-__all__ = ["OptimalAdversary", "OptimalAdversaryResult", "OptimalParams",
-           "solve_optimal_adversary"]
+__all__ = ["OptimalAdversary", "OptimalAdversaryResult", "solve_optimal_adversary"]
 
 
 @dataclass(frozen=True)
@@ -193,12 +191,6 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
                                   value=float(samdp.initial @ v), iterations=it, sweeps=it)
 
 
-class OptimalParams(AdversaryParams):
-    """Config keys of the optimal adversary."""
-
-    tol: float = Field(1e-10, gt=0, description="sup-norm accuracy of the adversary's values")
-
-
 class OptimalAdversary(Adversary):
     """The exact optimal adversary nu*(pi) for the agent's policy and reward (Eq. 6).
 
@@ -209,14 +201,13 @@ class OptimalAdversary(Adversary):
     """
 
     name = "optimal"
-    Params = OptimalParams
     needs = frozenset({"kernel"})
     adaptive = True
     expert = "robust"
     summary = "the exact optimal adversary against the agent's policy (Theorem 1, Eq. 6)"
 
     def __init__(self, *, tol: float = 1e-10):
-        super().__init__(tol=tol)
+        super().__init__()  # no config keys: the solve is exact (tol: value iteration's)
         self.tol = tol
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:

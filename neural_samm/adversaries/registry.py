@@ -16,14 +16,11 @@ from .critic import CriticAdversary
 from .optimal import OptimalAdversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
 
-__all__ = ["ADVERSARIES", "ADVERSARY_KINDS", "kinds_for", "make_adversary"]
+__all__ = ["ADVERSARIES", "kinds_for", "make_adversary"]
 
 for _cls in (NoAdversary, RandomAdversary, GoalDistanceAdversary, CriticAdversary,
              OptimalAdversary):
     ADVERSARIES.register(_cls.name, _cls)
-
-#: the built-in kinds (the registry may hold more: ``ADVERSARIES.names()``)
-ADVERSARY_KINDS = ADVERSARIES.names()
 
 
 def make_adversary(kind: str, *, grid: GridWorld | None = None, **params) -> Adversary:

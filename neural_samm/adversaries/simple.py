@@ -6,7 +6,9 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
-from ..samdp import GridWorld, PerturbationKernel, TabularSAMDP
+from ..config.fields import Float
+from ..samdp import GridWorld, PerturbationKernel
+from ._select import choose, first_best
 from .base import Adversary, AdversaryParams
 
 __all__ = ["EpsParams", "GoalDistanceAdversary", "NoAdversary", "RandomAdversary"]
@@ -39,7 +41,7 @@ class NoAdversary(Adversary):
 class EpsParams(AdversaryParams):
     """The radius of the L-inf ball of continuous observations."""
 
-    eps: float = Field(0.1, ge=0, allow_inf_nan=False, json_schema_extra={"env": "continuous"},
+    eps: Float = Field(0.1, ge=0, json_schema_extra={"env": "continuous"},
                        description="L-inf radius in raw observation units (continuous "
                                    "observations only, e.g. CartPole)")
 
@@ -69,23 +71,6 @@ class RandomAdversary(Adversary):
         from .ball_attacks import EpsBallAttack
 
         return EpsBallAttack(self.params.eps, low, high, seed=seed)
-
-
-def first_best(score: Tensor, mask: Tensor, *, largest: bool, tie_tol: float = 1e-12) -> Tensor:
-    """``[S]``: per row, the first valid column whose score is best (within ``tie_tol``)."""
-    inf = torch.finfo(score.dtype).max
-    if largest:
-        s = score.masked_fill(~mask, -inf)
-        ok = s >= s.max(1, keepdim=True).values - tie_tol * (1 + s.abs())
-    else:
-        s = score.masked_fill(~mask, inf)
-        ok = s <= s.min(1, keepdim=True).values + tie_tol * (1 + s.abs())
-    return (ok & mask).to(torch.int8).argmax(1)
-
-
-def choose(samdp: TabularSAMDP, j: Tensor) -> PerturbationKernel:
-    """The deterministic kernel that shows ``perturb_set[s, j[s]]`` at s."""
-    return PerturbationKernel.deterministic(samdp.perturb_set.gather(1, j.unsqueeze(1))[:, 0])
 
 
 class GoalDistanceAdversary(Adversary):

@@ -6,7 +6,7 @@ its keys). This section reads the registry and never imports the classes: ``kind
 a registered name and the other keys are validated by that kind's ``Params``. A ``Params``
 field whose ``json_schema_extra`` is ``{"env": "continuous"}`` is read only on environments
 with continuous observations; the experiment refuses it elsewhere unless it is left at its
-default (:func:`continuous_only`).
+default (:func:`env_only`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from ..registry import ADVERSARIES
 from .base import ConfigModel
 from .errors import Issues, nested, shown
 
-__all__ = ["AdversaryConfig", "AdversaryKind", "adversary_keys", "continuous_only",
+__all__ = ["AdversaryConfig", "AdversaryKind", "adversary_keys", "env_only",
            "params_model"]
 
 #: the kind of a section that names none
@@ -54,11 +54,14 @@ def adversary_keys(kind: str | None = None) -> tuple[str, ...]:
     return ("kind", *keys)
 
 
-def continuous_only(model: type[BaseModel]) -> tuple[str, ...]:
-    """The fields of a ``Params`` model that apply to continuous observations only."""
+def env_only(model: type[BaseModel], which: str) -> tuple[str, ...]:
+    """The fields of a ``Params`` model marked ``json_schema_extra={"env": which}``:
+    ``continuous`` (read on continuous observations only) or ``discrete`` (read on tabular
+    SA-MDPs and grid environments only)."""
     return tuple(name for name, f in model.model_fields.items()
                  if isinstance(f.json_schema_extra, dict)
-                 and f.json_schema_extra.get("env") == "continuous")
+                 and f.json_schema_extra.get("env") == which)
+
 
 
 def _not_registered(kind: Any) -> str:
@@ -122,6 +125,16 @@ class AdversaryConfig(ConfigModel):
     def options(self) -> dict[str, Any]:
         """The kind's keys, for ``make_adversary(kind, **options)``."""
         return self.params.model_dump()
+
+    def options_for(self, kind: str) -> dict[str, Any]:
+        """The keys to build adversary ``kind`` with in a run of this config: this
+        section's for its own kind; for another kind (a sweep, an evaluation under every
+        attack), this section's values of the keys that kind also takes (a key means the
+        same thing in every kind: ``eps`` is the ball's radius), its defaults for the rest."""
+        if kind == self.kind:
+            return self.options()
+        takes = params_model(kind).model_fields
+        return {k: v for k, v in self.options().items() if k in takes}
 
     def replace(self, **changes: Any) -> AdversaryConfig:
         """A validated copy; a new ``kind`` starts from that kind's defaults."""

@@ -105,7 +105,7 @@ class EnvConfig(ConfigModel):
     reward_on: Literal[REWARD_ON] = Field(
         "believed", description="the state the reward is computed on: the believed (shown) "
                                 "state or the true one (the old spelling 'true' is read as "
-                                "true_state, with a DeprecationWarning)")
+                                "true_state, with a FutureWarning)")
     objects: Annotated[tuple[GridObject, ...], listed("a list of [row, col, colour]")] = Field(
         (), description="objectworld only: objects [row, col, colour] (the true reward rule of "
                         "neural_samm.samdp.ObjectWorld), one per cell")
@@ -151,7 +151,7 @@ class EnvConfig(ConfigModel):
         if isinstance(old, str) and old in REWARD_ON_RENAMED:
             new = REWARD_ON_RENAMED[old]
             warnings.warn(f"env.reward_on: {old!r} is renamed {new!r}; the old spelling will "
-                          "be refused in the next release", DeprecationWarning, stacklevel=2)
+                          "be refused in the next release", FutureWarning, stacklevel=2)
             return new
         return value
 

@@ -10,7 +10,7 @@ from typing import Annotated, Any, ClassVar
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from .adversary import AdversaryConfig, continuous_only
+from .adversary import AdversaryConfig, env_only
 from .base import ConfigModel
 from .dqn import DQNConfig, DQNSectionConfig
 from .env import CONTINUOUS_ENV_KINDS, EnvConfig
@@ -136,16 +136,19 @@ class ExperimentConfig(ConfigModel):
     def _keys_of_the_env(cls, adversary: AdversaryConfig,
                          info: ValidationInfo) -> AdversaryConfig:
         env = info.data.get("env")
-        if env is None or env.kind in CONTINUOUS_ENV_KINDS:
+        if env is None:
             return adversary
         issues = Issues(in_field=True)
         fields = type(adversary.params).model_fields
-        for key in continuous_only(type(adversary.params)):
+        continuous = env.kind in CONTINUOUS_ENV_KINDS
+        unused = env_only(type(adversary.params), "discrete" if continuous else "continuous")
+        where = ("tabular SA-MDPs and grid environments" if continuous else
+                 f"continuous observations (env.kind {' | '.join(CONTINUOUS_ENV_KINDS)})")
+        for key in unused:
             if getattr(adversary.params, key) != fields[key].default:
                 issues.add(("adversary", key),
-                           f"only used with continuous observations (env.kind "
-                           f"{' | '.join(CONTINUOUS_ENV_KINDS)}); env.kind is {env.kind!r}: "
-                           f"leave it out or at its default {fields[key].default!r}")
+                           f"only used with {where}; env.kind is {env.kind!r}: leave it out "
+                           f"or at its default {fields[key].default!r}")
         issues.raise_any()
         return adversary
 

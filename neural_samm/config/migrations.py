@@ -1,4 +1,4 @@
-"""Old spellings of a config mapping, accepted for one release with a DeprecationWarning.
+"""Old spellings of a config mapping, accepted for one release with a FutureWarning.
 
 - ``dqn.eps`` / ``dqn.pgd_steps`` (the CartPole attack's radius and PGD steps) are now the
   adversary's keys ``adversary.eps`` / ``adversary.pgd_steps``. On a grid they were never
@@ -49,7 +49,7 @@ def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
             continue
         old, new = f"{old_section}.{old_key}", f"{section}.{key}"
         warnings.warn(f"{old} is moved to {new}; the old place will be refused in the next "
-                      "release", DeprecationWarning, stacklevel=3)
+                      "release", FutureWarning, stacklevel=3)
         source, target = dict(source), dict(target)
         value = source.pop(old_key)
         raw = {**raw, old_section: source}
@@ -64,7 +64,11 @@ def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
             issues.append(f"{old}: not used by a grid expert (now {new}, for continuous "
                           "observations only)")
             continue
-        if _takes(target.get("kind", DEFAULT_KIND), key) or value != old_default:
+        kind = target.get("kind", DEFAULT_KIND)
+        if _takes(kind, key):
             target[key] = value
+        elif value != old_default:  # the old loader read it for another attack only
+            warnings.warn(f"{old}: the adversary kind {kind!r} takes no {key}; dropped",
+                          FutureWarning, stacklevel=3)
         raw[section] = target
     return raw, issues

@@ -20,7 +20,7 @@ from pydantic import BaseModel
 
 from ..registry import ADVERSARIES
 from . import schema as _schema
-from .adversary import AdversaryConfig, continuous_only, params_model
+from .adversary import AdversaryConfig, env_only, params_model
 from .dqn import DQN_KEYS, PRESETS, DQNConfig
 from .experiment import SECTIONS, ExperimentConfig
 from .jobs import DEFAULT_FEATURE_SETS
@@ -41,7 +41,7 @@ optional; the defaults are the paper's 5x5 grid-world set-up, written out in
 `dqn.hidden=[128,128]`). A config is checked as a whole and every problem is reported at
 once, each line naming the key path, the bad value and what is allowed.
 
-Old spellings still read, with a `DeprecationWarning`, for one release: `env.reward_on:
+Old spellings still read, with a `FutureWarning`, for one release: `env.reward_on:
 true` (now `true_state`), `dqn.eps` and `dqn.pgd_steps` (now `adversary.eps` and
 `adversary.pgd_steps`).
 """
@@ -130,7 +130,8 @@ def _adversary() -> str:
            f"`{kind.default}` | {_cell(kind.description or '')} |", "",
            "The other keys are the kind's (its `Params`). Keys marked *continuous* apply to "
            "environments with continuous observations only (`env.kind: cartpole`); on a grid "
-           "they must stay at their defaults.", ""]
+           "they must stay at their defaults. Keys marked *discrete* apply to tabular "
+           "SA-MDPs and grid environments only.", ""]
     for name, cls in ADVERSARIES.items():
         params = params_model(name)
         summary = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0]
@@ -138,11 +139,12 @@ def _adversary() -> str:
         if not params.model_fields:
             out += ["No keys.", ""]
             continue
-        only = continuous_only(params)
+        marks = {k: which for which in ("continuous", "discrete")
+                 for k in env_only(params, which)}
         table = _table(params).splitlines()
         for i, name_ in enumerate(params.model_fields, start=2):
-            if name_ in only:
-                table[i] = table[i][:-2] + " *(continuous)* |"
+            if name_ in marks:
+                table[i] = table[i][:-2] + f" *({marks[name_]})* |"
         out += [*table, ""]
     return "\n".join(out).rstrip()
 

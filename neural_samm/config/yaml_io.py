@@ -18,7 +18,7 @@ import yaml
 from pydantic import ValidationError
 
 from ..atomic import atomic_write
-from .adversary import adversary_keys, continuous_only, params_model
+from .adversary import adversary_keys, env_only, params_model
 from .env import CONTINUOUS_ENV_KINDS
 from .errors import ConfigError, describe, explain, lines, shown, suggest
 from .experiment import SECTIONS, ExperimentConfig
@@ -197,7 +197,7 @@ def parse_config(
 
     ``overrides`` (``"section.key=value"`` strings, values read as YAML) are applied to the
     mapping first, so they are validated like the rest; old spellings are then moved to
-    their new places (:mod:`.migrations`, with a ``DeprecationWarning``). ``default_name``
+    their new places (:mod:`.migrations`, with a ``FutureWarning``). ``default_name``
     is used when the mapping has no ``name``. Raises :class:`ConfigError` listing every
     problem found, each prefixed by ``source``. The mapping is not modified. A ``null``
     section means defaults.
@@ -241,14 +241,15 @@ def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
 
     Every key is written (defaults included), except the unset (``null``) ones: ``demos``'
     counts when demos are exact, the ``dqn`` hyper-parameters left to the preset, and
-    adversary keys for continuous observations on an env without them.
+    adversary keys the env's observations never read (continuous-only keys on a grid,
+    discrete-only keys on CartPole).
     """
     if not isinstance(cfg, ExperimentConfig):
         raise TypeError(f"expected an ExperimentConfig, got {type(cfg).__name__}")
     plain = cfg.model_dump(mode="json", exclude_none=True)
-    if cfg.env.kind not in CONTINUOUS_ENV_KINDS:
-        for key in continuous_only(params_model(cfg.adversary.kind)):
-            del plain["adversary"][key]  # at its default: the schema refuses anything else
+    unused = "discrete" if cfg.env.kind in CONTINUOUS_ENV_KINDS else "continuous"
+    for key in env_only(params_model(cfg.adversary.kind), unused):
+        del plain["adversary"][key]  # at its default: the schema refuses anything else
     return plain
 
 

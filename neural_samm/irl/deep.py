@@ -109,6 +109,9 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
         with ``clean``): ``policy`` the selected greedy actor, ``model`` its Q-network, and
         each iterate's ``info["frames_per_second"]`` of its DQN.
     """
+    if select not in ("closest", "last"):
+        raise ValueError(f"select must be closest or last (DQN policies cannot be mixed); "
+                         f"got {select!r}")
     cfg = dqn or DQNConfig.cartpole(frames=10_240, checkpoint_every=None)
     gamma = cfg.gamma if gamma is None else gamma
     mu_E = torch.as_tensor(expert_mu, dtype=torch.float64)

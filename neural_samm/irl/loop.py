@@ -43,6 +43,7 @@ __all__ = [
     "MaxMarginWeights",
     "ProjectionWeights",
     "WeightStep",
+    "check_choice",
     "make_weight_step",
     "max_margin_loop",
 ]
@@ -188,7 +189,7 @@ class IRLResult:
         return self.features @ self.w
 
     def _pick(self, select: str) -> tuple[Tensor, Any, IRLIteration]:
-        _check_choice("select", select, SELECTIONS)
+        check_choice("select", select, SELECTIONS)
         if len(self.history) < 2:
             raise ValueError("no QP step was taken: the initial policy already matches")
         if select == "last":
@@ -209,7 +210,8 @@ class IRLResult:
         return lam_w @ ws, mixed, self.closest
 
 
-def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+def check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` unless ``value`` is one of ``allowed`` (naming ``name``)."""
     if value not in allowed:
         raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
 
@@ -259,7 +261,7 @@ def make_weight_step(qp: str | WeightStep, *, solver: str = "nnls",
     or a :class:`WeightStep` object used as given."""
     if not isinstance(qp, str):
         return qp
-    _check_choice("qp", qp, QP_KINDS)
+    check_choice("qp", qp, QP_KINDS)
     return MaxMarginWeights(solver=solver, tol=tol) if qp == "max_margin" else \
         ProjectionWeights(tol=tol)
 
@@ -300,7 +302,7 @@ def max_margin_loop(expert_mu: Tensor, evaluate: Evaluate, *, initial: Iterate,
         ValueError: bad ``select``, ``qp`` or ``iterations``.
         RuntimeError: the loop stopped before its first weight step.
     """
-    _check_choice("select", select, SELECTIONS)
+    check_choice("select", select, SELECTIONS)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
         raise ValueError(f"iterations must be >= 1 (an integer), got {iterations!r}")
     step = make_weight_step(weight_step, solver=qp_solver, tol=tol)

@@ -38,8 +38,16 @@ from torch import Tensor
 from ..adversaries import Adversary, OptimalAdversary
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..rl import PolicyResult
-from ..samdp import PerturbationKernel, TabularSAMDP, feature_expectations
-from .loop import QP_KINDS, SELECTIONS, IRLIteration, IRLResult, Iterate, max_margin_loop
+from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on, feature_expectations
+from .loop import (
+    QP_KINDS,
+    SELECTIONS,
+    IRLIteration,
+    IRLResult,
+    Iterate,
+    check_choice,
+    max_margin_loop,
+)
 from .solvers import INNER_SOLVERS, InnerSolver, make_inner_solver
 
 __all__ = [
@@ -56,15 +64,10 @@ EXPECTATIONS = ("exact", "sampled")
 INITIAL_POLICIES = ("random", "uniform")
 
 
-def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
-
-
 def initial_policy(samdp: TabularSAMDP, initial: str = "random", *, seed: int = 0) -> Tensor:
     """``[S, A]`` pi^(0): ``random`` (softmax of seeded normal logits, Algorithm 3 step 3:
     "randomly pick an initial policy") or ``uniform``."""
-    _check_choice("initial", initial, INITIAL_POLICIES)
+    check_choice("initial", initial, INITIAL_POLICIES)
     S, A = samdp.num_states, samdp.num_actions
     if initial == "uniform":
         return torch.full((S, A), 1.0 / A, dtype=torch.float64, device=samdp.device)
@@ -119,9 +122,10 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
                                  ("expectations", expectations, EXPECTATIONS),
                                  ("qp", qp, QP_KINDS), ("select", select, SELECTIONS),
                                  ("initial", initial, INITIAL_POLICIES)]:
-        _check_choice(name, value, allowed)
+        check_choice(name, value, allowed)
     if adversary_mode == "adaptive" and adversary is None:
         raise ValueError("adversary_mode='adaptive' needs the adversary to re-derive")
+    reward_on = check_reward_on(reward_on)
     phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
     mu_E = torch.as_tensor(expert_mu, dtype=torch.float64, device=samdp.device)
     if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
@@ -167,7 +171,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
     return max_margin_loop(
         mu_E, evaluate, initial=Iterate(policy, believed, actual), weight_step=qp,
         qp_solver=qp_solver, select=select, iterations=iterations, tol=tol, eps=eps,
-        progress=progress, method=method,
+        progress=progress, method=method, features=phi,
         options={"inner": inner, "adversary_mode": adversary_mode,
                  "expectations": expectations, "qp": qp, "reward_on": reward_on,
                  "initial": initial})

@@ -44,10 +44,9 @@ import torch
 import yaml
 from torch import Tensor, nn
 
-from ..adversaries import Adversary, kinds_for, make_adversary
+from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
 from ..data import Demonstrations, load_demonstrations, record_demonstrations, save_demonstrations
-from ..registry import ADVERSARIES
 from ..samdp import PerturbationKernel
 from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
@@ -79,24 +78,22 @@ def attack_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
 def deep_adversary(cfg: ExperimentConfig, kind: str | None = None,
                    problem: Problem | None = None) -> Adversary:
     """The adversary ``kind`` (default ``adversary.kind``) for a deep expert on the config's
-    env, with the config's adversary keys that the kind takes.
+    env (a grid's kinds read ``problem``'s world), with the config's keys for it
+    (:meth:`~neural_samm.config.AdversaryConfig.options_for`)."""
+    kind = _attacking_kind(cfg, kind)
+    return make_adversary(kind, grid=None if problem is None else problem.grid,
+                          **cfg.adversary.options_for(kind))
 
-    Raises:
-        ConfigError: the kind cannot attack a DQN learner there (naming those that can).
-    """
+
+def _attacking_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
+    """``kind`` (default ``adversary.kind``), checked to be able to attack a DQN learner on
+    the config's env; raises :class:`ConfigError` naming the kinds that can."""
     kind = cfg.adversary.kind if kind is None else kind
     allowed = attack_kinds(cfg)
     if kind not in allowed:
         raise ConfigError([f"adversary.kind: {kind!r} cannot attack a deep expert on "
                            f"{cfg.env.kind}; allowed: {', '.join(allowed)}"], cfg.name)
-    fields = ADVERSARIES[kind].Params.model_fields
-    params = {k: v for k, v in _adversary_options(cfg).items() if k in fields}
-    return make_adversary(kind, grid=None if problem is None else problem.grid, **params)
-
-
-def _adversary_options(cfg: ExperimentConfig) -> dict:
-    """The config's adversary keys (e.g. the continuous radius and PGD steps)."""
-    return cfg.adversary.options()
+    return kind
 
 
 def cartpole_env(num_envs: int = 1):
@@ -127,9 +124,9 @@ def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: 
 def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int):
     """``q_network -> Transform`` of an adversary kind's environment face, or ``None`` for
     ``none`` (no transform at all)."""
-    if kind == "none":
-        return None
     adversary = deep_adversary(cfg, kind, problem)
+    if isinstance(adversary, NoAdversary):  # the clean env: no transform at all
+        return None
     if problem is None:
         return adversary.attack_factory(seed=seed)
     return adversary.attack_factory(grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
@@ -253,7 +250,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     torch.set_num_threads(1)
     require_own_expert(cfg, "train-expert")
     kind = cfg.adversary.kind
-    deep_adversary(cfg, kind)  # refuses a kind that cannot attack a learner here
+    _attacking_kind(cfg, kind)  # refuses a kind that cannot attack a learner here
     _check_unused_dqn_keys(cfg)
     if cfg.env.kind != "cartpole" and cfg.env.reward_on != "true_state":
         raise ConfigError(["env.reward_on: a deep grid expert collects the reward of the true "

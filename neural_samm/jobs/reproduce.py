@@ -132,7 +132,9 @@ def _cell(cfg: ExperimentConfig, adversary: str, seed: int, out_dir: str) -> lis
         mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
         for method in cfg.reproduce.methods:
             t0 = time.perf_counter()
-            outcome = run_method(problem, expert, mu_E, method, cfg.irl, demos, seed=seed)
+            # the paper's tables need no EVD (measured by irl and ablate): keep the demo fast
+            outcome = run_method(problem, expert, mu_E, method, cfg.irl, demos, seed=seed,
+                                 evd=False)
             diagnostics = _log_run(Path(out_dir), setting, problem, outcome, cfg)
             record = {"setting": setting, **outcome.metrics(),
                       "seconds": time.perf_counter() - t0}

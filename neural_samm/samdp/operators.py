@@ -8,7 +8,7 @@ true state s acts with the effective policy (pi o nu)(a | s) = sum_o nu(o | s) p
 Rewards are state rewards ``R [S]``. ``reward_on`` says which state earns it:
 
 - ``"true_state"``: R(s_t), the reward of Eq. 4 (what the environment pays). The old
-  spelling ``"true"`` is accepted for one release with a ``DeprecationWarning``
+  spelling ``"true"`` is accepted for one release with a ``FutureWarning``
   (:func:`check_reward_on`); it was renamed because YAML reads an unquoted ``true`` as a
   boolean.
 - ``"believed"``: R(nu(s_t)), the reward on the shown state, as in the paper's Appendix A.4
@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 REWARD_ON = ("believed", "true_state")
-#: old spellings of ``reward_on`` values, accepted with a DeprecationWarning for one release
+#: old spellings of ``reward_on`` values, accepted with a FutureWarning for one release
 REWARD_ON_RENAMED = {"true": "true_state"}
 #: problems with at most this many states use dense direct solves where ``dense=None``
 DENSE_MAX_STATES = 400
@@ -88,13 +88,13 @@ class FeatureExpectations:
 def check_reward_on(reward_on: str) -> str:
     """``reward_on`` checked and normalised: ``"believed"`` or ``"true_state"``.
 
-    The old spelling ``"true"`` gives ``"true_state"`` and a ``DeprecationWarning``;
+    The old spelling ``"true"`` gives ``"true_state"`` and a ``FutureWarning``;
     anything else raises ``ValueError`` naming the allowed values.
     """
     if reward_on in REWARD_ON_RENAMED:
         new = REWARD_ON_RENAMED[reward_on]
         warnings.warn(f"reward_on={reward_on!r} is renamed {new!r}; the old spelling will be "
-                      "refused in the next release", DeprecationWarning, stacklevel=3)
+                      "refused in the next release", FutureWarning, stacklevel=3)
         return new
     if reward_on not in REWARD_ON:
         raise ValueError(f"reward_on must be one of {', '.join(REWARD_ON)}; got {reward_on!r}")

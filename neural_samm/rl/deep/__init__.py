@@ -17,8 +17,8 @@ while the world moves on the true state s. The paper's tabular experts are train
 SARSA and its modification (Eq. 65-66, Appendix B.2.1; :func:`neural_samm.rl.sarsa`); this
 package is the deep analogue for large or continuous observation spaces. The adversary is a
 TorchRL :class:`~torchrl.envs.Transform` appended to the environment (built by
-``adversary(q_network)``, e.g.
-:func:`neural_samm.adversaries.env_attacks.observation_attack_factory`), so the agent
+``adversary(q_network)``, e.g. an adversary's
+:meth:`~neural_samm.adversaries.Adversary.attack_factory`), so the agent
 stores, learns from and acts on the *perturbed* observation, exactly the agent of an
 SA-MDP; the critic adversary of Appendix B.2 (item 3) reads the learner's live Q-network in
 the single-process collector. When the transform keeps ``"clean_observation"``, the loop
