@@ -3,12 +3,15 @@
 Every metric is a pure function of tensors (torch inside; numpy/scipy only at the edge).
 
 - :mod:`.correlation`: :func:`reward_correlation` (Table 1b).
+- :mod:`.evd`: :func:`expected_value_difference` (EVD, in a layout and clean) and
+  :func:`transfer_metrics` (the recovered weights scored on another layout).
 - :mod:`.tables`: :func:`feature_matching_table` (Table 1a / 4, Eq. 12), Markdown output.
 - :mod:`.rollout_metrics`: :func:`policy_metrics` and :func:`table2` (Table 2), exact.
 - :mod:`.theory`: Lemma 1, Theorem 3, Corollary 1 and Theorem 4 bounds vs measured values.
 """
 
 from .correlation import Correlation, reward_correlation
+from .evd import EVD, Transfer, expected_value_difference, transfer_metrics
 from .rollout_metrics import (
     TABLE2_COLUMNS,
     TABLE2_ROWS,
@@ -37,6 +40,7 @@ from .theory import (
 )
 
 __all__ = [
+    "EVD",
     "FEATURE_TABLE_COLUMNS",
     "TABLE2_COLUMNS",
     "TABLE2_ROWS",
@@ -44,10 +48,12 @@ __all__ = [
     "Correlation",
     "IterationBound",
     "PolicyMetrics",
+    "Transfer",
     "believed_gap",
     "contraction_bound",
     "contraction_bound_eps0",
     "diagnostics_row",
+    "expected_value_difference",
     "feature_matching_table",
     "format_markdown",
     "format_mean_std",
@@ -59,4 +65,5 @@ __all__ = [
     "projection_ratio",
     "reward_correlation",
     "table2",
+    "transfer_metrics",
 ]

@@ -2,6 +2,7 @@
 
 from .base import FeatureMap, feature_table
 from .box_rbf import CARTPOLE_BOUNDS, BoxRBFFeatures
+from .coord import CoordEncoder
 from .grid import PAPER_FEATURE_NAMES, OneHotFeatures, PaperGridFeatures
 from .learned import (
     SIGMOID_LIPSCHITZ,
@@ -34,6 +35,7 @@ __all__ = [
     "SIGMOID_LIPSCHITZ",
     "BoxRBFFeatures",
     "CNNEncoder",
+    "CoordEncoder",
     "FeatureMap",
     "FeatureSpec",
     "FeatureSubset",

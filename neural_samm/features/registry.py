@@ -11,6 +11,7 @@ from types import MappingProxyType
 
 from ..samdp import GridWorld
 from .base import FeatureMap
+from .coord import CoordEncoder
 from .grid import OneHotFeatures, PaperGridFeatures
 from .learned import CNNEncoder, LocalCNNEncoder, MLPEncoder
 from .rbf import RBFFeatures
@@ -23,6 +24,7 @@ LEARNED_ENCODERS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "mlp": ("coords", "one_hot"),
     "cnn": ("image",),
     "local": ("image",),
+    "coord": ("image",),
 })
 #: Number of features of a ``learned`` map when ``dim`` is not given.
 LEARNED_DEFAULT_DIM = 8
@@ -45,8 +47,9 @@ def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
              dim: int = LEARNED_DEFAULT_DIM, spectral_norm: bool = False, seed: int = 0,
              hidden=(64, 64), channels=None, kernel: int = 7) -> FeatureMap:
     """An untrained encoder, in eval mode: ``mlp`` on coords (scaled to [0, 1]) or one-hot,
-    ``cnn`` (a conv stack read out by a Linear over the whole image) or ``local`` (one
-    ``kernel x kernel`` conv read at the agent's cell) on images."""
+    ``cnn`` (a conv stack read out by a Linear over the whole image), ``local`` (one
+    ``kernel x kernel`` conv read at the agent's cell) or ``coord`` (CoordConv, any layout
+    size: :class:`~neural_samm.features.CoordEncoder`) on images."""
     if encoder not in LEARNED_ENCODERS:
         raise ValueError(f"learned features: encoder must be one of "
                          f"{', '.join(LEARNED_ENCODERS)}; got {encoder!r}")
@@ -56,7 +59,12 @@ def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
         raise ValueError(f"learned features: encoder {encoder!r} reads obs "
                          f"{' or '.join(modes)}; got {obs!r}")
     in_channels = getattr(grid, "image_channels", 3)
-    if encoder == "local":
+    if encoder == "coord":
+        if spectral_norm:
+            raise ValueError("learned features: encoder 'coord' has no spectral-norm option")
+        enc = CoordEncoder(in_channels=in_channels, dim=dim, hidden=hidden, seed=seed,
+                           channels=(32, 32) if channels is None else channels)
+    elif encoder == "local":
         if spectral_norm:
             raise ValueError("learned features: encoder 'local' has no spectral-norm option "
                              "(its readout is bilinear in the image; no certified bound)")

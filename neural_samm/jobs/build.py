@@ -3,7 +3,10 @@
 The learner's feature map (``features``) and the features the true reward is defined on
 (``features.true_kind``, or the object rule of an objectworld) are kept apart, so a
 learner can see a subset, one-hot cells or a learned encoder while the expert's reward
-stays the paper's ``phi w*``.
+stays the paper's ``phi w*``. With a family env (``env.kind: grid_family`` or
+``objectworld_family``) every problem is one layout of the family, by index
+(:func:`layout_grid`); an encoder pretrained across layouts comes from the family's tune
+layouts (:mod:`.encoders`).
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
 from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
+from ..samdp.families import GridFamily, LayoutSplit, ObjectWorldFamily
 
-__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "grid_from_config",
-           "learner_features", "require_own_expert"]
+__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "family_of", "grid_from_config",
+           "layout_grid", "layout_split", "learner_features", "require_own_expert",
+           "true_reward_of"]
 
 #: Length of each uniform-random exploration episode used for pretraining.
 EXPLORATION_STEPS = 30
@@ -38,6 +43,34 @@ def grid_from_config(env: EnvConfig) -> GridWorld:
         return ObjectWorld(**spec, objects=tuple(tuple(o) for o in env.objects),
                            n_colours=env.n_colours)
     return GridWorld(**spec)
+
+
+def family_of(cfg: ExperimentConfig) -> GridFamily:
+    """The layout family of a config: the ``layouts`` generator with the env's dynamics
+    (a :class:`GridFamily`, or an :class:`ObjectWorldFamily` for object worlds)."""
+    env = cfg.env
+    dynamics = dict(slip=env.slip, gamma=env.gamma, perturb_radius=env.perturb_radius,
+                    perturb_goal=env.perturb_goal, terminal_goal=env.terminal_goal)
+    spec = cfg.layouts.family_spec(env.world)
+    if env.world == "objectworld":
+        return ObjectWorldFamily(**spec, **dynamics, n_colours=env.n_colours)
+    return GridFamily(**spec, **dynamics)
+
+
+def layout_split(cfg: ExperimentConfig) -> LayoutSplit:
+    """The config's tune / report split."""
+    return LayoutSplit(tune=cfg.layouts.tune, report=cfg.layouts.report)
+
+
+def layout_grid(cfg: ExperimentConfig, layout: int | None = None) -> GridWorld:
+    """The world of one run: the env's layout, or layout ``layout`` of a family env
+    (default ``layouts.index``, else the first layout of ``layouts.use``)."""
+    if not cfg.env.is_family:
+        if layout is not None:
+            raise ValueError(f"layout {layout}: env.kind {cfg.env.kind!r} is one layout; a "
+                             "layout index needs env.kind grid_family or objectworld_family")
+        return grid_from_config(cfg.env)
+    return family_of(cfg).layout(cfg.layouts.run_index() if layout is None else layout)
 
 
 @dataclass(frozen=True)
@@ -57,6 +90,7 @@ class Problem:
         observations: ``[S, *obs]`` every state's observation in the learner's mode.
         adversary_config: the ``adversary`` section: its kind's keys (e.g. the critic's
             ``mode``) apply whenever that kind is built here.
+        layout: the family layout index (``None`` for a one-layout env).
     """
 
     grid: GridWorld
@@ -70,25 +104,36 @@ class Problem:
     features_config: FeaturesConfig
     observations: Tensor
     adversary_config: AdversaryConfig | None = None
+    layout: int | None = None
 
     def adversary(self, kind: str) -> Adversary:
-        """The adversary of a config name on this grid, with the config's keys for it (the
-        ``adversary`` section's, when it is that kind; the kind's defaults otherwise)."""
+        """The adversary of a config name on this grid, with the config's keys for it
+        (:meth:`~neural_samm.config.AdversaryConfig.options_for`)."""
         section = self.adversary_config
-        options = section.options() if section is not None and section.kind == kind else {}
+        options = {} if section is None else section.options_for(kind)
         return make_adversary(kind, grid=self.grid, **options)
 
 
 def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, *,
-                     seed: int) -> FeatureMap:
+                     seed: int, experiment: ExperimentConfig | None = None) -> FeatureMap:
     """The learner's feature map of a ``features`` section.
 
     A learned encoder is seeded with ``seed``; with ``pretrain`` it is trained on
     ``pretrain_episodes`` uniform-random episodes of :data:`EXPLORATION_STEPS` steps from P0
-    (observations, next observations and actions of every step), then put in eval mode.
+    (observations, next observations and actions of every step), then put in eval mode;
+    with ``pretrain_on: tune`` it is trained across the tune layouts of the experiment's
+    family instead (:func:`~neural_samm.jobs.encoders.cross_layout_encoder`, cached) and is
+    the same encoder on every layout.
     """
     if not cfg.learned:
         return make_features(cfg.kind, grid)
+    if cfg.pretrained_on == "tune":
+        from .encoders import cross_layout_encoder
+
+        if experiment is None:
+            raise ValueError("an encoder pretrained across layouts needs the experiment config "
+                             "(its family and true reward)")
+        return cross_layout_encoder(experiment.replace(features=cfg), seed=seed)
     encoder = make_features("learned", grid, encoder=cfg.encoder, obs=cfg.observation,
                             dim=cfg.dim, spectral_norm=cfg.spectral_norm, seed=seed,
                             hidden=cfg.hidden)
@@ -106,35 +151,46 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
     return encoder
 
 
-def _true_reward(cfg: ExperimentConfig, grid: GridWorld) -> tuple[Tensor, Tensor]:
+def true_reward_of(cfg: ExperimentConfig, grid: GridWorld,
+                   weights: tuple[float, ...] | None = None) -> tuple[Tensor, Tensor]:
+    """``(phi_true [S, k*], w* [k*])`` of the config's true reward on ``grid``: the object
+    rule of an object world, else ``features.true_kind`` with ``true_weights`` (or
+    ``weights``)."""
     if isinstance(grid, ObjectWorld):
+        if weights is not None:
+            raise ValueError("an object world's true reward is its object rule; other "
+                             "weights are not supported there")
         return grid.ideal_features(), grid.true_reward_weights()
     kind = cfg.features.resolved_true_kind(cfg.env)
     phi = feature_table(make_features(kind, grid), grid)
-    w = torch.tensor(cfg.true_weights, dtype=torch.float64)
+    w = torch.tensor(cfg.true_weights if weights is None else weights, dtype=torch.float64)
     if w.shape != (phi.shape[1],):
         raise ValueError(f"true_weights has {w.numel()} entries; the true reward's features "
                          f"'{kind}' have {phi.shape[1]}")
     return phi, w
 
 
-def build_problem(cfg: ExperimentConfig, *, seed: int | None = None) -> Problem:
-    """Build the world of an experiment config.
+def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
+                  layout: int | None = None) -> Problem:
+    """Build the world of an experiment config (one layout of a family env: ``layout``,
+    default :func:`layout_grid`'s).
 
     ``seed`` (default ``cfg.seed``) seeds a learned encoder and its pretraining data; the
     handcrafted parts do not depend on it.
     """
-    grid = grid_from_config(cfg.env)
+    grid = layout_grid(cfg, layout)
+    if cfg.env.is_family and layout is None:
+        layout = cfg.layouts.run_index()
     samdp = grid.build()
     feature_map = learner_features(cfg.features, grid, samdp,
-                                   seed=cfg.seed if seed is None else seed)
+                                   seed=cfg.seed if seed is None else seed, experiment=cfg)
     phi = feature_table(feature_map, grid)
-    true_phi, w = _true_reward(cfg, grid)
+    true_phi, w = true_reward_of(cfg, grid)
     obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
     return Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
                    true_features=true_phi, true_weights=w, true_reward=true_phi @ w,
                    reward_on=cfg.env.reward_on, features_config=cfg.features,
-                   observations=obs, adversary_config=cfg.adversary)
+                   observations=obs, adversary_config=cfg.adversary, layout=layout)
 
 
 def require_own_expert(cfg: ExperimentConfig, job: str) -> None:

@@ -9,7 +9,8 @@ same states (``env.reward_on``).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
@@ -17,6 +18,7 @@ from torch import Tensor
 from ..config import DemosConfig, ExperimentConfig, IRLConfig
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
+from ..eval.evd import expected_value_difference
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
@@ -43,6 +45,13 @@ class Outcome:
         feature_gap: ||mu~_E - mu~|| of the selected policy.
         expert_value, learner_value: E_P0 V of the true reward under the expert's
             adversary, for the expert and the learner's selected policy.
+        evd, evd_clean: the normalised expected value difference of the recovered reward
+            under the expert's adversary and clean
+            (:func:`neural_samm.eval.expected_value_difference`).
+        transfer: ``transfer_scc``, ``transfer_pcc``, ``transfer_evd``,
+            ``transfer_evd_clean`` and ``transfer_layout`` on another layout of the family
+            (:func:`transfer_outcome`; empty for one-layout envs).
+        layout: the family layout index (``None`` for a one-layout env).
     """
 
     adversary: str
@@ -58,11 +67,17 @@ class Outcome:
     feature_gap: float
     expert_value: float
     learner_value: float
+    evd: float = math.nan
+    evd_clean: float = math.nan
+    transfer: dict = field(default_factory=dict)
+    layout: int | None = None
 
     def metrics(self) -> dict:
         """The ``metrics.json`` fields of the ``irl`` job."""
         return {"method": self.method, "adversary": self.adversary, "seed": self.seed,
-                "scc": self.scc, "pcc": self.pcc, "feature_gap": self.feature_gap,
+                "layout": self.layout, "scc": self.scc, "pcc": self.pcc,
+                "evd": self.evd, "evd_clean": self.evd_clean, **self.transfer,
+                "feature_gap": self.feature_gap,
                 "iterations": self.result.iterations, "converged": self.result.converged,
                 "stop_reason": self.result.stop_reason, "expert_value": self.expert_value,
                 "learner_value": self.learner_value, "w": self.w.tolist(),
@@ -122,8 +137,11 @@ def _joint_samm(problem: Problem, expert: Expert, irl: IRLConfig, demos: DemosCo
 
 
 def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
-               irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None) -> Outcome:
-    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it.
+               irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None,
+               evd: bool = True) -> Outcome:
+    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it (with
+    ``evd``, also the expected value difference of the recovered reward: two best
+    responses and two value iterations more).
 
     The learner works on ``problem.features``; with ``features.joint`` SAMM-IRL also trains
     a copy of the encoder (``problem.feature_map``) and the reward is recovered on the
@@ -157,10 +175,16 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
     corr = reward_correlation(problem.true_reward, recovered)
     learner_value = evaluate(problem.samdp, result.policy, problem.true_reward, expert.kernel,
                              reward_on=problem.reward_on).value
+    loss = (expected_value_difference(problem.samdp, problem.true_reward, recovered,
+                                      expert.kernel, reward_on=problem.reward_on, seed=seed)
+            if evd else None)
     return Outcome(adversary=expert.adversary, method=method, seed=seed, expert=expert,
                    expert_mu=expert_mu, result=result, w=w, recovered_reward=recovered,
                    scc=corr.scc, pcc=corr.pcc, feature_gap=result.final_distance,
-                   expert_value=expert.value_attacked, learner_value=learner_value)
+                   expert_value=expert.value_attacked, learner_value=learner_value,
+                   evd=math.nan if loss is None else loss.evd,
+                   evd_clean=math.nan if loss is None else loss.evd_clean,
+                   layout=problem.layout)
 
 
 def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir

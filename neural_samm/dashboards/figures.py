@@ -1,0 +1,112 @@
+"""PNG figures a person would rather look at than read (matplotlib, Agg backend).
+
+- :func:`reward_maps`: true and recovered reward heatmaps side by side, one row per panel,
+  the goal, danger cells and objects marked;
+- :func:`metric_bars`: a metric per feature set and adversary, mean with one-std error bars.
+
+Figures only draw what they are given; every number is computed elsewhere. Files are
+written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from ..atomic import atomic_write
+
+__all__ = ["MapPanel", "metric_bars", "reward_maps"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+@dataclass(frozen=True)
+class MapPanel:
+    """One row of :func:`reward_maps`: a title, the true and recovered rewards ``[S]`` on a
+    ``rows x cols`` grid, and cells to mark (``goal``, ``danger``, ``objects`` as
+    ``(row, col)``)."""
+
+    title: str
+    true_reward: Tensor
+    recovered: Tensor
+    rows: int
+    cols: int
+    goal: tuple[int, int] | None = None
+    danger: Sequence[tuple[int, int]] = ()
+    objects: Sequence[tuple[int, int]] = ()
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110,
+                                              bbox_inches="tight"), binary=True)
+    _pyplot().close(fig)
+    return path
+
+
+def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str = "") -> Path:
+    """Write a figure of true vs recovered reward heatmaps (each map on its own colour
+    scale: a reward is recovered up to scale and shift). Returns the path."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(panels), 2, figsize=(6.4, 3.0 * len(panels)), squeeze=False)
+    for row, panel in zip(axes, panels, strict=True):
+        for ax, (name, values) in zip(row, (("true", panel.true_reward),
+                                            ("recovered", panel.recovered)), strict=True):
+            img = torch.as_tensor(values, dtype=torch.float64).reshape(panel.rows, panel.cols)
+            im = ax.imshow(img.numpy(), cmap="viridis")
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+            for cells, marker, colour in ((panel.danger, "x", "red"),
+                                          (panel.objects, "o", "white")):
+                if cells:
+                    rs, cs = zip(*cells, strict=True)
+                    ax.scatter(cs, rs, marker=marker, c=colour, s=28, linewidths=1.5)
+            if panel.goal is not None:
+                ax.scatter([panel.goal[1]], [panel.goal[0]], marker="*", c="gold", s=90,
+                           edgecolors="black", linewidths=0.6)
+            ax.set_title(f"{panel.title}: {name}", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=10)
+    return _save(fig, path)
+
+
+def metric_bars(path: str | Path, values: Mapping[str, Mapping[str, Sequence[float]]], *,
+                metric: str, title: str = "") -> Path:
+    """Write a grouped bar chart: ``values[group][series]`` is the list of a metric's
+    samples (e.g. feature set -> adversary -> per-layout-and-seed values); bars show the
+    mean, error bars one standard deviation; NaN samples are dropped. Returns the path."""
+    plt = _pyplot()
+    groups = list(values)
+    series = list(dict.fromkeys(s for g in groups for s in values[g]))
+    width = 0.8 / max(len(series), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(groups) * max(len(series), 1)), 3.6))
+    for j, name in enumerate(series):
+        means, stds = [], []
+        for g in groups:
+            v = [x for x in values[g].get(name, ()) if not math.isnan(x)]
+            means.append(sum(v) / len(v) if v else math.nan)
+            stds.append(float(torch.tensor(v).std()) if len(v) > 1 else 0.0)
+        xs = [i + (j - (len(series) - 1) / 2) * width for i in range(len(groups))]
+        ax.bar(xs, means, width, yerr=stds, capsize=2, label=name)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels(groups, rotation=25, ha="right", fontsize=8)
+    ax.set_ylabel(metric)
+    ax.axhline(0, color="black", linewidth=0.6)
+    ax.legend(fontsize=8, ncols=min(len(series), 4))
+    if title:
+        ax.set_title(title, fontsize=10)
+    return _save(fig, path)
