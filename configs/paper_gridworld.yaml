@@ -20,14 +20,16 @@ env:
   objects: []               # env.kind objectworld only: [[row, col, colour], ...]
   n_colours: 2
 layouts:                    # env.kind grid_family | objectworld_family (and encoders pretrained
-                            # across layouts): the family generator and its tune / report split
+                            # across layouts): the family generator and its disjoint
+                            # pretrain / tune / report layouts
   rows: null                # [lo, hi]; null: 7-10 on grids, 10-16 on object worlds
   cols: null                # null: square layouts
   n_danger: null            # null: 3-6 on grids, 0 on object worlds
   n_initial: null           # null: 2-4
   goal: anywhere            # anywhere | corner | border
   n_objects: null           # object worlds; null: 6-12
-  tune: [0, 20]             # settings are chosen on these layouts [lo, hi)
+  pretrain: [0, 20]         # encoders trained across layouts learn from these [lo, hi)
+  tune: [20, 40]            # settings are chosen on these
   report: [1000, 1020]      # numbers are reported from these
   use: report
   index: null               # irl on a family: the layout (null: the first of `use`)
@@ -42,8 +44,8 @@ features:
   hidden: [64, 64]
   spectral_norm: false
   pretrain: none            # none | autoencoder | dynamics | neighbourhood | presence | rewards
-  pretrain_on: auto         # layout | tune (across layouts.tune); auto: tune for rewards
-  pretrain_weights: null    # pretrain rewards: the tune rule's weights (null: true_weights)
+  pretrain_on: auto         # layout | family (across layouts.pretrain); auto: family for rewards
+  pretrain_weights: null    # pretrain rewards: the pretrain layouts' rule (null: true_weights)
   pretrain_steps: 300
   pretrain_episodes: 200
   pretrain_radius: 3        # image window of neighbourhood / presence

@@ -37,10 +37,10 @@ OBSERVATION_KINDS: tuple[str, ...] = get_args(ObservationKind)
 PretrainObjective = Literal["none", "autoencoder", "dynamics", "neighbourhood", "presence",
                             "rewards"]
 PRETRAIN_OBJECTIVES: tuple[str, ...] = get_args(PretrainObjective)
-#: Objectives that can train across the tune layouts of a family (``pretrain_on: tune``);
-#: ``rewards`` (the tune layouts' known rewards) trains only there.
+#: Objectives that can train across the pretrain layouts of a family
+#: (``pretrain_on: family``); ``rewards`` (those layouts' known rewards) trains only there.
 ACROSS_OBJECTIVES: tuple[str, ...] = ("presence", "rewards")
-PretrainOn = Literal["auto", "layout", "tune"]
+PretrainOn = Literal["auto", "layout", "family"]
 #: Encoders that read layouts of any size (they can be trained across a family).
 SIZE_AGNOSTIC_ENCODERS: tuple[str, ...] = ("coord",)
 #: The keys only a learned encoder reads (they must stay at their defaults otherwise).
@@ -102,14 +102,14 @@ class FeaturesConfig(ConfigModel):
                                                    "(a certified Lipschitz bound)")
     pretrain: PretrainObjective = Field(
         "none", description="learned only: pretraining objective (none: frozen at its random "
-                            "initialisation; rewards: the tune layouts' known rewards in the "
+                            "initialisation; rewards: the pretrain layouts' known rewards in the "
                             "features' span, across layouts only)")
     pretrain_on: PretrainOn = Field(
         "auto", description="learned only: pretrain on this layout's exploration data or "
-                            "across the layouts.tune layouts of its family (auto: tune for "
+                            "across the layouts.pretrain layouts of its family (auto: family for "
                             "rewards, layout otherwise)")
     pretrain_weights: Annotated[tuple[Float, ...], listed("a list of numbers")] | None = Field(
-        None, description="learned only, pretrain rewards: the tune layouts' reward weights "
+        None, description="learned only, pretrain rewards: the pretrain layouts' reward weights "
                           "on the true features (null: true_weights); another rule measures "
                           "the encoder off its training family")
     pretrain_steps: PosInt = Field(300, description="learned only: Adam steps of pretraining")
@@ -159,15 +159,15 @@ class FeaturesConfig(ConfigModel):
         if self.encoder in ("local", "coord") and self.spectral_norm:
             issues.add(("spectral_norm",), f"encoder {self.encoder!r} has no spectral-norm "
                                            "option")
-        elif self.kind == "learned" and self.pretrained_on == "tune" and \
+        elif self.kind == "learned" and self.pretrained_on == "family" and \
                 self.pretrain not in ACROSS_OBJECTIVES:
             issues.add(("pretrain_on",), f"only {' and '.join(ACROSS_OBJECTIVES)} train across "
                                          f"layouts; features.pretrain is {self.pretrain!r}")
         elif self.kind == "learned" and self.pretrain == "rewards" and \
-                self.pretrained_on != "tune":
-            issues.add(("pretrain_on",), "the rewards objective trains across the tune layouts "
-                                         "only (pretrain_on: tune or auto)")
-        elif self.kind == "learned" and self.pretrained_on == "tune" and \
+                self.pretrained_on != "family":
+            issues.add(("pretrain_on",), "the rewards objective trains across the family's "
+                                         "pretrain layouts only (pretrain_on: family or auto)")
+        elif self.kind == "learned" and self.pretrained_on == "family" and \
                 self.encoder not in SIZE_AGNOSTIC_ENCODERS:
             issues.add(("encoder",), f"training across layouts needs an encoder that reads any "
                                      f"layout size ({', '.join(SIZE_AGNOSTIC_ENCODERS)}); got "
@@ -191,13 +191,13 @@ class FeaturesConfig(ConfigModel):
 
     @property
     def pretrained_on(self) -> str:
-        """``layout``, ``tune`` or ``none``: where the encoder is pretrained (``pretrain_on``
+        """``layout``, ``family`` or ``none``: where the encoder is pretrained (``pretrain_on``
         with ``auto`` resolved)."""
         if self.pretrain == "none":
             return "none"
         if self.pretrain_on != "auto":
             return self.pretrain_on
-        return "tune" if self.pretrain == "rewards" else "layout"
+        return "family" if self.pretrain == "rewards" else "layout"
 
     @property
     def observation(self) -> str:

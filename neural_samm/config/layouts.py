@@ -2,10 +2,10 @@
 
 With ``env.kind: grid_family`` or ``objectworld_family`` the world is not one layout but a
 family (``neural_samm.samdp.families``): layout ``i`` is generated from seed ``i``. The
-family's generator keys live here, beside the two index ranges: settings are chosen on
-``tune`` layouts and numbers reported from ``report`` layouts; ``use`` says which the job
-runs. A learned encoder pretrained across layouts (``features.pretrain_on: tune``) always
-learns from the ``tune`` layouts of this family, whatever the env kind.
+family's generator keys live here, beside three disjoint index ranges: encoders trained
+across layouts (``features.pretrain_on: tune``) learn from the ``pretrain`` layouts (whatever
+the env kind), settings are chosen on ``tune`` layouts and numbers reported from ``report``
+layouts; ``use`` says which of the last two a job runs.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ IntPair = Annotated[tuple[Int, Int], listed("an inclusive range [lo, hi]", lengt
 IndexRange = Annotated[tuple[NonNegInt, NonNegInt],
                        listed("a half-open range of layout indices [lo, hi)", length=2)]
 LayoutRole = Literal["tune", "report"]
-LAYOUT_ROLES: tuple[str, ...] = ("tune", "report")
+LAYOUT_ROLES: tuple[str, ...] = ("pretrain", "tune", "report")
 GoalPlacement = Literal["anywhere", "corner", "border"]
 
 #: The family generator's defaults by world (``null`` keys take these).
@@ -53,8 +53,9 @@ class LayoutsConfig(ConfigModel):
     goal: GoalPlacement = Field("anywhere", description="where the goal is placed")
     n_objects: IntPair | None = Field(None, description="object worlds: inclusive range of "
                                                         "objects (null: 6-12)")
-    tune: IndexRange = Field((0, 20), description="layouts [lo, hi) settings are chosen on "
-                                                  "(and encoders pretrained on)")
+    pretrain: IndexRange = Field((0, 20), description="layouts [lo, hi) encoders trained "
+                                                      "across layouts learn from")
+    tune: IndexRange = Field((20, 40), description="layouts [lo, hi) settings are chosen on")
     report: IndexRange = Field((1000, 1020), description="layouts [lo, hi) numbers are "
                                                          "reported from")
     use: LayoutRole = Field("report", description="the layouts a family run uses")
@@ -71,10 +72,12 @@ class LayoutsConfig(ConfigModel):
             lo, hi = getattr(self, role)
             if not lo < hi:
                 issues.add((role,), f"[{lo}, {hi}) is empty; must be [lo, hi) with lo < hi")
-        (a, b), (c, d) = self.tune, self.report
-        if a < d and c < b:
-            issues.add(("report",), f"[{c}, {d}) overlaps layouts.tune [{a}, {b}): a layout "
-                                    "may not be both tuned and reported on")
+        for i, first in enumerate(LAYOUT_ROLES):
+            for second in LAYOUT_ROLES[i + 1:]:
+                (a, b), (c, d) = getattr(self, first), getattr(self, second)
+                if a < d and c < b:
+                    issues.add((second,), f"[{c}, {d}) overlaps layouts.{first} [{a}, {b}): a "
+                                          "layout has one role only")
         if self.index is not None:
             lo, hi = getattr(self, self.use)
             if not lo <= self.index < hi:

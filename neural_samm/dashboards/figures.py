@@ -61,7 +61,7 @@ def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str =
     """Write a figure of true vs recovered reward heatmaps (each map on its own colour
     scale: a reward is recovered up to scale and shift). Returns the path."""
     plt = _pyplot()
-    fig, axes = plt.subplots(len(panels), 2, figsize=(6.4, 3.0 * len(panels)), squeeze=False)
+    fig, axes = plt.subplots(len(panels), 2, figsize=(7.2, 3.3 * len(panels)), squeeze=False)
     for row, panel in zip(axes, panels, strict=True):
         for ax, (name, values) in zip(row, (("true", panel.true_reward),
                                             ("recovered", panel.recovered)), strict=True):
@@ -76,7 +76,8 @@ def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str =
             if panel.goal is not None:
                 ax.scatter([panel.goal[1]], [panel.goal[0]], marker="*", c="gold", s=90,
                            edgecolors="black", linewidths=0.6)
-            ax.set_title(f"{panel.title}: {name}", fontsize=9)
+            ax.set_title(f"{panel.title}\n{name}" if name == "true" else f"\n{name}",
+                         fontsize=8, loc="left" if name == "true" else "center")
             ax.set_xticks([])
             ax.set_yticks([])
     if suptitle:

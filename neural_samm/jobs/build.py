@@ -11,6 +11,8 @@ layouts (:mod:`.encoders`).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -26,7 +28,7 @@ from ..samdp.families import GridFamily, LayoutSplit, ObjectWorldFamily
 
 __all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "family_of", "grid_from_config",
            "layout_grid", "layout_split", "learner_features", "require_own_expert",
-           "true_reward_of"]
+           "single_threaded", "true_reward_of"]
 
 #: Length of each uniform-random exploration episode used for pretraining.
 EXPLORATION_STEPS = 30
@@ -45,6 +47,24 @@ def grid_from_config(env: EnvConfig) -> GridWorld:
     return GridWorld(**spec)
 
 
+@contextlib.contextmanager
+def single_threaded() -> Iterator[None]:
+    """Run the block on one torch thread (restored afterwards).
+
+    Parallel reductions sum in a thread-dependent order, so a learned encoder trained with
+    2 threads differs in its last bits from one trained with 1, and SAMM-IRL can amplify
+    that into a different recovered reward. Every job and cell runs its numerical work in
+    this block: the same config and seed give the same numbers whatever the caller's thread
+    setting (and the problems here are too small to gain from threads).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def family_of(cfg: ExperimentConfig) -> GridFamily:
     """The layout family of a config: the ``layouts`` generator with the env's dynamics
     (a :class:`GridFamily`, or an :class:`ObjectWorldFamily` for object worlds)."""
@@ -58,8 +78,9 @@ def family_of(cfg: ExperimentConfig) -> GridFamily:
 
 
 def layout_split(cfg: ExperimentConfig) -> LayoutSplit:
-    """The config's tune / report split."""
-    return LayoutSplit(tune=cfg.layouts.tune, report=cfg.layouts.report)
+    """The config's pretrain / tune / report split."""
+    return LayoutSplit(pretrain=cfg.layouts.pretrain, tune=cfg.layouts.tune,
+                       report=cfg.layouts.report)
 
 
 def layout_grid(cfg: ExperimentConfig, layout: int | None = None) -> GridWorld:
@@ -121,13 +142,13 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
     A learned encoder is seeded with ``seed``; with ``pretrain`` it is trained on
     ``pretrain_episodes`` uniform-random episodes of :data:`EXPLORATION_STEPS` steps from P0
     (observations, next observations and actions of every step), then put in eval mode;
-    with ``pretrain_on: tune`` it is trained across the tune layouts of the experiment's
+    with ``pretrain_on: family`` it is trained across the pretrain layouts of the experiment's
     family instead (:func:`~neural_samm.jobs.encoders.cross_layout_encoder`, cached) and is
     the same encoder on every layout.
     """
     if not cfg.learned:
         return make_features(cfg.kind, grid)
-    if cfg.pretrained_on == "tune":
+    if cfg.pretrained_on == "family":
         from .encoders import cross_layout_encoder
 
         if experiment is None:
@@ -182,8 +203,9 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
     if cfg.env.is_family and layout is None:
         layout = cfg.layouts.run_index()
     samdp = grid.build()
-    feature_map = learner_features(cfg.features, grid, samdp,
-                                   seed=cfg.seed if seed is None else seed, experiment=cfg)
+    with single_threaded():
+        feature_map = learner_features(cfg.features, grid, samdp,
+                                       seed=cfg.seed if seed is None else seed, experiment=cfg)
     phi = feature_table(feature_map, grid)
     true_phi, w = true_reward_of(cfg, grid)
     obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)

@@ -1,15 +1,15 @@
-"""Encoders pretrained across the tune layouts of a family, once per setting and seed.
+"""Encoders pretrained across the pretrain layouts of a family, once per setting and seed.
 
-``features: {kind: learned, pretrain_on: tune, ...}`` trains one encoder on every state of
-every ``layouts.tune`` layout (:func:`neural_samm.features.across.pretrain_across_layouts`)
+``features: {kind: learned, pretrain_on: family, ...}`` trains one encoder on every state of
+every ``layouts.pretrain`` layout (:func:`neural_samm.features.across.pretrain_across_layouts`)
 and applies that same, frozen encoder on whichever layout a run is about. Pretraining costs
 minutes; a run builds a problem per (layout, adversary, method) cell, so the encoder is
 cached: per process (by its setting and seed) and, when a job names a cache folder
 (``ablate`` uses ``<run dir>/encoders``), on disk as a tensors-only state dict, so the cells
 of a process pool load the encoder the parent trained instead of each training their own.
 
-Only tune layouts are read: :meth:`~neural_samm.samdp.families.LayoutSplit.check` refuses
-anything else, whichever layouts the run then reports on.
+Only pretrain layouts are read: :meth:`~neural_samm.samdp.families.LayoutSplit.check`
+refuses anything else, whichever layouts the run is then tuned or reported on.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def encoder_key(cfg: ExperimentConfig, seed: int) -> str:
     rule = cfg.features.pretrain_weights or cfg.true_weights
     spec = {"features": cfg.features.model_dump(mode="json"),
             "env": cfg.env.model_dump(mode="json"),
-            "family": cfg.layouts.family_spec(cfg.env.world), "tune": list(cfg.layouts.tune),
+            "family": cfg.layouts.family_spec(cfg.env.world),
+            "pretrain": list(cfg.layouts.pretrain),
             "truth": cfg.features.resolved_true_kind(cfg.env), "rule": list(rule),
             "seed": seed}
     text = json.dumps(spec, sort_keys=True)
@@ -49,13 +50,13 @@ def encoder_key(cfg: ExperimentConfig, seed: int) -> str:
 
 
 def tune_layout_data(cfg: ExperimentConfig) -> list[LayoutData]:
-    """Every tune layout's image observations and true reward (the ``rewards`` objective's
-    rule: ``features.pretrain_weights``, else the config's own)."""
+    """Every pretrain layout's image observations and true reward (the ``rewards``
+    objective's rule: ``features.pretrain_weights``, else the config's own)."""
     from .build import family_of, layout_split, true_reward_of
 
     family, split = family_of(cfg), layout_split(cfg)
-    indices = list(split.indices("tune"))
-    split.check(indices, "tune")
+    indices = list(split.indices("pretrain"))
+    split.check(indices, "pretrain")
     weights = cfg.features.pretrain_weights
     data = []
     for index in indices:
@@ -71,7 +72,8 @@ def tune_layout_data(cfg: ExperimentConfig) -> list[LayoutData]:
 
 def cross_layout_encoder(cfg: ExperimentConfig, *, seed: int,
                          cache_dir: str | os.PathLike | None = None) -> FeatureMap:
-    """The frozen encoder of ``cfg.features`` pretrained across the family's tune layouts.
+    """The frozen encoder of ``cfg.features`` pretrained across the family's pretrain
+    layouts.
 
     Looked up in this process's cache, then in ``cache_dir`` (default: the folder named by
     ``$NEURAL_SAMM_ENCODER_CACHE``, if any); trained and stored there otherwise.
@@ -82,7 +84,7 @@ def cross_layout_encoder(cfg: ExperimentConfig, *, seed: int,
         return _CACHE[key]
     from .build import family_of, layout_split
 
-    first = family_of(cfg).layout(layout_split(cfg).indices("tune")[0])
+    first = family_of(cfg).layout(layout_split(cfg).indices("pretrain")[0])
     encoder = make_features("learned", first, encoder=f.encoder, obs=f.observation, dim=f.dim,
                             seed=seed, hidden=f.hidden)
     folder = cache_dir if cache_dir is not None else os.environ.get(ENCODER_CACHE_ENV)

@@ -4,9 +4,11 @@ Trains the expert of ``adversary.kind`` (``expert.solver``) and records its beli
 expectations (``demos``), or, with ``demos.source: models/<name>``, starts from a shipped
 deep expert's recorded demonstrations and adversary kernel; then runs ``irl.method`` and
 writes the run directory: ``config.yaml``,
-``metrics.json`` (scc, pcc, feature_gap, iterations, expert_value, learner_value, method,
-adversary, ...), ``history.json`` (per iteration: w, margin, distance, mu~) and TensorBoard
-events (``tb/``).
+``metrics.json`` (scc, pcc, evd, evd_clean, feature_gap, iterations, expert_value,
+learner_value, method, adversary, ...; on a family layout also ``layout`` and the transfer
+metrics of :mod:`.transfer`), ``history.json`` (per iteration: w, margin, distance, mu~) and
+TensorBoard events (``tb/``). On a family env the run is on ``layouts.index`` (default: the
+first layout of ``layouts.use``).
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from tqdm import tqdm
 
 from ..config import DemosConfig, ExperimentConfig, dump_config
 from ..dashboards import RunWriter
-from .build import build_problem
+from .build import build_problem, single_threaded
 from .io import write_json
-from .pipeline import Outcome, expert_from_model, run_experiment, run_method
+from .pipeline import Outcome, expert_from_model, run_experiment, run_method, with_transfer
 
 __all__ = ["run_irl"]
 
@@ -46,12 +48,15 @@ def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool
 
         if cfg.demos.source is not None:  # a shipped expert: its demonstrations and adversary
             expert, mu_E = expert_from_model(cfg, problem, cfg.demos.source)
-            outcome = run_method(problem, expert, mu_E, cfg.irl.method, cfg.irl,
-                                 DemosConfig(exact=True), seed=cfg.seed, progress=on_iteration)
+            with single_threaded():
+                outcome = run_method(problem, expert, mu_E, cfg.irl.method, cfg.irl,
+                                     DemosConfig(exact=True), seed=cfg.seed,
+                                     progress=on_iteration)
         else:
             outcome = run_experiment(problem, cfg.adversary.kind, cfg.irl.method, cfg.irl,
                                      cfg.demos, seed=cfg.seed, expert_solver=cfg.expert.solver,
                                      progress=on_iteration)
+        outcome = with_transfer(cfg, problem, outcome)
         bar.close()
         writer.heatmaps("reward", {"true": problem.true_reward,
                                    "recovered": outcome.recovered_reward},

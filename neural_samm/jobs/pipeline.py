@@ -9,6 +9,7 @@ same states (``env.reward_on``).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -23,11 +24,11 @@ from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
 from ..samdp import feature_expectations
-from .build import Problem
+from .build import Problem, single_threaded
 from .experts import Expert, train_expert
 
 __all__ = ["Outcome", "expert_feature_expectations", "expert_from_model", "expert_shown_occupancy",
-           "run_experiment", "run_method"]
+           "run_experiment", "run_method", "with_transfer"]
 
 
 @dataclass(frozen=True)
@@ -244,8 +245,21 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
 def run_experiment(problem: Problem, adversary: str, method: str, irl: IRLConfig,
                    demos: DemosConfig, *, seed: int, expert_solver: str = "exact",
                    progress=None) -> Outcome:
-    """Train the expert of ``adversary``, record its mu~_E and run one IRL method."""
-    torch.manual_seed(seed)
-    expert = train_expert(problem, adversary, seed=seed, solver=expert_solver)
-    mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
-    return run_method(problem, expert, mu_E, method, irl, demos, seed=seed, progress=progress)
+    """Train the expert of ``adversary``, record its mu~_E and run one IRL method (on one
+    torch thread: :func:`~neural_samm.jobs.build.single_threaded`)."""
+    with single_threaded():
+        torch.manual_seed(seed)
+        expert = train_expert(problem, adversary, seed=seed, solver=expert_solver)
+        mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
+        return run_method(problem, expert, mu_E, method, irl, demos, seed=seed,
+                          progress=progress)
+
+
+def with_transfer(cfg: ExperimentConfig, problem: Problem, outcome: Outcome) -> Outcome:
+    """``outcome`` with its transfer metrics (:func:`~neural_samm.jobs.transfer.transfer_outcome`)
+    when the run is on a family layout."""
+    from .transfer import transfer_outcome
+
+    with single_threaded():
+        extra = transfer_outcome(cfg, problem, outcome.w, outcome.adversary, seed=outcome.seed)
+    return dataclasses.replace(outcome, transfer=extra) if extra else outcome

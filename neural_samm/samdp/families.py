@@ -10,10 +10,11 @@ be chosen on some layouts and reported on others:
   coloured objects whose rule, outside the span of the five features, defines the reward).
 
 Layout ``i`` of a family is generated from a ``torch.Generator`` seeded with ``i`` only, so
-it is the same on every machine and in every process. :class:`LayoutSplit` holds the two
-disjoint index ranges: ``tune`` (every choice of method, encoder, dimension, pretraining
-objective or hyper-parameter is made there) and ``report`` (every reported number comes from
-there). :meth:`LayoutSplit.check` refuses an index of one role where the other is expected.
+it is the same on every machine and in every process. :class:`LayoutSplit` holds three
+disjoint index ranges: ``pretrain`` (encoders trained across layouts learn there), ``tune``
+(every choice of method, encoder, dimension, pretraining objective or hyper-parameter is
+made there) and ``report`` (every reported number comes from there).
+:meth:`LayoutSplit.check` refuses an index of one role where another is expected.
 
 Examples:
     >>> fam = GridFamily(rows=(7, 10), n_danger=(3, 6))
@@ -37,8 +38,8 @@ __all__ = ["GOAL_PLACEMENTS", "LAYOUT_ROLES", "GridFamily", "LayoutSplit", "Obje
 
 #: where a family puts its goal: any cell, a corner, or on the outer ring
 GOAL_PLACEMENTS = ("anywhere", "corner", "border")
-#: the two roles of layout indices
-LAYOUT_ROLES = ("tune", "report")
+#: the roles of layout indices (each index has at most one)
+LAYOUT_ROLES = ("pretrain", "tune", "report")
 
 IntRange = tuple[int, int]
 
@@ -198,12 +199,19 @@ def _generator(index: int) -> torch.Generator:
 
 @dataclass(frozen=True)
 class LayoutSplit:
-    """Disjoint half-open ranges of layout indices: ``tune = [a, b)``, ``report = [c, d)``.
+    """Disjoint half-open ranges of layout indices, one per role:
 
-    Settings are chosen on ``tune`` layouts; numbers are reported from ``report`` layouts.
+    - ``pretrain = [a, b)``: what encoders trained across layouts learn from;
+    - ``tune = [c, d)``: where settings (method, encoder, dimension, objective,
+      hyper-parameters) are compared and chosen;
+    - ``report = [e, f)``: where every reported number comes from.
+
+    No layout has two roles, so a choice is never made on the layouts it is scored on and
+    an encoder is never scored on a layout it learned from.
     """
 
-    tune: IntRange = (0, 20)
+    pretrain: IntRange = (0, 20)
+    tune: IntRange = (20, 40)
     report: IntRange = (1000, 1020)
 
     def __post_init__(self) -> None:
@@ -214,20 +222,21 @@ class LayoutSplit:
                 raise ValueError(f"layouts.{name} must be [lo, hi) with 0 <= lo < hi; got "
                                  f"{getattr(self, name)!r}")
             object.__setattr__(self, name, (int(lo), int(hi)))
-        (a, b), (c, d) = self.tune, self.report
-        if a < d and c < b:
-            raise ValueError(f"layouts.tune {list(self.tune)} and layouts.report "
-                             f"{list(self.report)} overlap: a layout may not be both tuned "
-                             "and reported on")
+        for i, first in enumerate(LAYOUT_ROLES):
+            for second in LAYOUT_ROLES[i + 1:]:
+                (a, b), (c, d) = getattr(self, first), getattr(self, second)
+                if a < d and c < b:
+                    raise ValueError(f"layouts.{first} {[a, b]} and layouts.{second} "
+                                     f"{[c, d]} overlap: a layout has one role only")
 
     def indices(self, role: str) -> range:
-        """The layout indices of ``role`` (``tune`` or ``report``)."""
+        """The layout indices of ``role`` (``pretrain``, ``tune`` or ``report``)."""
         if role not in LAYOUT_ROLES:
             raise ValueError(f"role must be one of {', '.join(LAYOUT_ROLES)}; got {role!r}")
         return range(*getattr(self, role))
 
     def role_of(self, index: int) -> str | None:
-        """``tune``, ``report`` or ``None`` (an index in neither range)."""
+        """The role of a layout index, or ``None`` (an index in no range)."""
         for role in LAYOUT_ROLES:
             lo, hi = getattr(self, role)
             if lo <= index < hi:
@@ -235,12 +244,11 @@ class LayoutSplit:
         return None
 
     def check(self, indices, role: str) -> None:
-        """Raise ``ValueError`` unless every index is a ``role`` layout (a tuning run that
-        touches a report layout is refused, and vice versa)."""
+        """Raise ``ValueError`` unless every index is a ``role`` layout (pretraining on a
+        tune or report layout is refused, tuning on a report layout, and so on)."""
         allowed = self.indices(role)
         bad = [i for i in indices if i not in allowed]
         if bad:
             raise ValueError(f"layouts {bad[:5]} are not {role} layouts "
-                             f"(layouts.{role} = [{allowed.start}, {allowed.stop})): "
-                             f"{'tuning' if role == 'tune' else 'reporting'} may only use "
-                             f"{role} layouts")
+                             f"(layouts.{role} = [{allowed.start}, {allowed.stop})): a "
+                             f"{role} step may only use {role} layouts")
