@@ -12,8 +12,9 @@ one-hot cell, the others static maps: goal, danger, object colours) of any ``H, 
 1. CoordConv inputs (Liu et al. 2018, "An intriguing failing of convolutional neural
    networks and the CoordConv solution"): the image plus the cell's row and column scaled to
    [0, 1] and a constant "inside the grid" plane, so the zero padding marks the walls;
-2. ``3 x 3`` convolutions with ReLUs (size kept), read out at the agent's cell: what
-   surrounds the agent;
+2. ``3 x 3`` convolutions with ReLUs (size kept; three by default, so the agent's cell sees
+   three cells around it, the radius of an object world's reward terms), read out at the
+   agent's cell: what surrounds the agent;
 3. for every static channel, its centre of mass relative to the agent, in the same [0, 1]
    units: where the goal (or the danger, or each colour) lies as seen from the agent;
 4. an MLP on (2, 3 and the agent's own scaled position) with a sigmoid head: k features in
@@ -63,7 +64,7 @@ class CoordEncoder(FeatureMap):
     obs_mode = "image"
 
     def __init__(self, *, in_channels: int = 3, dim: int = 8,
-                 channels: Sequence[int] = (32, 32), hidden: Sequence[int] = (64, 64),
+                 channels: Sequence[int] = (32, 32, 32), hidden: Sequence[int] = (64, 64),
                  seed: int = 0):
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
             raise ValueError(f"CoordEncoder: dim must be an int >= 1, got {dim!r}")

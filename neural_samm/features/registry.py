@@ -63,7 +63,7 @@ def _learned(grid: GridWorld, *, encoder: str = "mlp", obs: str | None = None,
         if spectral_norm:
             raise ValueError("learned features: encoder 'coord' has no spectral-norm option")
         enc = CoordEncoder(in_channels=in_channels, dim=dim, hidden=hidden, seed=seed,
-                           channels=(32, 32) if channels is None else channels)
+                           channels=(32, 32, 32) if channels is None else channels)
     elif encoder == "local":
         if spectral_norm:
             raise ValueError("learned features: encoder 'local' has no spectral-norm option "

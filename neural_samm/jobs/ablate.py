@@ -170,21 +170,25 @@ def _layouts(cfg: ExperimentConfig) -> list[int | None]:
     return list(cfg.layouts.indices()) if cfg.env.is_family else [None]
 
 
-def _pretrain_encoders(cfg: ExperimentConfig, out: Path, progress: bool) -> None:
-    """Train every encoder the cells share (pretrained across the tune layouts) once, here,
-    into ``out/encoders`` (the cells load them from there, or inherit them when forked)."""
-    todo = [(cell_config(cfg, fs), seed) for fs in cfg.ablate.feature_sets
+def _pretrain_encoders(cfg: ExperimentConfig, out: Path, *, workers: int | None,
+                       backend: str, progress: bool) -> None:
+    """Train every encoder the cells share (pretrained across the family's pretrain
+    layouts) once, in parallel, into ``out/encoders``; the cells load them from there (an
+    encoder that cannot be trained fails its cells, with the error)."""
+    todo = [(cell_config(cfg, fs), seed, str(out / "encoders"))
+            for fs in cfg.ablate.feature_sets
             if fs.features.learned and fs.features.pretrained_on == "family"
             for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)]
     if not todo:
         return
-    folder = out / "encoders"
-    os.environ[ENCODER_CACHE_ENV] = str(folder)
-    from tqdm import tqdm
+    os.environ[ENCODER_CACHE_ENV] = str(out / "encoders")
+    run_cells(_pretrain_one, todo, workers=workers, backend=backend,
+              desc="pretrain encoders", progress=progress)
 
+
+def _pretrain_one(cfg: ExperimentConfig, seed: int, folder: str) -> None:
     with single_threaded():
-        for cell_cfg, seed in tqdm(todo, desc="pretrain encoders", disable=not progress):
-            cross_layout_encoder(cell_cfg, seed=seed, cache_dir=folder)
+        cross_layout_encoder(cfg, seed=seed, cache_dir=folder)
 
 
 def _check_feature_sets(cfg: ExperimentConfig) -> None:
@@ -324,7 +328,7 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
-    _pretrain_encoders(cfg, out, progress)
+    _pretrain_encoders(cfg, out, workers=workers, backend=backend, progress=progress)
     jobs = [(cell_config(cfg, fs), fs.name, adv, seed, layout, str(out))
             for fs in cfg.ablate.feature_sets for adv in cfg.ablate.adversaries
             for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)

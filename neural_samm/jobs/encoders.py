@@ -33,12 +33,14 @@ ENCODER_CACHE_ENV = "NEURAL_SAMM_ENCODER_CACHE"
 _CACHE: dict[str, FeatureMap] = {}
 
 
-def encoder_key(cfg: ExperimentConfig, seed: int) -> str:
+def encoder_key(cfg: ExperimentConfig, seed: int, encoder: FeatureMap) -> str:
     """A stable name for the encoder of ``cfg``'s learned features and ``seed``: a hash of
-    everything it depends on (the features section, the family and its tune layouts, the
-    tune layouts' reward rule and the env's dynamics)."""
+    everything it depends on (the features section, the family and its pretrain layouts,
+    their reward rule, the env's dynamics, and the untrained ``encoder``'s architecture:
+    its parameter names and shapes)."""
     rule = cfg.features.pretrain_weights or cfg.true_weights
     spec = {"features": cfg.features.model_dump(mode="json"),
+            "architecture": {k: list(v.shape) for k, v in encoder.state_dict().items()},
             "env": cfg.env.model_dump(mode="json"),
             "family": cfg.layouts.family_spec(cfg.env.world),
             "pretrain": list(cfg.layouts.pretrain),
@@ -78,15 +80,15 @@ def cross_layout_encoder(cfg: ExperimentConfig, *, seed: int,
     Looked up in this process's cache, then in ``cache_dir`` (default: the folder named by
     ``$NEURAL_SAMM_ENCODER_CACHE``, if any); trained and stored there otherwise.
     """
-    f = cfg.features
-    key = encoder_key(cfg, seed)
-    if key in _CACHE:
-        return _CACHE[key]
     from .build import family_of, layout_split
 
+    f = cfg.features
     first = family_of(cfg).layout(layout_split(cfg).indices("pretrain")[0])
     encoder = make_features("learned", first, encoder=f.encoder, obs=f.observation, dim=f.dim,
                             seed=seed, hidden=f.hidden)
+    key = encoder_key(cfg, seed, encoder)
+    if key in _CACHE:
+        return _CACHE[key]
     folder = cache_dir if cache_dir is not None else os.environ.get(ENCODER_CACHE_ENV)
     path = None if folder is None else Path(folder) / f"{key}.pt"
     if path is not None and path.exists():
