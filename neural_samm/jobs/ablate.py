@@ -181,7 +181,6 @@ def _pretrain_encoders(cfg: ExperimentConfig, out: Path, *, workers: int | None,
             for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)]
     if not todo:
         return
-    os.environ[ENCODER_CACHE_ENV] = str(out / "encoders")
     run_cells(_pretrain_one, todo, workers=workers, backend=backend,
               desc="pretrain encoders", progress=progress)
 
@@ -328,13 +327,21 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
-    _pretrain_encoders(cfg, out, workers=workers, backend=backend, progress=progress)
     jobs = [(cell_config(cfg, fs), fs.name, adv, seed, layout, str(out))
             for fs in cfg.ablate.feature_sets for adv in cfg.ablate.adversaries
             for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)
             for layout in _layouts(cfg)]
-    results = run_cells(_cell, jobs, workers=workers, backend=backend, desc="ablate",
-                        progress=progress)
+    before = os.environ.get(ENCODER_CACHE_ENV)
+    os.environ[ENCODER_CACHE_ENV] = str(out / "encoders")  # for the cells (and Ray's)
+    try:
+        _pretrain_encoders(cfg, out, workers=workers, backend=backend, progress=progress)
+        results = run_cells(_cell, jobs, workers=workers, backend=backend, desc="ablate",
+                            progress=progress)
+    finally:
+        if before is None:
+            os.environ.pop(ENCODER_CACHE_ENV, None)
+        else:
+            os.environ[ENCODER_CACHE_ENV] = before
     cells = [rec for r in results if r.ok for rec in r.value]
     failures = [{"feature_set": r.args[1], "adversary": r.args[2], "seed": r.args[3],
                  "layout": r.args[4], "error": r.error} for r in results if not r.ok]
