@@ -201,3 +201,26 @@ def test_family_configs_refuse_what_a_family_does_not_use():
                       "true_weights": [1.0]})
     with pytest.raises(ConfigError, match="features.encoder: training across layouts needs"):
         parse_config({"features": {"kind": "learned", "pretrain": "rewards"}})
+
+
+def test_coord_encoder_reads_any_layout_and_its_window_is_the_whole_image():
+    """One CoordEncoder on layouts of different sizes and channel content; its fast path
+    (convs on the window that reaches the agent) equals the whole-image convs."""
+    from neural_samm.features import CoordEncoder
+    from neural_samm.features.coord import _coordinates
+
+    enc = CoordEncoder(in_channels=5, dim=4, seed=3)
+    for g in (ObjectWorldFamily(rows=(10, 16)).layout(i) for i in (0, 1, 2)):
+        obs = g.observe(torch.arange(g.num_states), "image")
+        z = enc(obs)
+        assert z.shape == (g.num_states, 4) and bool(((z > 0) & (z < 1)).all())
+        coords = _coordinates(g.rows, g.cols, torch.float32, "cpu")
+        full = enc._at_agent_full(obs.float(), coords)
+        torch.testing.assert_close(enc._at_agent_windowed(obs.float(), coords), full,
+                                   atol=1e-5, rtol=1e-5)
+        # a non-one-hot agent channel (a mixture of two cells) takes the whole-image path
+        mixed = obs[:2].clone()
+        mixed[0, 0] = 0.5 * (obs[0, 0] + obs[1, 0])
+        assert enc(mixed).shape == (2, 4)
+    with pytest.raises(ValueError, match="reads image"):
+        enc(torch.zeros(2, 3, 5, 5))

@@ -39,6 +39,15 @@ from .learned import _seeded
 __all__ = ["CoordEncoder"]
 
 
+def _coordinates(H: int, W: int, dtype: torch.dtype, device) -> Tensor:
+    """``[2, H, W]``: each cell's row and column scaled to [0, 1] (0 on a side of length 1)."""
+    rows = torch.linspace(0, 1, H, dtype=dtype, device=device) if H > 1 else \
+        torch.zeros(1, dtype=dtype, device=device)
+    cols = torch.linspace(0, 1, W, dtype=dtype, device=device) if W > 1 else \
+        torch.zeros(1, dtype=dtype, device=device)
+    return torch.stack(torch.meshgrid(rows, cols, indexing="ij"))
+
+
 def _positive_ints(values, name: str) -> tuple[int, ...]:
     values = tuple(values)
     if not values or any(isinstance(v, bool) or not isinstance(v, int) or v < 1
@@ -99,18 +108,12 @@ class CoordEncoder(FeatureMap):
         lead, (C, H, W) = obs.shape[:-3], obs.shape[-3:]
         dtype = self.mlp[-1].weight.dtype
         img = obs.to(dtype).reshape(-1, C, H, W)
-        n = img.shape[0]
-        rows = torch.linspace(0, 1, H, dtype=dtype, device=img.device) if H > 1 else \
-            torch.zeros(1, dtype=dtype, device=img.device)
-        cols = torch.linspace(0, 1, W, dtype=dtype, device=img.device) if W > 1 else \
-            torch.zeros(1, dtype=dtype, device=img.device)
-        coords = torch.stack(torch.meshgrid(rows, cols, indexing="ij"))  # [2, H, W]
-        planes = torch.cat([coords, torch.ones(1, H, W, dtype=dtype, device=img.device)])
-        x = torch.cat([img, planes.expand(n, 3, H, W)], 1)
-        for conv in self.convs:
-            x = torch.relu(conv(x))
+        coords = _coordinates(H, W, dtype, img.device)
         agent = img[:, :1]  # [n, 1, H, W]
-        h_agent = (x * agent).sum((-2, -1))
+        flat = agent.flatten(1)
+        one_hot = bool(((flat == 0) | (flat == 1)).all() and (flat.sum(1) == 1).all())
+        h_agent = self._at_agent_windowed(img, coords) if one_hot else \
+            self._at_agent_full(img, coords)
         at = (coords * agent).sum((-2, -1))  # [n, 2] the agent's scaled position
         static = img[:, 1:]  # [n, C - 1, H, W]
         mass = static.sum((-2, -1)).clamp_min(1e-6).unsqueeze(-1)  # [n, C - 1, 1]
@@ -118,6 +121,43 @@ class CoordEncoder(FeatureMap):
         relative = (centre - at.unsqueeze(1)) * (mass > 1e-5)  # absent channel: 0
         z = self.mlp(torch.cat([h_agent, at, relative.flatten(1)], 1))
         return torch.sigmoid(z).reshape(*lead, self.dim)
+
+    def _inputs(self, img: Tensor, coords: Tensor) -> Tensor:
+        """``[n, C + 3, H, W]``: the image and its coordinate and inside planes."""
+        n, _, H, W = img.shape
+        planes = torch.cat([coords, torch.ones(1, H, W, dtype=img.dtype, device=img.device)])
+        return torch.cat([img, planes.expand(n, 3, H, W)], 1)
+
+    def _at_agent_full(self, img: Tensor, coords: Tensor) -> Tensor:
+        """The conv features at the agent's cell, computed on the whole image (any agent
+        channel: the sum over cells weighted by it)."""
+        x = self._inputs(img, coords)
+        for conv in self.convs:
+            x = torch.relu(conv(x))
+        return (x * img[:, :1]).sum((-2, -1))
+
+    def _at_agent_windowed(self, img: Tensor, coords: Tensor) -> Tensor:
+        """The same for a one-hot agent channel, on the window that can reach the agent's
+        cell only: ``L`` 3 x 3 convs see ``L`` cells around it, so the zero-padded image is
+        cropped to the ``(2L + 1)^2`` window centred there, every layer's output is zeroed off
+        the grid (where the whole-image convs' padding is zero) and the convs read out at the
+        window's centre. The same function (up to the conv backend's float rounding; tested
+        against :meth:`_at_agent_full`), and on a 16 x 16 object world about eight times
+        cheaper than convolving every state's whole image."""
+        reach = len(self.convs)
+        k = 2 * reach + 1
+        n, _, _, W = img.shape
+        x = nn.functional.pad(self._inputs(img, coords), (reach,) * 4)
+        pos = img[:, 0].reshape(n, -1).argmax(1)
+        offs = torch.arange(k, device=img.device)
+        r = (pos // W).unsqueeze(1) + offs
+        c = (pos % W).unsqueeze(1) + offs
+        win = x[torch.arange(n, device=img.device)[:, None, None], :, r[:, :, None],
+                c[:, None, :]].permute(0, 3, 1, 2)  # [n, C + 3, k, k]
+        inside = win[:, -1:]  # the inside plane: 1 on the grid, 0 in the padding
+        for conv in self.convs:  # the whole-image convs see zeros off the grid, at every layer
+            win = torch.relu(conv(win)) * inside
+        return win[:, :, reach, reach]
 
     def extra_repr(self) -> str:
         channels = tuple(c.out_channels for c in self.convs)
