@@ -21,15 +21,15 @@ ablate:
     - paper_grid
     - rbf
     - one_hot
-    - {kind: learned}                                   # MLP on coords, frozen
-    - {kind: learned, pretrain: autoencoder}
-    - {kind: learned, encoder: cnn}                      # CNN on the image, frozen
-    - {kind: learned, encoder: cnn, pretrain: autoencoder}
-    - {kind: learned, encoder: cnn, spectral_norm: true}
-    - {kind: learned, encoder: local, dim: 8}                          # frozen
-    - {kind: learned, encoder: local, dim: 8, pretrain: neighbourhood}
-    - {kind: learned, encoder: local, dim: 8, pretrain: presence}
-    - {kind: learned, encoder: local, dim: 4, pretrain: presence}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none}                                   # MLP on coords, frozen
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: autoencoder, pretrain_steps: 300}
+    - {kind: learned, encoder: cnn, dim: 8, pretrain: none}                      # CNN on the image, frozen
+    - {kind: learned, encoder: cnn, dim: 8, pretrain: autoencoder, pretrain_steps: 300}
+    - {kind: learned, encoder: cnn, dim: 8, pretrain: none, spectral_norm: true}
+    - {kind: learned, encoder: local, dim: 8, pretrain: none}                          # frozen
+    - {kind: learned, encoder: local, dim: 8, pretrain: neighbourhood, pretrain_steps: 300}
+    - {kind: learned, encoder: local, dim: 8, pretrain: presence, pretrain_steps: 300}
+    - {kind: learned, encoder: local, dim: 4, pretrain: presence, pretrain_steps: 300}
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3

@@ -14,16 +14,16 @@ ablate:
     - paper_grid[-danger]
     - paper_grid[-boundary]
     - one_hot
-    - {kind: learned}
-    - {kind: learned, pretrain: autoencoder}
-    - {kind: learned, spectral_norm: true}
-    - {kind: learned, pretrain: autoencoder, spectral_norm: true}
-    - {kind: learned, pretrain: dynamics}
-    - {kind: learned, joint: true}
-    - {kind: learned, encoder: cnn}
-    - {kind: learned, encoder: local, dim: 4}                          # frozen
-    - {kind: learned, encoder: local, dim: 4, pretrain: neighbourhood}
-    - {kind: learned, encoder: local, dim: 4, pretrain: presence}      # the best learned set
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: autoencoder, pretrain_steps: 300}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none, spectral_norm: true}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: autoencoder, pretrain_steps: 300, spectral_norm: true}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: dynamics, pretrain_steps: 300}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none, joint: true}
+    - {kind: learned, encoder: cnn, dim: 8, pretrain: none}
+    - {kind: learned, encoder: local, dim: 4, pretrain: none}                          # frozen
+    - {kind: learned, encoder: local, dim: 4, pretrain: neighbourhood, pretrain_steps: 300}
+    - {kind: learned, encoder: local, dim: 4, pretrain: presence, pretrain_steps: 300}      # the best learned set
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm, max_margin]
   seeds: 3

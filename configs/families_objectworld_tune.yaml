@@ -17,11 +17,11 @@ ablate:
     - paper_grid
     - one_hot
     - {kind: learned, encoder: local, dim: 8, pretrain: presence, name: local_presence_layout}
-    - {kind: learned, encoder: coord, dim: 3, pretrain: rewards, pretrain_steps: 200,
+    - {kind: learned, encoder: coord, dim: 3, pretrain: rewards, pretrain_steps: 400,
        name: coord_rewards_d3}
-    - {kind: learned, encoder: coord, dim: 5, pretrain: rewards, pretrain_steps: 200,
+    - {kind: learned, encoder: coord, dim: 5, pretrain: rewards, pretrain_steps: 400,
        name: coord_rewards_d5}
-    - {kind: learned, encoder: coord, dim: 8, pretrain: rewards, pretrain_steps: 200,
+    - {kind: learned, encoder: coord, dim: 8, pretrain: rewards, pretrain_steps: 400,
        name: coord_rewards_d8}
   adversaries: [uniform, critic]
   methods: [samm]

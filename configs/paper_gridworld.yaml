@@ -38,15 +38,15 @@ features:
   kind: paper_grid          # goal reached, horizontal/vertical direction, danger, near boundary
   true_kind: auto           # the true reward's features: here paper_grid
   # the keys below apply to kind: learned (docs/neural.md)
-  encoder: mlp              # mlp (coords | one_hot), cnn, local or coord (image)
-  obs: auto                 # auto: coords for mlp, image for cnn
-  dim: 8
+  encoder: coord            # mlp (coords | one_hot), cnn, local or coord (image, any size)
+  obs: auto                 # auto: coords for mlp, image for the others
+  dim: 3
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: none            # none | autoencoder | dynamics | neighbourhood | presence | rewards
+  pretrain: rewards         # none | autoencoder | dynamics | neighbourhood | presence | rewards
   pretrain_on: auto         # layout | family (across layouts.pretrain); auto: family for rewards
   pretrain_weights: null    # pretrain rewards: the pretrain layouts' rule (null: true_weights)
-  pretrain_steps: 300
+  pretrain_steps: 400
   pretrain_episodes: 200
   pretrain_radius: 3        # image window of neighbourhood / presence
   joint: false              # train the encoder inside SAMM-IRL (robust margin objective)
@@ -86,10 +86,12 @@ ablate:                     # neural-samm ablate: feature sets x adversaries x s
     - paper_grid[-danger]
     - paper_grid[-boundary]
     - one_hot
-    - {kind: learned}
-    - {kind: learned, pretrain: autoencoder}
-    - {kind: learned, spectral_norm: true}
-    - {kind: learned, pretrain: autoencoder, spectral_norm: true}
+    - {kind: learned}         # the default learned features (docs/neural.md)
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: autoencoder, pretrain_steps: 300}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: none, spectral_norm: true}
+    - {kind: learned, encoder: mlp, dim: 8, pretrain: autoencoder, pretrain_steps: 300,
+       spectral_norm: true}
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3

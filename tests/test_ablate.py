@@ -130,14 +130,15 @@ def test_shipped_ablation_configs_load():
 
 
 def test_learned_features_keep_the_true_reward_on_paper_features():
-    learned = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=1)
+    mlp = {"kind": "learned", "encoder": "mlp", "dim": 6, "pretrain": "none"}
+    learned = build_problem(parse_config({"features": mlp}), seed=1)
     paper = build_problem(parse_config({}))
     assert torch.equal(learned.true_reward, paper.true_reward)
     assert learned.features.shape == (25, 6)
     assert 0.0 <= float(learned.features.min()) and float(learned.features.max()) <= 1.0
-    again = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=1)
+    again = build_problem(parse_config({"features": mlp}), seed=1)
     assert torch.equal(learned.features, again.features)  # the seed fixes the encoder
-    other = build_problem(parse_config({"features": {"kind": "learned", "dim": 6}}), seed=2)
+    other = build_problem(parse_config({"features": mlp}), seed=2)
     assert not torch.equal(learned.features, other.features)
 
 
@@ -149,7 +150,7 @@ def test_presence_pretraining_makes_the_danger_cells_linearly_readable(seed):
     against 0.075-0.081)."""
     def residual(pretrain: str) -> float:
         cfg = parse_config({"features": {"kind": "learned", "encoder": "local", "dim": 4,
-                                         "pretrain": pretrain}})
+                                         "pretrain": pretrain, "pretrain_steps": 300}})
         p = build_problem(cfg, seed=seed)
         x = torch.cat([p.features, torch.ones(25, 1, dtype=torch.float64)], 1)
         target = p.grid.danger_mask().double().unsqueeze(1)
@@ -171,13 +172,15 @@ def test_learned_encoder_on_the_paper_grid_is_close_to_handcrafted(adversary):
                               cfg.demos, seed=0).scc
 
     hand = scc({"kind": "paper_grid"})
-    learned = scc({"kind": "learned", "encoder": "local", "dim": 4, "pretrain": "presence"})
+    learned = scc({"kind": "learned", "encoder": "local", "dim": 4, "pretrain": "presence",
+                   "pretrain_steps": 300})
     assert learned > 0.8 and hand - learned < 0.1, (hand, learned)
 
 
 def test_joint_training_runs_through_the_pipeline():
     """features.joint: the reward is recovered on the jointly trained encoder's table."""
-    cfg = parse_config({"features": {"kind": "learned", "joint": True, "joint_steps": 5},
+    cfg = parse_config({"features": {"kind": "learned", "encoder": "mlp", "dim": 8,
+                                     "pretrain": "none", "joint": True, "joint_steps": 5},
                         "irl": {"iterations": 4}})
     problem = build_problem(cfg, seed=0)
     before = problem.features.clone()

@@ -596,7 +596,9 @@ def test_learned_features_section():
     assert f.resolved_true_kind(cfg.env) == "paper_grid"
     assert len(cfg.true_weights) == 5  # the truth stays on the paper's five features
     assert parse_config(config_to_dict(cfg)) == cfg
-    assert parse_config({"features": {"kind": "learned"}}).features.observation == "coords"
+    default = parse_config({"features": {"kind": "learned"}}).features  # chosen on tune layouts
+    assert (default.encoder, default.observation, default.dim, default.pretrain,
+            default.pretrained_on) == ("coord", "image", 3, "rewards", "family")
     sub = parse_config({"features": {"kind": "paper_grid[-danger]"}}).features
     assert sub.resolved_true_kind() == "paper_grid" and sub.base_kind() == "paper_grid"
 
@@ -662,13 +664,14 @@ def test_objectworld_errors(raw, text):
 def test_ablate_section():
     cfg = parse_config({"ablate": {"feature_sets": [
         "paper_grid[-danger]", {"name": "ae", "kind": "learned", "pretrain": "autoencoder"},
-        {"kind": "learned", "spectral_norm": True}], "adversaries": ["uniform"], "seeds": 1}})
+        {"kind": "learned", "encoder": "mlp", "dim": 8, "pretrain": "none",
+         "spectral_norm": True}], "adversaries": ["uniform"], "seeds": 1}})
     sets = cfg.ablate.feature_sets
     assert [fs.name for fs in sets] == ["paper_grid[-danger]", "ae", "learned_mlp_coords_sn"]
     assert sets[1].features.pretrain == "autoencoder"
     assert parse_config(config_to_dict(cfg)) == cfg
     default = ExperimentConfig().ablate
-    assert len(default.feature_sets) == 11 and default.seeds == 3
+    assert len(default.feature_sets) == 12 and default.seeds == 3
 
 
 @pytest.mark.parametrize("ablate, text", [

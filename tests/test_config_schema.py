@@ -259,7 +259,10 @@ def test_old_spellings_load_with_a_deprecation_and_give_the_same_config(tmp_path
     path.write_text(old)
     with pytest.warns(FutureWarning) as record:
         cfg = load_config(path)
-    assert cfg == load_config(ROOT / "models" / model / "config.yaml")
+    shipped = load_config(ROOT / "models" / model / "config.yaml")
+    # the shipped file records the ablation grid of its time (0.1's default feature sets,
+    # written out); it plays no part in the model, and its defaults have changed since
+    assert cfg == shipped.replace(ablate=cfg.ablate)
     texts = [str(w.message) for w in record]
     for key in moved:
         line = next(t for t in texts if t.startswith(key))

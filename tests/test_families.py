@@ -200,7 +200,7 @@ def test_family_configs_refuse_what_a_family_does_not_use():
         parse_config({"env": {"kind": "grid_family"}, "features": {"kind": "one_hot"},
                       "true_weights": [1.0]})
     with pytest.raises(ConfigError, match="features.encoder: training across layouts needs"):
-        parse_config({"features": {"kind": "learned", "pretrain": "rewards"}})
+        parse_config({"features": {"kind": "learned", "encoder": "mlp", "pretrain": "rewards"}})
 
 
 def test_coord_encoder_reads_any_layout_and_its_window_is_the_whole_image():
@@ -224,3 +224,28 @@ def test_coord_encoder_reads_any_layout_and_its_window_is_the_whole_image():
         assert enc(mixed).shape == (2, 4)
     with pytest.raises(ValueError, match="reads image"):
         enc(torch.zeros(2, 3, 5, 5))
+
+
+@pytest.mark.slow
+def test_learned_features_hold_up_on_report_layouts():
+    """The default learned features (an encoder trained across pretrain layouts on their
+    known rewards), small: 8 pretrain layouts, 200 steps; SAMM-IRL on two report layouts
+    x three seeds under the critic adversary. Floor: mean SCC >= 0.80 and every cell >= 0.5
+    (measured: see docs/neural.md; the handcrafted five on the same cells for reference)."""
+    from neural_samm.jobs.ablate import ablate
+
+    cfg = parse_config({
+        "name": "floor", "env": {"kind": "grid_family"},
+        "layouts": {"pretrain": [0, 8], "tune": [20, 30], "report": [2000, 2002]},
+        "ablate": {"feature_sets": ["paper_grid",
+                                    {"kind": "learned", "pretrain_steps": 200,
+                                     "name": "learned"}],
+                   "adversaries": ["critic"], "methods": ["samm"], "seeds": 3}})
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        result = ablate(cfg, tmp, workers=2, progress=False)
+    assert not result.failures
+    learned = [c["scc"] for c in result.cells if c["feature_set"] == "learned"]
+    assert len(learned) == 6
+    assert sum(learned) / 6 >= 0.80 and min(learned) >= 0.5, learned

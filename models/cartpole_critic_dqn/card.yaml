@@ -115,18 +115,32 @@ config:
     reward_on: believed
     objects: []
     n_colours: 2
+  layouts:
+    goal: anywhere
+    pretrain:
+    - 0
+    - 20
+    tune:
+    - 20
+    - 40
+    report:
+    - 1000
+    - 1020
+    use: report
+    transfer: true
   features:
     kind: paper_grid
     true_kind: auto
-    encoder: mlp
+    encoder: coord
     obs: auto
-    dim: 8
+    dim: 3
     hidden:
     - 64
     - 64
     spectral_norm: false
-    pretrain: none
-    pretrain_steps: 300
+    pretrain: rewards
+    pretrain_on: auto
+    pretrain_steps: 400
     pretrain_episodes: 200
     pretrain_radius: 3
     joint: false
@@ -141,7 +155,6 @@ config:
   adversary:
     kind: critic
     eps: 0.05
-    mode: value
     pgd_steps: 1
   expert:
     solver: exact
@@ -189,16 +202,76 @@ config:
       kind: one_hot
     - name: learned_mlp_coords
       kind: learned
+      encoder: mlp
+      obs: auto
+      dim: 8
+      hidden:
+      - 64
+      - 64
+      spectral_norm: false
+      pretrain: none
+      pretrain_on: auto
+      pretrain_weights: null
+      pretrain_steps: 300
+      pretrain_episodes: 200
+      pretrain_radius: 3
+      joint: false
+      joint_steps: 20
+      joint_lr: 0.01
     - name: learned_mlp_coords_autoencoder
       kind: learned
+      encoder: mlp
+      obs: auto
+      dim: 8
+      hidden:
+      - 64
+      - 64
+      spectral_norm: false
       pretrain: autoencoder
+      pretrain_on: auto
+      pretrain_weights: null
+      pretrain_steps: 300
+      pretrain_episodes: 200
+      pretrain_radius: 3
+      joint: false
+      joint_steps: 20
+      joint_lr: 0.01
     - name: learned_mlp_coords_sn
       kind: learned
+      encoder: mlp
+      obs: auto
+      dim: 8
+      hidden:
+      - 64
+      - 64
       spectral_norm: true
+      pretrain: none
+      pretrain_on: auto
+      pretrain_weights: null
+      pretrain_steps: 300
+      pretrain_episodes: 200
+      pretrain_radius: 3
+      joint: false
+      joint_steps: 20
+      joint_lr: 0.01
     - name: learned_mlp_coords_autoencoder_sn
       kind: learned
+      encoder: mlp
+      obs: auto
+      dim: 8
+      hidden:
+      - 64
+      - 64
       spectral_norm: true
       pretrain: autoencoder
+      pretrain_on: auto
+      pretrain_weights: null
+      pretrain_steps: 300
+      pretrain_episodes: 200
+      pretrain_radius: 3
+      joint: false
+      joint_steps: 20
+      joint_lr: 0.01
     adversaries:
     - uniform
     - rs

@@ -22,23 +22,31 @@ env:
   reward_on: believed
   objects: []
   n_colours: 2
+layouts:
+  goal: anywhere
+  pretrain: [0, 20]
+  tune: [20, 40]
+  report: [1000, 1020]
+  use: report
+  transfer: true
 features:
   kind: paper_grid
   true_kind: auto
-  encoder: mlp
+  encoder: coord
   obs: auto
-  dim: 8
+  dim: 3
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: none
-  pretrain_steps: 300
+  pretrain: rewards
+  pretrain_on: auto
+  pretrain_steps: 400
   pretrain_episodes: 200
   pretrain_radius: 3
   joint: false
   joint_steps: 20
   joint_lr: 0.01
 true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]
-adversary: {kind: critic, eps: 0.05, mode: value, pgd_steps: 1}
+adversary: {kind: critic, eps: 0.05, pgd_steps: 1}
 expert: {solver: exact}
 demos: {exact: true}
 irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
@@ -59,11 +67,70 @@ ablate:
   - {name: 'paper_grid[-danger]', kind: 'paper_grid[-danger]'}
   - {name: 'paper_grid[-boundary]', kind: 'paper_grid[-boundary]'}
   - {name: one_hot, kind: one_hot}
-  - {name: learned_mlp_coords, kind: learned}
-  - {name: learned_mlp_coords_autoencoder, kind: learned, pretrain: autoencoder}
-  - {name: learned_mlp_coords_sn, kind: learned, spectral_norm: true}
-  - {name: learned_mlp_coords_autoencoder_sn, kind: learned, spectral_norm: true,
-    pretrain: autoencoder}
+  - name: learned_mlp_coords
+    kind: learned
+    encoder: mlp
+    obs: auto
+    dim: 8
+    hidden: [64, 64]
+    spectral_norm: false
+    pretrain: none
+    pretrain_on: auto
+    pretrain_weights: null
+    pretrain_steps: 300
+    pretrain_episodes: 200
+    pretrain_radius: 3
+    joint: false
+    joint_steps: 20
+    joint_lr: 0.01
+  - name: learned_mlp_coords_autoencoder
+    kind: learned
+    encoder: mlp
+    obs: auto
+    dim: 8
+    hidden: [64, 64]
+    spectral_norm: false
+    pretrain: autoencoder
+    pretrain_on: auto
+    pretrain_weights: null
+    pretrain_steps: 300
+    pretrain_episodes: 200
+    pretrain_radius: 3
+    joint: false
+    joint_steps: 20
+    joint_lr: 0.01
+  - name: learned_mlp_coords_sn
+    kind: learned
+    encoder: mlp
+    obs: auto
+    dim: 8
+    hidden: [64, 64]
+    spectral_norm: true
+    pretrain: none
+    pretrain_on: auto
+    pretrain_weights: null
+    pretrain_steps: 300
+    pretrain_episodes: 200
+    pretrain_radius: 3
+    joint: false
+    joint_steps: 20
+    joint_lr: 0.01
+  - name: learned_mlp_coords_autoencoder_sn
+    kind: learned
+    encoder: mlp
+    obs: auto
+    dim: 8
+    hidden: [64, 64]
+    spectral_norm: true
+    pretrain: autoencoder
+    pretrain_on: auto
+    pretrain_weights: null
+    pretrain_steps: 300
+    pretrain_episodes: 200
+    pretrain_radius: 3
+    joint: false
+    joint_steps: 20
+    joint_lr: 0.01
   adversaries: [uniform, rs, critic]
   methods: [samm, max_margin]
   seeds: 3

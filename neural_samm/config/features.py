@@ -75,10 +75,16 @@ class FeaturesConfig(ConfigModel):
 
     ``kind`` is a handcrafted map, optionally a subset (``paper_grid[-danger]`` drops a
     feature, ``paper_grid[goal,danger]`` keeps those), or ``learned``: an encoder over
-    observations, frozen at its seeded random initialisation or pretrained self-supervised
-    on uniform-random exploration episodes of 30 steps, and optionally trained jointly
-    inside SAMM-IRL (``docs/neural.md``). The encoder's seed is the run's seed. The keys
-    and their ranges are in ``docs/config.md``.
+    observations, frozen at its seeded random initialisation, pretrained on this layout's
+    uniform-random exploration episodes of 30 steps or across the ``layouts.pretrain``
+    layouts of its family, and optionally trained jointly inside SAMM-IRL
+    (``docs/neural.md``). The encoder's seed is the run's seed. The keys and their ranges
+    are in ``docs/config.md``.
+
+    ``{kind: learned}`` alone is the setting chosen on the tune layouts of the grid and
+    object-world families (``docs/neural.md``): a ``coord`` encoder of 3 features trained
+    for 400 steps across the family's pretrain layouts so that their known rewards lie in
+    its span (``pretrain: rewards``).
     """
 
     section: ClassVar[str] = "features"
@@ -89,19 +95,20 @@ class FeaturesConfig(ConfigModel):
         "auto", description="the handcrafted features of the true reward phi_true . "
                             "true_weights; auto: kind itself for a plain handcrafted kind, "
                             "else paper_grid (must be auto on an objectworld)")
-    encoder: Encoder = Field("mlp", description="learned only: mlp (reads coords or one_hot), "
-                                                "cnn or local (read the image)")
+    encoder: Encoder = Field("coord", description="learned only: mlp (reads coords or one_hot), "
+                                                  "cnn, local or coord (read the image; coord "
+                                                  "reads any layout size)")
     obs: Literal[("auto", *OBSERVATION_KINDS)] = Field(
         "auto", description="learned only: the observation the encoder reads (auto: the "
                             "encoder's first)")
-    dim: PosInt = Field(8, description="learned only: number of features")
+    dim: PosInt = Field(3, description="learned only: number of features")
     hidden: Annotated[tuple[PosInt, ...],
                       listed("a non-empty list of layer widths", min_length=1)] = Field(
         (64, 64), description="learned only: MLP layer widths")
     spectral_norm: Bool = Field(False, description="learned only: spectral-normalised layers "
                                                    "(a certified Lipschitz bound)")
     pretrain: PretrainObjective = Field(
-        "none", description="learned only: pretraining objective (none: frozen at its random "
+        "rewards", description="learned only: pretraining objective (none: frozen at its random "
                             "initialisation; rewards: the pretrain layouts' known rewards in the "
                             "features' span, across layouts only)")
     pretrain_on: PretrainOn = Field(
@@ -112,7 +119,7 @@ class FeaturesConfig(ConfigModel):
         None, description="learned only, pretrain rewards: the pretrain layouts' reward weights "
                           "on the true features (null: true_weights); another rule measures "
                           "the encoder off its training family")
-    pretrain_steps: PosInt = Field(300, description="learned only: Adam steps of pretraining")
+    pretrain_steps: PosInt = Field(400, description="learned only: Adam steps of pretraining")
     pretrain_episodes: PosInt = Field(200, description="learned only: exploration episodes "
                                                        "of pretraining data")
     pretrain_radius: NonNegInt = Field(

@@ -10,7 +10,7 @@ from pydantic_core import PydanticCustomError
 from .adversary import AdversaryKind
 from .base import ConfigModel
 from .errors import describe, nested
-from .features import FeaturesConfig
+from .features import LEARNED_KEYS, FeaturesConfig
 from .fields import NonEmptyStr, PosInt, distinct, listed
 from .irl import IRLMethod
 
@@ -95,22 +95,30 @@ class FeatureSet(ConfigModel):
 
     @model_serializer(mode="wrap")
     def _write_flat(self, handler: Any, info: Any) -> dict[str, Any]:
+        """A handcrafted set as its kind (and any non-default key); a learned set with every
+        learned key written out, so the file keeps its meaning if the defaults change."""
         keys = self.features.model_dump(mode=info.mode)
         defaults = FeaturesConfig().model_dump(mode=info.mode)
+        learned = set(LEARNED_KEYS) if self.features.learned else set()
         return {"name": self.name,
-                **{k: v for k, v in keys.items() if k == "kind" or v != defaults[k]}}
+                **{k: v for k, v in keys.items()
+                   if k == "kind" or k in learned or v != defaults[k]}}
 
 
-#: The default ablation: each paper feature left out, all five, one-hot, and an MLP on
-#: coords with and without autoencoder pretraining, with and without spectral norm.
+#: The default ablation: each paper feature left out, all five, one-hot, the default learned
+#: features, and an MLP on coords with and without autoencoder pretraining, with and without
+#: spectral norm.
 DEFAULT_FEATURE_SETS: tuple[str | dict[str, Any], ...] = (
     "paper_grid",
     *(f"paper_grid[-{n}]" for n in ("goal", "horizontal", "vertical", "danger", "boundary")),
     "one_hot",
     {"kind": "learned"},
-    {"kind": "learned", "pretrain": "autoencoder"},
-    {"kind": "learned", "spectral_norm": True},
-    {"kind": "learned", "pretrain": "autoencoder", "spectral_norm": True},
+    {"kind": "learned", "encoder": "mlp", "dim": 8, "pretrain": "none"},
+    {"kind": "learned", "encoder": "mlp", "dim": 8, "pretrain": "autoencoder",
+     "pretrain_steps": 300},
+    {"kind": "learned", "encoder": "mlp", "dim": 8, "pretrain": "none", "spectral_norm": True},
+    {"kind": "learned", "encoder": "mlp", "dim": 8, "pretrain": "autoencoder",
+     "pretrain_steps": 300, "spectral_norm": True},
 )
 
 

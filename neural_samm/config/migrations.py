@@ -5,6 +5,10 @@
   read, so their old defaults are dropped there.
 - ``env.reward_on: true`` is ``true_state`` (renamed in :class:`~.env.EnvConfig` itself, so
   Python construction reads it too).
+- The learned features' defaults changed (0.1: an MLP on coords with 8 features, no
+  pretraining, 300 steps; now the setting chosen on the tune layouts, ``docs/neural.md``). A
+  file written by 0.1 records them in full, also beside a handcrafted ``features.kind``,
+  where they were never read: there they are dropped (:data:`OLD_LEARNED_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -18,7 +22,11 @@ from ..registry import ADVERSARIES
 from .adversary import DEFAULT_KIND, params_model
 from .env import CONTINUOUS_ENV_KINDS
 
-__all__ = ["MOVED", "migrate"]
+__all__ = ["MOVED", "OLD_LEARNED_DEFAULTS", "migrate"]
+
+#: the 0.1 defaults of the learned-only keys that changed
+OLD_LEARNED_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {"encoder": "mlp", "dim": 8, "pretrain": "none", "pretrain_steps": 300})
 
 #: old place -> (new place, the old default)
 MOVED: Mapping[tuple[str, str], tuple[tuple[str, str], Any]] = MappingProxyType({
@@ -38,6 +46,7 @@ def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
     set away from its old default on an environment that never read it.
     """
     issues: list[str] = []
+    raw = _unread_old_learned_defaults(raw)
     env = raw.get("env")
     continuous = isinstance(env, Mapping) and env.get("kind") in CONTINUOUS_ENV_KINDS
     for (old_section, old_key), ((section, key), old_default) in MOVED.items():
@@ -72,3 +81,13 @@ def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
                           FutureWarning, stacklevel=3)
         raw[section] = target
     return raw, issues
+
+
+def _unread_old_learned_defaults(raw: dict[str, Any]) -> dict[str, Any]:
+    """Drop learned-only keys at their 0.1 defaults beside a handcrafted kind (never read)."""
+    features = raw.get("features")
+    if not isinstance(features, Mapping) or features.get("kind", "paper_grid") == "learned":
+        return raw
+    kept = {k: v for k, v in features.items()
+            if not (k in OLD_LEARNED_DEFAULTS and v == OLD_LEARNED_DEFAULTS[k])}
+    return raw if len(kept) == len(features) else {**raw, "features": kept}
