@@ -79,7 +79,7 @@ def test_the_split_gives_each_layout_one_role():
         split.check([19, 1000], "tune")
     with pytest.raises(ValueError, match="overlap"):
         LayoutSplit(pretrain=(0, 10), tune=(5, 20), report=(1000, 1010))
-    with pytest.raises(ConfigError, match="layouts.report: .* overlaps layouts.tune"):
+    with pytest.raises(ConfigError, match=r"layouts\.report: .* overlaps layouts\.tune"):
         parse_config({"env": {"kind": "grid_family"},
                       "layouts": {"tune": [20, 40], "report": [30, 50]}})
 
@@ -192,14 +192,14 @@ def test_a_learned_cell_gives_the_same_numbers_at_one_and_two_threads(tmp_path):
 
 
 def test_family_configs_refuse_what_a_family_does_not_use():
-    with pytest.raises(ConfigError, match="env.danger: a family's layouts are generated"):
+    with pytest.raises(ConfigError, match=r"env\.danger: a family's layouts are generated"):
         parse_config({"env": {"kind": "grid_family", "danger": [[0, 1]]}})
-    with pytest.raises(ConfigError, match="layouts.index: only used with a family env"):
+    with pytest.raises(ConfigError, match=r"layouts\.index: only used with a family env"):
         parse_config({"layouts": {"index": 1000}})
-    with pytest.raises(ConfigError, match="features.true_kind: a family's layouts differ"):
+    with pytest.raises(ConfigError, match=r"features\.true_kind: a family's layouts differ"):
         parse_config({"env": {"kind": "grid_family"}, "features": {"kind": "one_hot"},
                       "true_weights": [1.0]})
-    with pytest.raises(ConfigError, match="features.encoder: training across layouts needs"):
+    with pytest.raises(ConfigError, match=r"features\.encoder: training across layouts needs"):
         parse_config({"features": {"kind": "learned", "encoder": "mlp", "pretrain": "rewards"}})
 
 
