@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/neural-samm demo
+	$(BIN)/neural-samm demo --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

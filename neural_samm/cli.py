@@ -7,8 +7,12 @@
     neural-samm train-expert --config FILE [--out DIR] [--resume] [key=value ...]
     neural-samm ablate [--config FILE] [--out DIR] [--workers N] [--backend process|ray] [k=v]
 
-Every job takes ``key.sub=value`` overrides after the config (e.g. ``irl.iterations=5``)
-and writes its run directory under ``runs/<name>/`` unless ``--out`` says otherwise.
+Every job takes ``key.sub=value`` overrides (e.g. ``irl.iterations=5``, before or after
+the options) and writes its run directory under ``runs/<name>/`` unless ``--out`` says
+otherwise. A directory holding an earlier run is refused unless ``--overwrite`` (or
+``train-expert --resume``); a run appears there only when it succeeds
+(:mod:`neural_samm.rundir`). Errors are one line (``--debug`` shows the traceback): exit 2
+for a refused config or command line, 1 for a failed job, 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 import torch
 
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
+from .rundir import claimed_run_dir
 
 #: the name of the embedded default config: the config dataclasses' defaults are the paper
 #: reproduction, written out key by key in configs/paper_gridworld.yaml
@@ -28,23 +33,38 @@ DEFAULT_NAME = "paper_gridworld"
 
 
 def _config(args) -> ExperimentConfig:
-    if args.config:
-        return load_config(args.config, list(args.overrides))
+    if args.config is not None:
+        path = Path(args.config)
+        if not path.is_file():
+            what = "is a directory" if path.is_dir() else "no such file"
+            raise ConfigError([f"--config {path}: {what}; give a YAML config file"],
+                              "command line")
+        try:
+            return load_config(path, list(args.overrides))
+        except UnicodeDecodeError as e:
+            raise ConfigError([f"--config {path}: not UTF-8 text (byte {e.start})"],
+                              "command line") from None
     return parse_config({}, list(args.overrides), source="<embedded default config>",
                         default_name=DEFAULT_NAME)
 
 
-def _out(args, cfg: ExperimentConfig) -> Path:
-    return Path(args.out) if args.out else Path("runs") / cfg.name
+def _target(args, cfg: ExperimentConfig) -> Path:
+    """Where the run ends up (the job itself writes a temporary sibling, :mod:`.rundir`)."""
+    return Path(args.out) if args.out is not None else Path("runs") / cfg.name
+
+
+def _claim(args, cfg: ExperimentConfig, **kw):
+    return claimed_run_dir(args.out, cfg.name, overwrite=args.overwrite, **kw)
 
 
 def _reproduce(args) -> int:
     from .jobs.reproduce import format_report, reproduce
 
     cfg = _config(args)
-    out = _out(args, cfg)
-    print(f"neural-samm reproduce: {cfg.name} -> {out}", file=sys.stderr)
-    result = reproduce(cfg, out, workers=args.workers, progress=not args.quiet)
+    out = _target(args, cfg)
+    with _claim(args, cfg) as work:
+        print(f"neural-samm reproduce: {cfg.name} -> {out}", file=sys.stderr)
+        result = reproduce(cfg, work, workers=args.workers, progress=not args.quiet)
     print(format_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard: tensorboard --logdir {out / 'tb'})")
     return 0
@@ -54,8 +74,9 @@ def _irl(args) -> int:
     from .jobs.irl import run_irl
 
     cfg = _config(args)
-    out = _out(args, cfg)
-    outcome = run_irl(cfg, out, progress=not args.quiet)
+    out = _target(args, cfg)
+    with _claim(args, cfg) as work:
+        outcome = run_irl(cfg, work, progress=not args.quiet)
     print(f"{cfg.irl.method} under {outcome.adversary}: SCC {outcome.scc:.3f}, "
           f"PCC {outcome.pcc:.3f}, feature gap {outcome.feature_gap:.4f}, "
           f"{outcome.result.iterations} iterations ({outcome.result.stop_reason}); "
@@ -69,10 +90,11 @@ def _ablate(args) -> int:
     from .jobs.ablate import ablate, format_ablation_report
 
     cfg = _config(args)
-    out = _out(args, cfg)
-    print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
-    result = ablate(cfg, out, workers=args.workers, backend=args.backend,
-                    progress=not args.quiet)
+    out = _target(args, cfg)
+    with _claim(args, cfg) as work:
+        print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
+        result = ablate(cfg, work, workers=args.workers, backend=args.backend,
+                        progress=not args.quiet)
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
     return 1 if result.failures else 0
@@ -80,12 +102,26 @@ def _ablate(args) -> int:
 
 def _train_expert(args) -> int:
     from .jobs.deep_expert import train_deep_expert
+    from .rl.deep.checkpoint import CHECKPOINT_NAME
 
     cfg = _config(args)
-    out = _out(args, cfg)
-    print(f"neural-samm train-expert: {cfg.name} ({cfg.env.kind}, {cfg.adversary.kind} "
-          f"adversary) -> {out}", file=sys.stderr)
-    expert = train_deep_expert(cfg, out, resume=args.resume, progress=not args.quiet)
+    out = _target(args, cfg)
+    if args.resume and not (out / "checkpoints" / CHECKPOINT_NAME).is_file():
+        raise ConfigError([f"--resume: {out} has no checkpoint "
+                           f"(checkpoints/{CHECKPOINT_NAME}) to continue from"], cfg.name)
+    with _claim(args, cfg, resume=args.resume,
+                keep=f"checkpoints/{CHECKPOINT_NAME}") as work:
+        print(f"neural-samm train-expert: {cfg.name} ({cfg.env.kind}, {cfg.adversary.kind} "
+              f"adversary) -> {out}", file=sys.stderr)
+        try:
+            expert = train_deep_expert(cfg, work, resume=args.resume,
+                                       progress=not args.quiet)
+        except KeyboardInterrupt:
+            if (work / "checkpoints" / CHECKPOINT_NAME).is_file():
+                print(f"neural-samm train-expert: interrupted; continue with the same "
+                      f"command and --resume (checkpoint in {out / 'checkpoints'})",
+                      file=sys.stderr)
+            raise
     m = expert.metrics
     print(f"{m['frames']} frames in {m['train_wall_seconds']:.0f} s "
           f"({m['frames_per_second']:.0f} frames/s); evaluation:")
@@ -129,8 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
                                         "paper config, = configs/paper_gridworld.yaml)")
         p.add_argument("--out", help="run directory (default: runs/<name>)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace an earlier run in the run directory (on success only)")
+        p.add_argument("--debug", action="store_true",
+                       help="show the traceback of an error")
         if name in ("demo", "reproduce", "ablate"):
-            p.add_argument("--workers", type=int, default=None,
+            p.add_argument("--workers", type=_positive_int, default=None,
                            help="processes (default: number of cores)")
         if name == "train-expert":
             p.add_argument("--resume", action="store_true",
@@ -143,16 +183,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"an int >= 1, got {text!r}")
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command; every failure is one line on stderr (the traceback with
+    ``--debug``): exit 2 for a refused config or command line, 1 for a failed job, 130 when
+    interrupted."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    unknown = [a for a in extra if a.startswith("-") or "=" not in a]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    args.overrides = [*args.overrides, *extra]  # overrides may follow the options too
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
     handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
                 "ablate": _ablate, "train-expert": _train_expert}
     try:
         return handlers[args.command](args)
     except ConfigError as e:
+        if args.debug:
+            raise
         print(f"neural-samm: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"neural-samm {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # the one place every other error becomes a line
+        if args.debug:
+            raise
+        detail = str(e).splitlines()[0] if str(e) else ""
+        print(f"neural-samm {args.command}: {type(e).__name__}: {detail} (--debug shows "
+              "the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -156,6 +156,8 @@ def test_transfer_layout_is_the_next_of_the_same_role():
                         "layouts": {"tune": [20, 23], "report": [1000, 1003]}})
     assert [transfer_layout(cfg, i) for i in (20, 21, 22)] == [21, 22, 20]
     assert transfer_layout(cfg, 1002) == 1000
+    one = parse_config({"env": {"kind": "grid_family"}, "layouts": {"report": [1000, 1001]}})
+    assert transfer_layout(one, 1000) is None  # never the run's own layout
 
 
 def _learned_cell_cfg():

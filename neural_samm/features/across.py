@@ -1,25 +1,26 @@
-"""Pretraining an encoder across the *tune* layouts of a family, then freezing it.
+"""Pretraining an encoder across the *pretrain* layouts of a family, then freezing it.
 
 Features that are to hold up on layouts nobody tuned on are learned on other layouts of the
-same family (:mod:`neural_samm.samdp.families`), never on the layouts a result is reported
-on. Two objectives, both on every state's ``image`` observation of each tune layout (a
+same family (:mod:`neural_samm.samdp.families`; ``layouts.pretrain``, a range disjoint from
+the tune and report layouts), never on the layouts a result is reported on. Two
+objectives, both on every state's ``image`` observation of each pretrain layout (a
 size-agnostic encoder such as :class:`~neural_samm.features.CoordEncoder` reads all sizes):
 
 - ``presence`` (self-supervised, no reward needed): a shared decoder predicts, for every
   static channel and the inside-the-grid mask and every radius k = 0..r, whether it occurs
   within Chebyshev distance k of the agent
   (:func:`~neural_samm.features.pretrain.presence_targets`), on every layout.
-- ``rewards`` (multi-task, the tune layouts' *known* rewards): the encoder is trained so
-  that each tune layout's true reward lies in the span of its features: the relative
+- ``rewards`` (multi-task, the pretrain layouts' *known* rewards): the encoder is trained
+  so that each pretrain layout's true reward lies in the span of its features: the relative
   least-squares residual of R on [phi, 1] (ridge 1e-3) is minimised, averaged over layouts.
   SAMM-IRL on a report layout then has a feature space in which the family's reward rule is
   linear, and must still find the weights from the expert's perturbed demonstrations.
   This is transfer from known rewards: it is only as general as the reward family of the
-  tune layouts, which every report of it must name, and it must be measured also on a
+  pretrain layouts, which every report of it must name, and it must be measured also on a
   reward rule the encoder was not trained on.
 
 Everything is seeded; run it with one torch thread for bit-identical encoders
-(:func:`neural_samm.jobs.build.deterministic`).
+(:func:`neural_samm.jobs.build.single_threaded`).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ RIDGE = 1e-3
 
 @dataclass(frozen=True)
 class LayoutData:
-    """One tune layout as the pretraining sees it: every state's ``observations
+    """One pretrain layout as the pretraining sees it: every state's ``observations
     [S, C, H, W]`` and, for ``rewards``, its true ``reward [S]``."""
 
     observations: Tensor
@@ -70,7 +71,7 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
 
     Args:
         encoder: a learned :class:`FeatureMap` on ``image`` observations of any size.
-        layouts: the tune layouts' :class:`LayoutData`.
+        layouts: the pretrain layouts' :class:`LayoutData`.
         objective: ``presence`` or ``rewards``.
         steps, lr, seed: Adam steps, learning rate, seed (of the decoder and the layout
             sampling).
@@ -81,9 +82,9 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
         raise ValueError(f"cross-layout pretraining objective must be one of "
                          f"{', '.join(ACROSS_OBJECTIVES)}; got {objective!r}")
     if not layouts:
-        raise ValueError("cross-layout pretraining needs at least one tune layout")
+        raise ValueError("cross-layout pretraining needs at least one layout")
     if objective == "rewards" and any(d.reward is None for d in layouts):
-        raise ValueError("the rewards objective needs every tune layout's true reward")
+        raise ValueError("the rewards objective needs every layout's true reward")
     params = [p for p in encoder.parameters() if p.requires_grad]
     if not params:
         raise ValueError("the encoder has no trainable parameters (frozen?)")

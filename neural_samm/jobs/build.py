@@ -19,7 +19,14 @@ import torch
 from torch import Tensor
 
 from ..adversaries import Adversary, make_adversary
-from ..config import AdversaryConfig, ConfigError, EnvConfig, ExperimentConfig, FeaturesConfig
+from ..config import (
+    AdversaryConfig,
+    ConfigError,
+    EnvConfig,
+    ExperimentConfig,
+    FeaturesConfig,
+)
+from ..config.env import CONTINUOUS_ENV_KINDS
 from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
@@ -85,7 +92,12 @@ def layout_split(cfg: ExperimentConfig) -> LayoutSplit:
 
 def layout_grid(cfg: ExperimentConfig, layout: int | None = None) -> GridWorld:
     """The world of one run: the env's layout, or layout ``layout`` of a family env
-    (default ``layouts.index``, else the first layout of ``layouts.use``)."""
+    (default ``layouts.index``, else the first layout of ``layouts.use``). A continuous env
+    (``cartpole``) has no layout: it is refused with a :class:`ConfigError`."""
+    if cfg.env.kind in CONTINUOUS_ENV_KINDS:
+        raise ConfigError([f"env.kind: {cfg.env.kind} has no tabular model; this job needs "
+                           "grid, objectworld, grid_family or objectworld_family "
+                           f"({cfg.env.kind} is for `neural-samm train-expert`)"], cfg.name)
     if not cfg.env.is_family:
         if layout is not None:
             raise ValueError(f"layout {layout}: env.kind {cfg.env.kind!r} is one layout; a "

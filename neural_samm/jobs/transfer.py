@@ -32,13 +32,16 @@ __all__ = ["TRANSFER_KEYS", "transfer_features", "transfer_layout", "transfer_ou
 TRANSFER_KEYS = ("transfer_scc", "transfer_pcc", "transfer_evd", "transfer_evd_clean")
 
 
-def transfer_layout(cfg: ExperimentConfig, layout: int) -> int:
-    """The layout a run on ``layout`` transfers to: the next of its role, cyclically."""
+def transfer_layout(cfg: ExperimentConfig, layout: int) -> int | None:
+    """The layout a run on ``layout`` transfers to: the next of its role, cyclically;
+    ``None`` when the role has that one layout only (there is nothing to transfer to)."""
     split = layout_split(cfg)
     role = split.role_of(layout)
     if role is None:
         raise ValueError(f"layout {layout} is neither a tune nor a report layout")
     indices = split.indices(role)
+    if len(indices) < 2:
+        return None
     return indices[(layout - indices.start + 1) % len(indices)]
 
 
@@ -56,11 +59,14 @@ def transfer_features(problem: Problem, other: Problem) -> Tensor | None:
 def transfer_outcome(cfg: ExperimentConfig, problem: Problem, w: Tensor, adversary: str, *,
                      seed: int) -> dict:
     """The transfer metrics of weights ``w`` recovered on ``problem`` (a family layout):
-    ``{transfer_layout, transfer_scc, ...}``; ``{}`` when the env is one layout or
-    ``layouts.transfer`` is off, ``nan`` where the features do not transfer."""
+    ``{transfer_layout, transfer_scc, ...}``; ``{}`` when the env is one layout, the run's
+    role has a single layout or ``layouts.transfer`` is off; ``nan`` where the features do
+    not transfer."""
     if problem.layout is None or not cfg.layouts.transfer:
         return {}
     target = transfer_layout(cfg, problem.layout)
+    if target is None:
+        return {}
     other = build_problem(cfg, seed=seed, layout=target)
     out = {"transfer_layout": target}
     phi = transfer_features(problem, other)
