@@ -18,6 +18,7 @@ for a refused config or command line, 1 for a failed job, 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -183,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminated(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -204,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     args.overrides = [*args.overrides, *extra]  # overrides may follow the options too
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
+    signal.signal(signal.SIGTERM, _terminated)  # clean up as on Ctrl-C (rundir, checkpoints)
     handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
                 "ablate": _ablate, "train-expert": _train_expert}
     try:

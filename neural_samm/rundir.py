@@ -23,6 +23,7 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -84,7 +85,7 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
     lock = parent / f"{target.name}.lock"
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        fd = _lock(lock)
     except FileExistsError:
         raise ConfigError([f"--out {target}: another run is writing it (lock file {lock}; "
                            "delete it if no run is)"], "command line") from None
@@ -101,11 +102,28 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
         try:
             yield work
         except BaseException:
-            shutil.rmtree(work, ignore_errors=True)
+            _remove(work)
             raise
         _commit(work, target)
     finally:
         lock.unlink(missing_ok=True)
+
+
+def _lock(lock: Path) -> int:
+    """Create ``lock`` exclusively; a lock left by a process that no longer runs (killed
+    with SIGKILL) is taken over once."""
+    try:
+        return os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        try:
+            pid = int(lock.read_text().split()[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            lock.unlink(missing_ok=True)  # its writer is gone
+            return os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except (OSError, ValueError, IndexError):
+            pass
+        raise
 
 
 def _in_place(target: Path, *, earlier: bool, resume: bool, keep: str | None):
@@ -117,8 +135,18 @@ def _in_place(target: Path, *, earlier: bool, resume: bool, keep: str | None):
         yield target
     except BaseException:
         if not continuing and not (keep is not None and (target / keep).exists()):
-            shutil.rmtree(target, ignore_errors=True)
+            _remove(target)
         raise
+
+
+def _remove(path: Path) -> None:
+    """Remove a failed run's directory, again if a writer thread (TensorBoard's) was still
+    adding a file while it went."""
+    for _ in range(5):
+        shutil.rmtree(path, ignore_errors=True)
+        if not path.exists():
+            return
+        time.sleep(0.1)
 def _commit(work: Path, target: Path) -> None:
     """Put the finished run ``work`` at ``target``, replacing an earlier run there."""
     if not target.exists():

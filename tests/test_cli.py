@@ -124,3 +124,19 @@ def test_a_resumable_job_works_in_place_and_keeps_its_checkpoint_when_interrupte
         with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep="ckpt"):
             raise RuntimeError("no checkpoint yet")
     assert not out.exists()
+
+
+def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    (tmp_path / "run.lock").write_text(f"{dead}\n")
+    with claimed_run_dir(str(tmp_path / "run"), "x") as work:
+        (work / "a").write_text("1")
+    assert _listing(tmp_path) == ["run"]
+    (tmp_path / "run2.lock").write_text(f"{__import__('os').getpid()}\n")  # alive: refused
+    with pytest.raises(ConfigError, match="another run is writing it"):
+        with claimed_run_dir(str(tmp_path / "run2"), "x"):
+            pass

@@ -114,7 +114,7 @@ def test_python_construction_validates_and_normalises():
     assert env.danger == ((1, 1),)
     assert env.initial == ((0, 0, 1.0),)
     assert isinstance(env.gamma, float)
-    with pytest.raises(ConfigError, match=r"env\.rows: 1 is out of range; must be an integer >= 2"):
+    with pytest.raises(ConfigError, match=r"env\.rows: 1 is out of range; must be an integer in \[2, 2000\]"):
         EnvConfig(rows=1)
     with pytest.raises(ConfigError, match=r"irl\.iterations"):
         IRLConfig().replace(iterations=0)
@@ -267,7 +267,7 @@ def test_overrides_are_validated():
     msg = _message({}, ["irl.inner=robustt"])
     assert "irl.inner: 'robustt' is not one of best_response, robust" in msg
     msg = _message({}, ["irl.iterations=0"])
-    assert "irl.iterations: 0 is out of range; must be an integer >= 1" in msg
+    assert "irl.iterations: 0 is out of range; must be an integer in [1, 100000]" in msg
     msg = _message({}, ["env.danger=[[4,4]]"])
     assert "env.danger[0]: [4, 4] is the goal cell" in msg
 
@@ -403,20 +403,20 @@ def test_bool_is_not_a_float_but_int_is():
         ({"env": {"gamma": -0.5}}, "env.gamma: -0.5 is out of range; must be in [0, 1)"),
         ({"env": {"slip": -0.1}}, "env.slip: -0.1 is out of range; must be in [0, 1)"),
         ({"env": {"slip": 1}}, "env.slip: 1.0 is out of range; must be in [0, 1)"),
-        ({"env": {"rows": 1}}, "env.rows: 1 is out of range; must be an integer >= 2"),
-        ({"env": {"cols": 0}}, "env.cols: 0 is out of range; must be an integer >= 2"),
+        ({"env": {"rows": 1}}, "env.rows: 1 is out of range; must be an integer in [2, 2000]"),
+        ({"env": {"cols": 0}}, "env.cols: 0 is out of range; must be an integer in [2, 2000]"),
         ({"env": {"perturb_radius": -1}},
          "env.perturb_radius: -1 is out of range; must be an integer >= 0"),
-        ({"irl": {"iterations": 0}}, "irl.iterations: 0 is out of range; must be an integer >= 1"),
+        ({"irl": {"iterations": 0}}, "irl.iterations: 0 is out of range; must be an integer in [1, 100000]"),
         ({"irl": {"tol": 0.0}}, "irl.tol: 0.0 is out of range; must be > 0"),
         ({"irl": {"tol": float("nan")}}, "irl.tol: nan is out of range; must be > 0"),
-        ({"seed": -1}, "seed: -1 is out of range; must be an integer >= 0"),
+        ({"seed": -1}, "seed: -1 is out of range; must be an integer in [0, 9223372036854775807]"),
         ({"true_weights": [1, 1, float("inf"), 1, 1]},
          "true_weights[2]: inf is out of range; must be a finite number"),
         ({"demos": {"episodes": 0, "max_steps": 10}},
-         "demos.episodes: 0 is out of range; must be an integer >= 1"),
+         "demos.episodes: 0 is out of range; must be an integer in [1, 10000000]"),
         ({"demos": {"episodes": 10, "max_steps": 0}},
-         "demos.max_steps: 0 is out of range; must be an integer >= 1"),
+         "demos.max_steps: 0 is out of range; must be an integer in [1, 1000000]"),
     ],
 )
 def test_out_of_range(mapping, expected):

@@ -16,7 +16,7 @@ from .dqn import DQNConfig, DQNSectionConfig
 from .env import CONTINUOUS_ENV_KINDS, EnvConfig
 from .errors import Issues, nested
 from .features import FeaturesConfig, feature_dim
-from .fields import Float, NonEmptyStr, NonNegInt, listed
+from .fields import MAX_SEED, Float, NonEmptyStr, NonNegInt, listed
 from .irl import DemosConfig, ExpertConfig, IRLConfig
 from .jobs import AblateConfig, ReproduceConfig
 from .layouts import LayoutsConfig
@@ -37,7 +37,8 @@ class ExperimentConfig(ConfigModel):
 
     name: NonEmptyStr = Field("experiment", description="the run's name (default: the "
                                                         "config file's stem)")
-    seed: NonNegInt = Field(0, description="seed of the run (every generator is made from it)")
+    seed: NonNegInt = Field(0, le=MAX_SEED,
+                            description="seed of the run (every generator is made from it)")
     env: EnvConfig = Field(default_factory=EnvConfig, description="the world")
     layouts: LayoutsConfig = Field(default_factory=LayoutsConfig,
                                    description="a family of layouts and its tune / report "

@@ -16,8 +16,17 @@ from pydantic_core import PydanticCustomError
 
 from .errors import describe
 
-__all__ = ["Bool", "Cell", "Float", "Int", "NonEmptyStr", "NonNegInt", "PosInt", "distinct",
-           "listed"]
+__all__ = ["MAX_EPISODES", "MAX_ITERATIONS", "MAX_SEED", "MAX_SIDE", "MAX_STEPS", "Bool", "Cell",
+           "Float", "Int", "NonEmptyStr", "NonNegInt", "PosInt", "distinct", "listed"]
+
+#: Upper bounds of the sizes a config may ask for (a typo such as ``iterations: 1e24`` or
+#: ``rows: 1000000000`` is refused instead of hanging or allocating exabytes; the exact
+#: operators are measured up to 1000 x 1000 grids, docs/results.md).
+MAX_SIDE = 2_000
+MAX_ITERATIONS = 100_000
+MAX_EPISODES = 10_000_000
+MAX_STEPS = 1_000_000
+MAX_SEED = 2**63 - 1
 
 Int = Annotated[int, Strict()]
 NonNegInt = Annotated[int, Strict(), Field(ge=0)]

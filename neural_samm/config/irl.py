@@ -8,7 +8,7 @@ from pydantic import Field, model_validator
 
 from .base import ConfigModel
 from .errors import Issues
-from .fields import Bool, Float, NonEmptyStr, PosInt
+from .fields import MAX_EPISODES, MAX_ITERATIONS, MAX_STEPS, Bool, Float, NonEmptyStr, PosInt
 
 __all__ = ["EXPERT_SOLVERS", "IRL_ADVERSARY_MODES", "IRL_INNER", "IRL_METHODS", "IRL_QP",
            "IRL_SELECT", "DemosConfig", "ExpertConfig", "IRLConfig"]
@@ -56,8 +56,10 @@ class DemosConfig(ConfigModel):
 
     exact: Bool = Field(True, description="exact feature expectations (default: false when "
                                           "episodes or max_steps or source is given)")
-    episodes: PosInt | None = Field(None, description="sampled demonstrations (exact: false)")
-    max_steps: PosInt | None = Field(None, description="steps per sampled demonstration "
+    episodes: PosInt | None = Field(None, le=MAX_EPISODES,
+                                    description="sampled demonstrations (exact: false)")
+    max_steps: PosInt | None = Field(None, le=MAX_STEPS,
+                                     description="steps per sampled demonstration "
                                                        "(exact: false)")
     source: NonEmptyStr | None = Field(None, description="a train-expert model directory "
                                                          "(models/<name>) to start from")
@@ -99,7 +101,8 @@ class IRLConfig(ConfigModel):
 
     method: IRLMethod = Field("samm", description="SAMM-IRL (Algorithm 3) or the clean "
                                                   "max-margin baseline")
-    iterations: PosInt = Field(30, description="at most this many IRL iterations")
+    iterations: PosInt = Field(30, le=MAX_ITERATIONS,
+                               description="at most this many IRL iterations")
     inner: IRLInner = Field("best_response", description="policy optimisation of each "
                             "iteration: best response to the fixed adversary, or robust (RSO)")
     qp: IRLQP = Field("projection", description="weight update: the max-margin QP or Abbeel & "
@@ -110,6 +113,8 @@ class IRLConfig(ConfigModel):
     adversary_mode: IRLAdversaryMode = Field(
         "fixed", description="the observer's adversary: the expert's, held fixed, or "
                              "re-derived for each policy (adaptive)")
-    inner_steps: PosInt = Field(100, description="ascent steps of each exact inner solve")
-    inner_restarts: PosInt = Field(2, description="starts of each exact inner solve")
+    inner_steps: PosInt = Field(100, le=MAX_STEPS,
+                                description="ascent steps of each exact inner solve")
+    inner_restarts: PosInt = Field(2, le=MAX_ITERATIONS,
+                                   description="starts of each exact inner solve")
     solver: ExpertSolver = Field("exact", description="the inner forward solver")

@@ -11,7 +11,7 @@ from .adversary import AdversaryKind
 from .base import ConfigModel
 from .errors import describe, nested
 from .features import LEARNED_KEYS, FeaturesConfig
-from .fields import NonEmptyStr, PosInt, distinct, listed
+from .fields import MAX_EPISODES, MAX_ITERATIONS, MAX_STEPS, NonEmptyStr, PosInt, distinct, listed
 from .irl import IRLMethod
 
 __all__ = ["DEFAULT_FEATURE_SETS", "AblateConfig", "FeatureSet", "ReproduceConfig"]
@@ -38,10 +38,12 @@ class ReproduceConfig(ConfigModel):
     adversaries: AdversaryKinds = Field(("uniform", "rs", "critic", "optimal"),
                                         description="the experts' adversaries")
     methods: IRLMethods = Field(("samm", "max_margin"), description="the IRL methods compared")
-    seeds: PosInt = Field(3, description="seeds seed..seed+seeds-1")
-    sampled_episodes: PosInt = Field(500, description="demonstrations of the sampled setting "
+    seeds: PosInt = Field(3, le=MAX_ITERATIONS, description="seeds seed..seed+seeds-1")
+    sampled_episodes: PosInt = Field(500, le=MAX_EPISODES,
+                                     description="demonstrations of the sampled setting "
                                                       "(Table 3)")
-    sampled_max_steps: PosInt = Field(100, description="steps per sampled demonstration")
+    sampled_max_steps: PosInt = Field(100, le=MAX_STEPS,
+                                      description="steps per sampled demonstration")
     table2_adversary: AdversaryKind = Field("uniform", description="the adversary of Table 2")
 
 
@@ -142,7 +144,7 @@ class AblateConfig(ConfigModel):
     adversaries: AdversaryKinds = Field(("uniform", "rs", "critic"),
                                         description="the experts' adversaries")
     methods: IRLMethods = Field(("samm", "max_margin"), description="the IRL methods compared")
-    seeds: PosInt = Field(3, description="seeds seed..seed+seeds-1")
+    seeds: PosInt = Field(3, le=MAX_ITERATIONS, description="seeds seed..seed+seeds-1")
 
     @field_validator("feature_sets")
     @classmethod

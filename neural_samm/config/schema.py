@@ -64,7 +64,7 @@ def choices(node: dict[str, Any]) -> tuple[Any, ...] | None:
 
 
 def _num(x: float) -> str:
-    return f"{x:g}"
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
 def range_text(node: dict[str, Any]) -> str | None:
