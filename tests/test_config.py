@@ -114,7 +114,8 @@ def test_python_construction_validates_and_normalises():
     assert env.danger == ((1, 1),)
     assert env.initial == ((0, 0, 1.0),)
     assert isinstance(env.gamma, float)
-    with pytest.raises(ConfigError, match=r"env\.rows: 1 is out of range; must be an integer in \[2, 2000\]"):
+    with pytest.raises(ConfigError,
+                       match=r"env\.rows: 1 is out of range; must be an integer in \[2, 2000\]"):
         EnvConfig(rows=1)
     with pytest.raises(ConfigError, match=r"irl\.iterations"):
         IRLConfig().replace(iterations=0)
@@ -407,7 +408,8 @@ def test_bool_is_not_a_float_but_int_is():
         ({"env": {"cols": 0}}, "env.cols: 0 is out of range; must be an integer in [2, 2000]"),
         ({"env": {"perturb_radius": -1}},
          "env.perturb_radius: -1 is out of range; must be an integer >= 0"),
-        ({"irl": {"iterations": 0}}, "irl.iterations: 0 is out of range; must be an integer in [1, 100000]"),
+        ({"irl": {"iterations": 0}},
+         "irl.iterations: 0 is out of range; must be an integer in [1, 100000]"),
         ({"irl": {"tol": 0.0}}, "irl.tol: 0.0 is out of range; must be > 0"),
         ({"irl": {"tol": float("nan")}}, "irl.tol: nan is out of range; must be > 0"),
         ({"seed": -1}, "seed: -1 is out of range; must be an integer in [0, 9223372036854775807]"),

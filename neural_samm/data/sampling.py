@@ -14,11 +14,10 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on
+from ..samdp.kernel import PROB_ATOL
 from .demonstrations import DEMONSTRATION_FIELDS, Demonstrations
 
 __all__ = ["sample_demonstrations"]
-
-_PROB_ATOL = 1e-6
 
 
 def _draw(cdf: Tensor, gen: torch.Generator) -> Tensor:
@@ -97,7 +96,7 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
     if policy.shape != (S, A):
         raise ValueError(f"policy must be [S, A]=[{S}, {A}], got {tuple(policy.shape)}")
     if not bool(torch.isfinite(policy).all()) or bool((policy < 0).any()) or \
-            bool(((policy.sum(1) - 1).abs() > _PROB_ATOL).any()):
+            bool(((policy.sum(1) - 1).abs() > PROB_ATOL).any()):
         raise ValueError("policy rows must be probability distributions over actions "
                          "(non-negative, summing to 1)")
     if reward is None:

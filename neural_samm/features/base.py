@@ -61,4 +61,7 @@ def feature_table(feature_map: FeatureMap, grid: GridWorld, *,
     if phi.shape != (grid.num_states, feature_map.dim):
         raise ValueError(f"{type(feature_map).__name__} returned {tuple(phi.shape)}, expected "
                          f"[{grid.num_states}, {feature_map.dim}]")
+    if not bool(torch.isfinite(phi).all()):
+        raise ValueError(f"{type(feature_map).__name__} returned non-finite features (NaN or "
+                         "inf)")
     return phi.to(dtype)

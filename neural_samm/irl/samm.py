@@ -76,6 +76,24 @@ def initial_policy(samdp: TabularSAMDP, initial: str = "random", *, seed: int = 
     return policy.to(samdp.device)
 
 
+def _check_reachable(phi: Tensor, mu_E: Tensor, gamma: float) -> None:
+    """Refuse an expert_mu no policy can have: every discounted feature expectation (Eq.
+    10-11, with a distribution P0, episodes that may end early) lies in
+    [min(min phi, 0), max(max phi, 0)] / (1 - gamma) per feature."""
+    if not bool(torch.isfinite(phi).all()) or not bool(torch.isfinite(mu_E).all()):
+        raise ValueError("features and expert_mu must be finite (NaN or inf found)")
+    slack = 1e-6 * (1.0 + phi.abs().max()) / (1.0 - gamma)
+    low = phi.min(0).values.clamp(max=0.0) / (1.0 - gamma)
+    high = phi.max(0).values.clamp(min=0.0) / (1.0 - gamma)
+    bad = (mu_E < low - slack) | (mu_E > high + slack)
+    if bool(bad.any()):
+        j = int(bad.nonzero()[0, 0])
+        raise ValueError(f"expert_mu[{j}] = {float(mu_E[j]):.6g} is outside what any policy "
+                         f"can reach with these features and gamma ([{float(low[j]):.6g}, "
+                         f"{float(high[j]):.6g}]); was it computed with other features, "
+                         "another gamma or another scale?")
+
+
 def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
              adversary_kernel: PerturbationKernel | Tensor | None = None,
              adversary: Adversary | None = None, inner: str = "best_response",
@@ -131,6 +149,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
     if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
         raise ValueError(f"features must be [S={samdp.num_states}, k] and expert_mu [k]; got "
                          f"{tuple(phi.shape)} and {tuple(mu_E.shape)}")
+    _check_reachable(phi, mu_E, samdp.gamma)
     fixed_kernel = samdp.as_kernel(adversary_kernel)
     solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed)
     sample_round = [0]

@@ -17,9 +17,14 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["PerturbationKernel"]
+__all__ = ["PROB_ATOL", "PerturbationKernel"]
 
 _ATOL = 1e-9
+#: How far a probability row (transitions, initial distribution, kernel, policy) may sum
+#: from 1: the one tolerance of the package. Wide enough for tables built in float32
+#: (~8 float32 ulps of a row of a few entries); rows within it are renormalised where the
+#: package stores them.
+PROB_ATOL = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,10 +58,12 @@ class PerturbationKernel:
         S = self.index.shape[0]
         if S and (self.index.min() < 0 or self.index.max() >= S):
             raise ValueError(f"PerturbationKernel.index holds states outside [0, {S})")
+        if not bool(torch.isfinite(self.weight).all()):
+            raise ValueError("PerturbationKernel.weight has non-finite entries (NaN or inf)")
         if (self.weight < -_ATOL).any():
             raise ValueError("PerturbationKernel.weight has negative entries")
         sums = self.weight.sum(1)
-        bad = (sums - 1).abs() > 1e-6
+        bad = (sums - 1).abs() > PROB_ATOL
         if bad.any():
             s = int(bad.nonzero()[0, 0])
             raise ValueError(

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .kernel import PerturbationKernel
+from .kernel import PROB_ATOL, PerturbationKernel
 from .tabular import TabularSAMDP
 
 __all__ = [
@@ -106,7 +106,9 @@ def _check_policy(samdp: TabularSAMDP, policy: Tensor) -> Tensor:
     policy = torch.as_tensor(policy, dtype=torch.float64, device=samdp.device)
     if policy.shape != (S, A):
         raise ValueError(f"policy must be [S, A]=[{S}, {A}], got {tuple(policy.shape)}")
-    if (policy < -1e-12).any() or ((policy.sum(1) - 1).abs() > 1e-6).any():
+    if not bool(torch.isfinite(policy).all()):
+        raise ValueError("policy has non-finite entries (NaN or inf)")
+    if (policy < -1e-12).any() or ((policy.sum(1) - 1).abs() > PROB_ATOL).any():
         raise ValueError("policy rows must be probability distributions over actions")
     return policy
 
@@ -294,6 +296,8 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
     if features.dim() != 2 or features.shape[0] != samdp.num_states:
         raise ValueError(f"features must be [S={samdp.num_states}, k], "
                          f"got {tuple(features.shape)}")
+    if not bool(torch.isfinite(features).all()):
+        raise ValueError("features have non-finite entries (NaN or inf)")
     if dense is None:
         dense = samdp.num_states <= DENSE_MAX_STATES
     if dense:

@@ -21,11 +21,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .kernel import PerturbationKernel
+from .kernel import PROB_ATOL, PerturbationKernel
 
 __all__ = ["TabularSAMDP"]
-
-_PROB_ATOL = 1e-8
 
 
 def _as_float64(x, name: str) -> Tensor:
@@ -37,6 +35,17 @@ def _as_float64(x, name: str) -> Tensor:
         except (TypeError, ValueError, RuntimeError) as e:
             raise TypeError(f"{name} must be a torch tensor or numpy array: {e}") from e
     return x.to(torch.float64)
+
+
+def _state(x, s: int) -> int:
+    """A state index of ``perturb_sets[s]``: an integer (a float such as 0.7 is refused,
+    not truncated)."""
+    if isinstance(x, Tensor) and x.numel() == 1 and not x.is_floating_point() \
+            and x.dtype != torch.bool:
+        return int(x)
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise ValueError(f"perturb_sets[{s}] holds {x!r}; states are integer indices")
+    return int(x)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,20 +113,26 @@ class TabularSAMDP:
         if not torch.isfinite(p).all() or (p < 0).any():
             raise ValueError("prob must be finite and non-negative")
         sums = p.sum(-1)
-        bad = (sums - 1).abs() > _PROB_ATOL
+        bad = (sums - 1).abs() > PROB_ATOL
         if bad.any():
             s, a = (int(i) for i in bad.nonzero()[0])
             raise ValueError(
                 f"prob[{s}, {a}] sums to {float(sums[s, a]):.10g}; transition probabilities "
                 "of every (state, action) must sum to 1"
             )
+        if (sums - 1).abs().max() > 1e-12:  # within the tolerance: make the rows exact
+            object.__setattr__(self, "prob", p / sums.unsqueeze(-1))
         if self.initial.shape != (S,):
             raise ValueError(f"initial must be [S]=[{S}], got {tuple(self.initial.shape)}")
-        if (self.initial < 0).any() or abs(float(self.initial.sum()) - 1) > 1e-6:
+        if not bool(torch.isfinite(self.initial).all()):
+            raise ValueError("initial has non-finite entries (NaN or inf)")
+        if (self.initial < 0).any() or abs(float(self.initial.sum()) - 1) > PROB_ATOL:
             raise ValueError(
                 f"initial must be a probability distribution (non-negative, sum 1); "
                 f"it sums to {float(self.initial.sum()):.10g}"
             )
+        if abs(float(self.initial.sum()) - 1) > 1e-12:
+            object.__setattr__(self, "initial", self.initial / self.initial.sum())
         try:
             gamma = float(self.gamma)
         except (TypeError, ValueError, RuntimeError):
@@ -169,7 +184,7 @@ class TabularSAMDP:
         ps = torch.zeros(S, J, dtype=torch.long)
         pm = torch.zeros(S, J, dtype=torch.bool)
         for s, b in enumerate(perturb_sets):
-            b = [int(x) for x in b]
+            b = [_state(x, s) for x in b]
             if len(set(b)) != len(b):
                 raise ValueError(f"perturb_sets[{s}] lists a state twice: {b}")
             ps[s, : len(b)] = torch.tensor(b, dtype=torch.long)

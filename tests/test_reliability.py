@@ -1,0 +1,96 @@
+"""Misuse that used to give a silent wrong result (issue 13): each is refused with a message
+naming what is wrong, or accepted where the input is meaningful (float32 tables)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from neural_samm.config import ConfigError, parse_config
+from neural_samm.features import PaperGridFeatures, feature_table
+from neural_samm.irl import samm_irl
+from neural_samm.samdp import (
+    PerturbationKernel,
+    TabularSAMDP,
+    feature_expectations,
+    paper_grid,
+    policy_evaluation,
+)
+
+NAN = float("nan")
+
+
+def _dense(dtype=np.float64, seed=0):
+    rng = np.random.default_rng(seed)
+    P = rng.random((4, 2, 4)).astype(dtype)
+    P /= P.sum(-1, keepdims=True)
+    return P, np.full(4, 0.25, dtype)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_float32_tables_are_accepted_and_renormalised(seed):
+    P32, init32 = _dense(np.float32, seed)
+    model = TabularSAMDP.from_dense(P32, init32, 0.9)
+    assert float((model.prob.sum(-1) - 1).abs().max()) < 1e-15
+    # the same model as the float64 table it approximates, to float32 precision
+    exact = TabularSAMDP.from_dense(P32.astype(np.float64) / P32.astype(np.float64).sum(
+        -1, keepdims=True), init32.astype(np.float64), 0.9)
+    pol = torch.full((4, 2), 0.5, dtype=torch.float64)
+    r = torch.arange(4, dtype=torch.float64)
+    assert torch.allclose(policy_evaluation(model, pol, r).v, policy_evaluation(exact, pol, r).v,
+                          atol=1e-9)
+
+
+def test_non_integer_perturbation_sets_are_refused_not_truncated():
+    P, init = _dense()
+    with pytest.raises(ValueError, match=r"perturb_sets\[0\] holds 0.7; states are integer"):
+        TabularSAMDP.from_dense(P, init, 0.9, [[0.7], [1.2], [2.9], [3]])
+    ok = TabularSAMDP.from_dense(P, init, 0.9, [[np.int64(0)], [torch.tensor(1)], [2], [3]])
+    assert ok.perturb_set[:, 0].tolist() == [0, 1, 2, 3]
+
+
+def test_nan_is_refused_at_every_entry_point():
+    P, init = _dense()
+    with pytest.raises(ValueError, match="initial has non-finite"):
+        TabularSAMDP.from_dense(P, np.array([NAN, 0.5, 0.25, 0.25]), 0.9)
+    with pytest.raises(ValueError, match="weight has non-finite"):
+        PerturbationKernel(torch.zeros(4, 1, dtype=torch.long),
+                           torch.full((4, 1), NAN, dtype=torch.float64))
+    model = TabularSAMDP.from_dense(P, init, 0.9)
+    pol = torch.full((4, 2), 0.5, dtype=torch.float64)
+    bad_pol = pol.clone()
+    bad_pol[0, 0] = NAN
+    with pytest.raises(ValueError, match="policy has non-finite"):
+        policy_evaluation(model, bad_pol, torch.zeros(4))
+    phi = torch.ones(4, 2, dtype=torch.float64)
+    phi[1, 1] = NAN
+    with pytest.raises(ValueError, match="features have non-finite"):
+        feature_expectations(model, pol, phi)
+
+
+@pytest.mark.parametrize("scale", [1e300, -50.0, 11.0])
+def test_an_expert_mu_no_policy_can_reach_is_refused(scale):
+    grid = paper_grid()
+    model = grid.build()
+    phi = feature_table(PaperGridFeatures(grid), grid)
+    pol = torch.full((model.num_states, model.num_actions), 1 / model.num_actions,
+                     dtype=torch.float64)
+    mu = feature_expectations(model, pol, phi).believed
+    # the five features lie in [0, 1]: with gamma 0.9 every expectation lies in [0, 10]
+    bad = mu.clone()
+    bad[0] = scale
+    with pytest.raises(ValueError, match=r"expert_mu\[0\] = .* is outside what any policy"):
+        samm_irl(model, phi, bad, iterations=2)
+
+
+@pytest.mark.parametrize("override, key", [
+    ("irl.iterations=1000000000000000000000000", "irl.iterations"),
+    ("env.rows=1000000000", "env.rows"),
+    ("demos.episodes=1000000000", "demos.episodes"),
+    ("seed=99999999999999999999", "seed"),
+])
+def test_sizes_beyond_the_documented_limits_are_refused(override, key):
+    with pytest.raises(ConfigError, match=rf"{key}: \d+ is out of range; must be an integer "
+                                          r"in \[\d+, \d+\]"):
+        parse_config({}, [override] if "demos" not in key else [override, "demos.max_steps=5"])
