@@ -6,6 +6,7 @@
     neural-samm experts [--config FILE] [key=value ...]
     neural-samm train-expert --config FILE [--out DIR] [--resume] [key=value ...]
     neural-samm ablate [--config FILE] [--out DIR] [--workers N] [--backend process|ray] [k=v]
+    neural-samm evaluate --model DIR [--out DIR] [--episodes N] [--attacks a,b] [--eps e,f]
 
 Every job takes ``key.sub=value`` overrides (e.g. ``irl.iterations=5``, before or after
 the options) and writes its run directory under ``runs/<name>/`` unless ``--out`` says
@@ -150,6 +151,35 @@ def _experts(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from .jobs.evaluate import evaluate_model, format_evaluation
+
+    if args.config is not None:
+        raise ConfigError(["--config: evaluate reads the model directory's own config; "
+                           "leave --config out"], "command line")
+    if args.overrides:
+        raise ConfigError([f"evaluate takes no config overrides, got {' '.join(args.overrides)}"],
+                          "command line")
+    attacks = None if args.attacks is None else [a for a in args.attacks.split(",") if a]
+    eps = None if args.eps is None else _floats(args.eps, "--eps")
+    name = Path(args.model).name or "model"
+    out = Path(args.out) if args.out is not None else Path("runs") / f"evaluate_{name}"
+    with claimed_run_dir(args.out, f"evaluate_{name}", overwrite=args.overwrite) as work:
+        ev = evaluate_model(args.model, work, episodes=args.episodes, attacks=attacks,
+                            eps=eps, seed=args.seed)
+    print(format_evaluation(ev))
+    print(f"Run directory: {out} (evaluation.json, robustness.png)")
+    return 0
+
+
+def _floats(text: str, flag: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError([f"{flag}: comma-separated numbers, got {text!r}"],
+                          "command line") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="neural-samm", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -159,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("irl", "one IRL experiment; writes metrics.json"),
             ("experts", "the exact expert of every adversary kind and its values"),
             ("ablate", "feature sets x adversaries x seeds x methods: which features IRL needs"),
-            ("train-expert", "a DQN expert trained against its adversary; writes a model dir")]
+            ("train-expert", "a DQN expert trained against its adversary; writes a model dir"),
+            ("evaluate", "a model directory's expert under every attack and eps")]
     for name, helptext in jobs:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--config", help="YAML experiment config (default: the embedded "
@@ -176,6 +207,17 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "train-expert":
             p.add_argument("--resume", action="store_true",
                            help="continue from the run directory's last checkpoint")
+        if name == "evaluate":
+            p.add_argument("--model", required=True, help="a train-expert model directory")
+            p.add_argument("--episodes", type=_positive_int, default=20,
+                           help="greedy episodes per attack and eps (default 20)")
+            p.add_argument("--attacks", default=None,
+                           help="comma-separated attacks (default: every kind that can "
+                                "attack the model; pgd = the critic on CartPole)")
+            p.add_argument("--eps", default=None,
+                           help="comma-separated L-inf radii (continuous observations; "
+                                "default: the model's adversary.eps)")
+            p.add_argument("--seed", type=int, default=0, help="seed of the rollouts")
         if name == "ablate":
             p.add_argument("--backend", choices=("process", "ray"), default="process",
                            help="local process pool (default) or a Ray cluster")
@@ -211,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
     signal.signal(signal.SIGTERM, _terminated)  # clean up as on Ctrl-C (rundir, checkpoints)
     handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
-                "ablate": _ablate, "train-expert": _train_expert}
+                "ablate": _ablate, "train-expert": _train_expert, "evaluate": _evaluate}
     try:
         return handlers[args.command](args)
     except ConfigError as e:

@@ -2,7 +2,9 @@
 
 - :func:`reward_maps`: true and recovered reward heatmaps side by side, one row per panel,
   the goal, danger cells and objects marked;
-- :func:`metric_bars`: a metric per feature set and adversary, mean with one-std error bars.
+- :func:`metric_bars`: a metric per feature set and adversary, mean with one-std error bars;
+- :func:`robustness_curves`: return against the attack radius, one line per attack (bars
+  when an attack has one setting only, as on grids).
 
 Figures only draw what they are given; every number is computed elsewhere. Files are
 written atomically.
@@ -20,7 +22,7 @@ from torch import Tensor
 
 from ..atomic import atomic_write
 
-__all__ = ["MapPanel", "metric_bars", "reward_maps"]
+__all__ = ["MapPanel", "metric_bars", "reward_maps", "robustness_curves"]
 
 
 def _pyplot():
@@ -111,3 +113,36 @@ def metric_bars(path: str | Path, values: Mapping[str, Mapping[str, Sequence[flo
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
+
+
+def robustness_curves(path: str | Path, values: Mapping[str, Mapping[str, tuple[float, float]]],
+                      *, title: str = "") -> Path:
+    """``values[attack][eps] = (mean, std)`` of the return; ``eps`` keys are numbers written
+    as strings (a curve per attack) or one label per attack (bars)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    numeric = all(_is_number(k) for by in values.values() for k in by)
+    for i, (attack, by_eps) in enumerate(values.items()):
+        means = [m for m, _ in by_eps.values()]
+        stds = [s for _, s in by_eps.values()]
+        if numeric:
+            xs = [float(k) for k in by_eps]
+            ax.errorbar(xs, means, yerr=stds, marker="o", capsize=3, label=attack)
+        else:
+            ax.bar([i], means, yerr=stds, capsize=3, label=attack)
+    if numeric:
+        ax.set_xlabel("eps (L-inf radius of the attack)")
+    else:
+        ax.set_xticks(range(len(values)), list(values))
+    ax.set_ylabel("return")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    return _save(fig, Path(path))
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -1,0 +1,162 @@
+"""``neural-samm evaluate``: a model directory's expert under every attack and radius.
+
+For a model written by ``neural-samm train-expert`` (:func:`~.deep_expert.train_deep_expert`)
+the greedy Q-network policy is rolled out ``episodes`` times in its environment under each
+attack (a registered adversary kind's environment face; ``pgd`` names the critic's face on
+continuous observations) and, on continuous observations, each L-inf radius ``eps``. The
+result is ``OUT/evaluation.json``::
+
+    {attack: {eps: {mean_return, std_return, success_rate, episodes}}}
+
+with ``eps`` written as a string (``"0.05"``); a grid's attacks choose within B(s) and have
+no radius, so their single key is ``"B(s)"``. ``success_rate`` is the fraction of episodes
+that ended with ``terminated`` on grids (the goal) and ``null`` on CartPole (where ending
+is failing). ``OUT/robustness.png`` draws mean return against eps per attack (bars on
+grids).
+
+The model directory is checked against its card before anything runs
+(:func:`check_model_dir`): every file the card lists, the Q-network's shapes, and the
+card's config against ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
+from .build import build_problem
+from .deep_expert import MODEL_FILES, attack_kinds, load_deep_expert
+from .io import write_json
+
+__all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
+           "format_evaluation"]
+
+#: names accepted for ``--attacks`` beside the registered kinds, and the kind they mean
+ATTACK_ALIASES = {"pgd": "critic"}
+GRID_KEY = "B(s)"
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """``table[attack][eps] = {mean_return, std_return, success_rate, episodes}`` and
+    where it was written."""
+
+    table: dict
+    model: Path
+    out: Path
+
+
+def check_model_dir(model_dir: str | os.PathLike) -> tuple[ExperimentConfig, object]:
+    """``(config, LoadedExpert)`` of a model directory that matches its card, else a
+    :class:`ConfigError` naming the file and what is wrong."""
+    root = Path(model_dir)
+    if not root.is_dir():
+        raise ConfigError([f"--model {root}: not a directory"], "command line")
+    missing = [f for f in MODEL_FILES if not (root / f).is_file()]
+    if missing:
+        raise ConfigError([f"--model {root}: not a model directory; missing "
+                           f"{', '.join(missing)}"], "command line")
+    cfg = load_config(root / "config.yaml")
+    try:
+        loaded = load_deep_expert(root)
+    except (RuntimeError, KeyError, TypeError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError([f"{root / 'q_network.pt'}: does not match card.yaml's q_network "
+                           f"({first})"], "command line") from None
+    card = loaded.card
+    listed = [f for f in card.get("files", []) if not (root / f).is_file()]
+    if listed:
+        raise ConfigError([f"{root / 'card.yaml'}: lists {', '.join(listed)}, which the "
+                           "directory does not hold"], "command line")
+    try:
+        carded = parse_config(card.get("config") or {}, source=str(root / "card.yaml"))
+    except ConfigError:
+        carded = None
+    if carded is None or config_to_dict(carded) != config_to_dict(cfg):
+        raise ConfigError([f"{root / 'card.yaml'}: its config differs from "
+                           f"{root / 'config.yaml'}; the directory was edited or mixed"],
+                          "command line")
+    return cfg, loaded
+
+
+def _attacks(cfg: ExperimentConfig, requested: list[str] | None) -> list[tuple[str, str]]:
+    """``[(name as asked, registered kind)]``."""
+    allowed = list(attack_kinds(cfg))
+    aliases = {a: k for a, k in ATTACK_ALIASES.items()
+               if k in allowed and cfg.env.kind == "cartpole"}
+    names = allowed if requested is None else requested
+    out = []
+    for name in names:
+        kind = aliases.get(name, name)
+        if kind not in allowed:
+            raise ConfigError([f"--attacks: {name!r} cannot attack this model "
+                               f"({cfg.env.kind}); allowed: "
+                               f"{', '.join([*allowed, *aliases])}"], "command line")
+        out.append((name, kind))
+    return out
+
+
+def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
+                   episodes: int = 20, attacks: list[str] | None = None,
+                   eps: list[float] | None = None, seed: int = 0) -> Evaluation:
+    """Evaluate the model in ``model_dir`` (see the module docs) into ``out_dir``."""
+    from torchrl.modules import QValueActor
+
+    from ..rl.deep import evaluate_policy
+    from .deep_expert import _attacked_env  # the env and its attack, as train-expert builds
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ConfigError([f"--episodes: an int >= 1, got {episodes!r}"], "command line")
+    cfg, loaded = check_model_dir(model_dir)
+    grid = cfg.env.kind != "cartpole"
+    if grid and eps:
+        raise ConfigError(["--eps: a grid's attacks choose within B(s) "
+                           f"(env.perturb_radius {cfg.env.perturb_radius}); eps is the radius "
+                           "of attacks on continuous observations"], "command line")
+    radii = [cfg.adversary.options().get("eps", 0.0)] if not eps else list(eps)
+    if any(not (isinstance(e, float | int) and 0 <= e < float("inf")) for e in radii):
+        raise ConfigError([f"--eps: finite radii >= 0, got {radii}"], "command line")
+    problem = build_problem(cfg) if grid else None
+    q = loaded.q_network
+    table: dict = {}
+    for name, kind in _attacks(cfg, attacks):
+        table[name] = {}
+        for e in ([None] if grid else radii):
+            run = cfg if e is None else cfg.replace(adversary=cfg.adversary.replace(eps=e))
+            torch.manual_seed(seed)
+            env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1, seed)
+            actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
+            res = evaluate_policy(env, actor, episodes, seed=seed)
+            table[name][GRID_KEY if e is None else f"{e:g}"] = {
+                "mean_return": res.mean_return, "std_return": res.std_return,
+                "success_rate": res.success_rate if grid else None, "episodes": episodes}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "evaluation.json", table)
+    _figure(table, out / "robustness.png", title=f"{Path(model_dir).name}: greedy return "
+                                                  f"over {episodes} episodes")
+    return Evaluation(table=table, model=Path(model_dir), out=out)
+
+
+def _figure(table: dict, path: Path, *, title: str) -> Path:
+    from ..dashboards.figures import robustness_curves
+
+    return robustness_curves(path, {a: {k: (v["mean_return"], v["std_return"])
+                                        for k, v in by_eps.items()}
+                                    for a, by_eps in table.items()}, title=title)
+
+
+def format_evaluation(ev: Evaluation) -> str:
+    """The table as Markdown: one row per attack and radius."""
+    rows = ["| attack | eps | mean return | std | success | episodes |",
+            "|---|---|---|---|---|---|"]
+    for attack, by_eps in ev.table.items():
+        for e, m in by_eps.items():
+            success = "-" if m["success_rate"] is None else f"{m['success_rate']:.2f}"
+            rows.append(f"| {attack} | {e} | {m['mean_return']:.2f} | {m['std_return']:.2f} "
+                        f"| {success} | {m['episodes']} |")
+    return "\n".join(rows)

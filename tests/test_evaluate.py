@@ -1,0 +1,96 @@
+"""``neural-samm evaluate``: a model directory under every attack, checked against the
+tabular model and against itself (an attack of radius 0 changes nothing)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import pytest
+import torch
+import yaml
+
+from neural_samm.cli import main
+from neural_samm.config import ConfigError
+from neural_samm.jobs.evaluate import check_model_dir, evaluate_model
+
+GRID = "models/grid_critic_dqn"
+CARTPOLE = "models/cartpole_critic_dqn"
+
+
+def _greedy_success_probability(cfg, q_network) -> float:
+    """P0-weighted fraction of start cells from which the greedy policy reaches the goal
+    (slip 0, no adversary: each start has one path), from the tabular model."""
+    from neural_samm.jobs import build_problem
+
+    problem = build_problem(cfg)
+    samdp, grid = problem.samdp, problem.grid
+    assert cfg.env.slip == 0.0
+    obs = grid.observe(torch.arange(samdp.num_states), cfg.dqn.obs)
+    with torch.no_grad():
+        greedy = q_network(obs).argmax(1)
+    goal = grid.state(*cfg.env.goal)
+    p = 0.0
+    for s in torch.nonzero(samdp.initial).flatten().tolist():
+        state, reached = s, False
+        for _ in range(25):  # a path that reaches the goal does so in a few steps; else a cycle
+            if state == goal:
+                reached = True
+                break
+            state = int(samdp.next_state[state, greedy[state], 0])
+        p += float(samdp.initial[s]) * reached
+    return p
+
+
+def test_grid_model_clean_success_matches_the_tabular_paths(tmp_path):
+    ev = evaluate_model(GRID, tmp_path / "ev", episodes=128, seed=3)
+    table = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
+    assert set(table) >= {"none", "uniform", "critic"}
+    assert all(list(by) == ["B(s)"] for by in table.values())
+    assert (tmp_path / "ev" / "robustness.png").stat().st_size > 1000
+    cfg, loaded = check_model_dir(GRID)
+    p = _greedy_success_probability(cfg, loaded.q_network)
+    got = ev.table["none"]["B(s)"]["success_rate"]
+    assert abs(got - p) <= 4 * math.sqrt(max(p * (1 - p), 1e-3) / 128), (got, p)
+
+
+def test_cartpole_attacks_of_radius_zero_change_nothing(tmp_path):
+    ev = evaluate_model(CARTPOLE, tmp_path / "ev", episodes=2, attacks=["none", "pgd"],
+                        eps=[0.0, 0.2])
+    none, pgd = ev.table["none"], ev.table["pgd"]
+    assert none["0"]["mean_return"] == pgd["0"]["mean_return"]
+    assert none["0.2"]["mean_return"] == none["0"]["mean_return"]  # same seed, no attack
+    assert pgd["0.2"]["mean_return"] != pgd["0"]["mean_return"]  # the attack acts
+    assert none["0"]["success_rate"] is None
+
+
+def test_a_model_directory_that_does_not_match_its_card_is_refused(tmp_path):
+    bad = tmp_path / "m"
+    shutil.copytree(GRID, bad)
+    card = yaml.safe_load((bad / "card.yaml").read_text())
+    card["config"]["seed"] = 7
+    (bad / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
+    with pytest.raises(ConfigError, match="its config differs from"):
+        check_model_dir(bad)
+    card["config"]["seed"] = 0
+    card["q_network"]["hidden"] = [32]
+    (bad / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
+    with pytest.raises(ConfigError, match=r"does not match card\.yaml.s q_network"):
+        check_model_dir(bad)
+    (bad / "demos.pt").unlink()
+    with pytest.raises(ConfigError, match=r"missing demos\.pt"):
+        check_model_dir(bad)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--model", GRID, "--eps", "0.1"], "--eps: a grid's attacks choose within B(s)"),
+    (["--model", GRID, "--attacks", "none,learnedd"], "'learnedd' cannot attack this model"),
+    (["--model", "nowhere"], "--model nowhere: not a directory"),
+    (["--model", CARTPOLE, "--eps", "0.1,x"], "--eps: comma-separated numbers"),
+])
+def test_evaluate_refusals_are_one_line(tmp_path, capsys, argv, message):
+    assert main(["evaluate", "--out", str(tmp_path / "ev"), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "ev").exists()
