@@ -6,6 +6,8 @@
   (Eq. 30-31), mixture weights;
 - :mod:`.samm`: SAMM-IRL (Algorithm 3) and Max-Margin IRL (Algorithm 1) on tabular SA-MDPs;
 - :mod:`.neural`: the same over a learned encoder, optionally trained inside the loop;
+- :mod:`.mce`: maximum causal entropy IRL and its SA-MDP sibling over believed expectations
+  (``mce_irl``, ``sa_mce_irl``);
 - :mod:`.deep`: the same with a DQN inner solver on any TorchRL environment (imports
   TorchRL; not imported here).
 """
@@ -23,6 +25,7 @@ from .loop import (
     max_margin_loop,
 )
 from .max_margin import MarginStep, max_margin_step, mixture_weights, projection_step
+from .mce import MCE_OPTIMIZERS, MCEResult, mce_irl, sa_mce_irl
 from .samm import ADVERSARY_MODES, EXPECTATIONS, initial_policy, max_margin_irl, samm_irl
 from .solvers import INNER_SOLVERS, SOLVER_KINDS, InnerSolver, make_inner_solver
 
@@ -30,6 +33,7 @@ __all__ = [
     "ADVERSARY_MODES",
     "EXPECTATIONS",
     "INNER_SOLVERS",
+    "MCE_OPTIMIZERS",
     "QP_KINDS",
     "SELECTIONS",
     "SOLVER_KINDS",
@@ -37,6 +41,7 @@ __all__ = [
     "IRLResult",
     "InnerSolver",
     "Iterate",
+    "MCEResult",
     "MarginStep",
     "MaxMarginWeights",
     "ProjectionWeights",
@@ -47,7 +52,9 @@ __all__ = [
     "max_margin_irl",
     "max_margin_loop",
     "max_margin_step",
+    "mce_irl",
     "mixture_weights",
     "projection_step",
+    "sa_mce_irl",
     "samm_irl",
 ]

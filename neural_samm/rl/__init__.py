@@ -6,6 +6,8 @@
 - :func:`best_response`: the best policy against a fixed adversary (Figure 3b).
 - :func:`rso_optimize`: RSO policy optimisation (Eq. 8; Danskin ascent or Algorithm 2).
 - :func:`sarsa`: the paper-faithful SARSA (Eq. 65) and modified SARSA (Eq. 66).
+- :func:`soft_value_iteration`: soft-optimal (maximum causal entropy) control, and the soft
+  expert of an SA-MDP (:mod:`.soft`).
 
 The deep loop (DQN in TorchRL with an observation adversary in it, checkpoints, evaluation)
 is the subpackage :mod:`neural_samm.rl.deep`; importing this package imports neither it nor
@@ -20,6 +22,7 @@ from .policy_gradient import best_response
 from .result import PolicyResult
 from .rso import RSO_METHODS, rso_optimize
 from .sarsa import SARSA_DEFAULTS, SarsaResult, sarsa
+from .soft import SoftResult, soft_value_iteration
 from .value_iteration import value_iteration
 
 __all__ = [
@@ -29,11 +32,13 @@ __all__ = [
     "PolicyResult",
     "PolicyValues",
     "SarsaResult",
+    "SoftResult",
     "best_response",
     "evaluate",
     "optimal_adversary",
     "rso_optimize",
     "sarsa",
+    "soft_value_iteration",
     "value_iteration",
 ]
 

@@ -1,0 +1,145 @@
+"""Maximum causal entropy IRL (Ziebart et al. 2010) and its SA-MDP counterpart.
+
+``mce_irl`` ascends the dual of the maximum causal entropy problem: with R_w = phi w and
+pi_w the soft-optimal policy for R_w (:func:`~neural_samm.rl.soft.soft_value_iteration`),
+the gradient of the demonstrations' causal log-likelihood in w is
+
+    g(w) = mu_E - mu_{pi_w}            (discounted feature expectations, Eq. 10)
+
+and it is concave in w; the loop stops when ||g|| <= tol (the feature gap).
+
+``sa_mce_irl`` is the MaxEnt sibling of SAMM-IRL: the soft expert of the SA-MDP (the soft
+policy fed shown states, see :mod:`neural_samm.rl.soft`) and the demonstrations are compared
+through *believed* feature expectations (Eq. 11), g(w) = mu~_E - mu~_{pi_w o nu}, the
+quantity SAMM-IRL matches. With the identity kernel the two coincide. Under an adversary
+this is moment matching on what the expert was shown, not the exact likelihood gradient of
+the attacked demonstrations (which has no closed form); docs/equations.md says so.
+
+Steps on w (torch optimisers driven by the exact gradient above; nothing is differentiated
+through the solver): L-BFGS (``optimizer="lbfgs"``, the default) minimises the negative
+dual, E_P0[V_w] - w . mu_E, whose gradient is -g(w) (the soft value's derivative in w is
+the policy's discounted feature expectation), with a strong-Wolfe line search for
+``mce_irl``; ``sa_mce_irl`` has no such objective (its g is moment matching), so L-BFGS
+takes fixed steps ``lr`` there. Adam (``lr``, multiplied by 0.9 whenever the gap grows, so
+the fixed-step oscillation near the optimum dies out) is the first-order alternative.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..rl.soft import soft_value_iteration
+from ..samdp import PerturbationKernel, TabularSAMDP, feature_expectations
+
+__all__ = ["MCE_OPTIMIZERS", "MCEResult", "mce_irl", "sa_mce_irl"]
+
+MCE_OPTIMIZERS = ("adam", "lbfgs")
+#: accuracy of each soft solve: the line search compares dual values whose differences near
+#: the optimum are ~ gap^2, far below the solvers' default 1e-10
+_SOLVE_TOL = 1e-13
+
+
+@dataclass(frozen=True)
+class MCEResult:
+    """The recovered reward weights and the soft policy they induce.
+
+    Attributes:
+        w: ``[k]`` weights (R = phi w).
+        policy: ``[S, A]`` the soft policy of w (on observations under an adversary).
+        gaps: ||mu_E - mu_{pi_w}|| after each step (the stopping quantity).
+        converged: ``gaps[-1] <= tol``.
+        method: ``mce`` or ``sa_mce``.
+    """
+
+    w: Tensor
+    policy: Tensor
+    gaps: tuple[float, ...]
+    converged: bool
+    method: str
+
+    @property
+    def iterations(self) -> int:
+        return len(self.gaps)
+
+
+def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
+         kernel: PerturbationKernel | Tensor | None, *, temperature: float, reward_on: str,
+         lr: float, iterations: int, tol: float, optimizer: str) -> MCEResult:
+    if optimizer not in MCE_OPTIMIZERS:
+        raise ValueError(f"optimizer must be one of {', '.join(MCE_OPTIMIZERS)}; got "
+                         f"{optimizer!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"iterations must be an int >= 1, got {iterations!r}")
+    for name, value in (("lr", lr), ("tol", tol)):
+        if isinstance(value, bool) or not (math.isfinite(float(value)) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
+    mu_E = torch.as_tensor(expert_mu, dtype=torch.float64, device=samdp.device)
+    if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
+        raise ValueError(f"features must be [S={samdp.num_states}, k] and expert_mu [k]; got "
+                         f"{tuple(phi.shape)} and {tuple(mu_E.shape)}")
+    if not bool(torch.isfinite(phi).all()) or not bool(torch.isfinite(mu_E).all()):
+        raise ValueError("features and expert_mu must be finite (NaN or inf found)")
+    believed = method == "sa_mce"
+    w = torch.zeros(phi.shape[1], dtype=torch.float64, requires_grad=True)
+    # mce has the dual's value, P0 . V_w - w . mu_E (its gradient is -g(w)), for a line search
+    search = "strong_wolfe" if not believed else None
+    opt = (torch.optim.Adam([w], lr=lr) if optimizer == "adam"
+           else torch.optim.LBFGS([w], lr=lr if believed else 1.0, max_iter=1,
+                                  history_size=20, line_search_fn=search,
+                                  tolerance_grad=0.0, tolerance_change=0.0))  # ours: tol
+    gaps: list[float] = []
+    state: dict[str, Tensor] = {}
+
+    def gradient() -> Tensor:
+        soft = soft_value_iteration(samdp, phi @ w.detach(), kernel if believed else None,
+                                    temperature=temperature, reward_on=reward_on,
+                                    tol=_SOLVE_TOL)
+        fe = feature_expectations(samdp, soft.policy, phi, kernel if believed else None)
+        gap = mu_E - (fe.believed if believed else fe.actual)
+        state["policy"], state["gap"] = soft.policy, gap
+        state["dual"] = samdp.initial @ soft.values - w.detach() @ mu_E
+        return gap
+
+    def closure() -> Tensor:
+        opt.zero_grad()
+        w.grad = -gradient()  # ascend the concave dual: minimise its negative
+        return state["dual"]
+
+    for _ in range(iterations):
+        opt.step(closure)
+        gaps.append(float(state["gap"].norm()))
+        if gaps[-1] <= tol:
+            break
+        if len(gaps) > 1 and gaps[-1] > gaps[-2]:  # overshooting near the optimum
+            for group in opt.param_groups:
+                group["lr"] *= 0.9
+    gap = gradient()  # the final w's own policy and gap
+    gaps[-1] = float(gap.norm())
+    return MCEResult(w=w.detach().clone(), policy=state["policy"], gaps=tuple(gaps),
+                     converged=gaps[-1] <= tol, method=method)
+
+
+def mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
+            temperature: float = 1.0, lr: float = 0.1, iterations: int = 500,
+            tol: float = 1e-6, optimizer: str = "lbfgs") -> MCEResult:
+    """MCE IRL on *actual* feature expectations ``expert_mu`` (Eq. 10; module docs)."""
+    return _run("mce", samdp, features, expert_mu, None, temperature=temperature,
+                reward_on="true_state", lr=lr, iterations=iterations, tol=tol,
+                optimizer=optimizer)
+
+
+def sa_mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
+               adversary_kernel: PerturbationKernel | Tensor | None = None, *,
+               temperature: float = 1.0, reward_on: str = "believed", lr: float = 0.1,
+               iterations: int = 500, tol: float = 1e-6, optimizer: str = "adam"
+               ) -> MCEResult:
+    """MCE IRL on *believed* feature expectations ``expert_mu`` (mu~_E, Eq. 11) with the
+    soft policy fed states shown by ``adversary_kernel`` (module docs)."""
+    return _run("sa_mce", samdp, features, expert_mu, adversary_kernel,
+                temperature=temperature, reward_on=reward_on, lr=lr, iterations=iterations,
+                tol=tol, optimizer=optimizer)

@@ -1,0 +1,128 @@
+"""Soft value iteration and (SA-)MCE IRL against independent computations: a dense numpy
+soft Bellman oracle, the entropy-regularised policy value (a dense linear solve), the
+T -> 0 limit (value iteration) and recovery of a known reward."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.special import logsumexp
+
+from neural_samm.irl.mce import mce_irl, sa_mce_irl
+from neural_samm.rl import value_iteration
+from neural_samm.rl.soft import soft_value_iteration
+from neural_samm.samdp import TabularSAMDP, feature_expectations
+from neural_samm.samdp.operators import policy_evaluation_dense
+
+S, A, K = 6, 3, 3
+
+
+def _problem(seed: int, everything_shown: bool = False):
+    rng = np.random.default_rng(seed)
+    P = rng.random((S, A, S)) ** 3
+    P /= P.sum(-1, keepdims=True)
+    init = rng.random(S)
+    init /= init.sum()
+    sets = [list(range(S)) for _ in range(S)] if everything_shown else None
+    model = TabularSAMDP.from_dense(P, init, 0.8, sets)
+    phi = torch.as_tensor(rng.random((S, K)))
+    return model, P, phi, rng
+
+
+def _oracle(P, r, gamma, T):
+    """Dense soft Bellman fixed point, iterated in numpy to machine precision."""
+    v = np.zeros(S)
+    for _ in range(5000):
+        q = r[:, None] + gamma * P @ v
+        v = T * logsumexp(q / T, axis=1)
+    q = r[:, None] + gamma * P @ v
+    return v, np.exp((q - v[:, None]) / T)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("T", [0.3, 1.0, 4.0])
+def test_soft_value_iteration_matches_a_dense_oracle_and_the_entropy_value(seed, T):
+    model, P, _phi, rng = _problem(seed)
+    r = torch.as_tensor(rng.normal(size=S))
+    soft = soft_value_iteration(model, r, temperature=T)
+    v, pi = _oracle(P, r.numpy(), 0.8, T)
+    assert np.allclose(soft.values.numpy(), v, atol=1e-8)
+    assert np.allclose(soft.policy.numpy(), pi, atol=1e-8)
+    # V is the value of pi on R(s) + T H(pi(. | s)), by a dense linear solve
+    entropy = -(soft.policy * soft.policy.log()).sum(1)
+    dense = policy_evaluation_dense(model, soft.policy, r + T * entropy)
+    assert torch.allclose(dense.v, soft.values, atol=1e-8)
+
+
+def test_soft_values_approach_value_iteration_as_the_temperature_falls():
+    model, _, _, rng = _problem(3)
+    r = torch.as_tensor(rng.normal(size=S))
+    hard = value_iteration(model, r).values
+    for T in (0.1, 0.01):
+        soft = soft_value_iteration(model, r, temperature=T).values
+        gap = (soft - hard).abs().max()
+        assert 0 <= float((soft - hard).min()) + 1e-12  # soft >= hard: entropy is >= 0
+        assert gap <= T * math.log(A) / (1 - 0.8) + 1e-9
+
+
+def test_under_an_adversary_the_soft_expert_is_fed_shown_states():
+    model, P, _phi, rng = _problem(4, everything_shown=True)
+    nu = torch.as_tensor(rng.random((S, S)))
+    nu /= nu.sum(1, keepdim=True)
+    r = torch.as_tensor(rng.normal(size=S))
+    soft = soft_value_iteration(model, r, nu, temperature=0.5, reward_on="believed")
+    # it plans on R_nu(s) = sum_o nu(o|s) R(o) ...
+    _v, pi = _oracle(P, (nu @ r).numpy(), 0.8, 0.5)
+    assert np.allclose(soft.policy.numpy(), pi, atol=1e-8)
+    # ... and acts on shown states: V = (I - gamma P_{pi o nu})^-1 R_nu, assembled densely
+    joint = torch.einsum("so,oa,sat->st", nu, soft.policy, torch.as_tensor(P))
+    expected = torch.linalg.solve(torch.eye(S, dtype=torch.float64) - 0.8 * joint, nu @ r)
+    assert torch.allclose(soft.values_under_attack, expected, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mce_irl_recovers_the_soft_experts_reward(seed):
+    model, _, phi, rng = _problem(seed)
+    w_star = torch.as_tensor(rng.normal(size=K))
+    expert = soft_value_iteration(model, phi @ w_star).policy
+    mu_E = feature_expectations(model, expert, phi).actual
+    res = mce_irl(model, phi, mu_E, iterations=100, tol=1e-6)
+    assert res.converged and res.iterations < 60, res.gaps[-5:]
+    assert (res.policy - expert).abs().max() < 1e-5
+    # w -> mu is injective here (random features): the reward itself comes back
+    assert torch.allclose(res.w, w_star, atol=1e-2), (res.w, w_star)
+    adam = mce_irl(model, phi, mu_E, optimizer="adam", lr=0.2, iterations=300)
+    assert adam.gaps[-1] < 0.05 * adam.gaps[0]  # first order: slower on this conditioning
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_sa_mce_matches_the_believed_expectations_of_a_soft_expert_under_attack(seed):
+    model, _, phi, rng = _problem(seed, everything_shown=True)
+    nu = torch.as_tensor(rng.random((S, S)))
+    nu = 0.6 * torch.eye(S, dtype=torch.float64) + 0.4 * nu / nu.sum(1, keepdim=True)
+    w_star = torch.as_tensor(rng.normal(size=K))
+    expert = soft_value_iteration(model, phi @ w_star, nu).policy
+    shown_mu = feature_expectations(model, expert, phi, nu).believed
+    robust = sa_mce_irl(model, phi, shown_mu, nu, lr=0.1, iterations=300)
+    assert robust.gaps[-1] < 0.02 * robust.gaps[0], robust.gaps[-3:]
+    # the gap is that of w's own soft expert fed shown states, recomputed independently
+    again = soft_value_iteration(model, phi @ robust.w, nu).policy
+    mu = feature_expectations(model, again, phi, nu).believed
+    assert float((shown_mu - mu).norm()) == pytest.approx(robust.gaps[-1], rel=1e-6)
+    assert torch.allclose(again, robust.policy)
+
+
+def test_bad_arguments_are_refused():
+    model, _, phi, _ = _problem(0)
+    mu = torch.zeros(K, dtype=torch.float64)
+    with pytest.raises(ValueError, match="temperature must be"):
+        soft_value_iteration(model, torch.zeros(S), temperature=0.0)
+    with pytest.raises(ValueError, match="optimizer must be one of adam, lbfgs"):
+        mce_irl(model, phi, mu, optimizer="sgd")
+    with pytest.raises(ValueError, match="expert_mu"):
+        mce_irl(model, phi, torch.zeros(K + 1))
+    with pytest.raises(ValueError, match="finite"):
+        mce_irl(model, phi, torch.full((K,), float("nan")))
