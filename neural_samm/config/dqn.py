@@ -19,11 +19,14 @@ from pydantic_core import PydanticCustomError
 from .base import ConfigModel
 from .fields import Bool, Float, NonNegInt, PosInt, listed
 
-__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "PRESETS", "TARGET_UPDATES",
+__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "PRESETS", "ROBUST_KINDS",
+           "TARGET_UPDATES",
            "DQNConfig", "DQNSectionConfig"]
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
 LOSS_FUNCTIONS: tuple[str, ...] = get_args(LossFunction)
+Robust = Literal["none", "sa_pgd"]
+ROBUST_KINDS: tuple[str, ...] = get_args(Robust)
 TargetUpdate = Literal["hard", "soft"]
 TARGET_UPDATES: tuple[str, ...] = get_args(TargetUpdate)
 #: Hyper-parameter presets of deep experts (``dqn.preset``).
@@ -89,6 +92,15 @@ class DQNConfig(ConfigModel):
     checkpoint_every: PosInt | None = Field(
         10_240, description="frames between checkpoint boundaries, where the env is reseeded "
                             "(a multiple of frames_per_batch; null: none)")
+    robust: Robust = Field("none", description="robust training: sa_pgd adds SA-DQN's hinge "
+                           "on the greedy action's Q-margin over the eps-ball (Zhang et al. "
+                           "2020), maximised by PGD (continuous observations)")
+    robust_kappa: Float = Field(0.1, ge=0, description="weight of the SA-DQN regulariser")
+    robust_eps: Float = Field(0.05, ge=0, description="L-inf radius of the regulariser's ball "
+                                                      "(raw observation units)")
+    robust_pgd_steps: PosInt = Field(5, le=1000, description="PGD steps of the regulariser's "
+                                                             "inner maximisation")
+    robust_margin: Float = Field(0.0, ge=0, description="the hinge is on Q-margin < this")
     seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
 
     @field_validator("init_random_frames", "checkpoint_every")

@@ -257,6 +257,10 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
                            "state (GridEnv pays R(s_t)); set env.reward_on: true_state so the "
                            "tabular IRL that starts from it models the same reward"], cfg.name)
     dqn_cfg = _dqn_config(cfg)
+    if cfg.env.kind != "cartpole" and dqn_cfg.robust != "none":
+        raise ConfigError([f"dqn.robust: {dqn_cfg.robust} perturbs continuous observations "
+                           "inside an L-inf ball; a grid's attacks choose within B(s) "
+                           f"(env.kind {cfg.env.kind}: use robust: none)"], cfg.name)
     problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
         raise ConfigError([f"dqn.num_envs: {cfg.dqn.num_envs} must divide the preset's "

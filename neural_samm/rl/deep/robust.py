@@ -1,0 +1,52 @@
+"""SA-DQN's robustness regulariser (Zhang et al., NeurIPS 2020, "Robust Deep Reinforcement
+Learning against Adversarial Perturbations on State Observations", Sec. 3.2 and Alg. 1).
+
+For a batch of observations s with greedy actions a*(s) = argmax_a Q(s, a), the regulariser
+is the hinge on the greedy action's Q-margin over the L-inf ball B_eps(s):
+
+    R(theta) = mean_s max_{s_hat in B_eps(s)} relu(max_{a != a*} Q(s_hat, a) - Q(s_hat, a*)
+                                                   + margin)
+
+The inner maximisation is approximated by ``steps`` of projected signed-gradient ascent
+(PGD, the paper's SA-DQN (PGD) variant) from the clean observation, so R is a lower bound on
+the exact worst case (tested against a grid search). The gradient in theta flows through
+the last evaluation only (the attack point is held fixed), as in the paper. ``train_dqn``
+adds ``robust_kappa * R`` to the TD loss when ``DQNConfig.robust == "sa_pgd"``.
+
+Why hand-written: TorchRL has no adversarial regulariser for value losses; the PGD here is
+the ten lines it needs, on the Q-network directly.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["margin_violation", "sa_regulariser"]
+
+
+def margin_violation(q: Tensor, greedy: Tensor, margin: float = 0.0) -> Tensor:
+    """``[...]`` relu(max_{a != a*} q[..., a] - q[..., a*] + margin)."""
+    q_star = q.gather(-1, greedy.unsqueeze(-1)).squeeze(-1)
+    others = q.masked_fill(nn.functional.one_hot(greedy, q.shape[-1]).bool(), float("-inf"))
+    return torch.relu(others.max(-1).values - q_star + margin)
+
+
+def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int = 5,
+                   margin: float = 0.0) -> Tensor:
+    """The SA-DQN hinge (module docs) of ``q_network`` on observations ``obs [B, d]``;
+    differentiable in the network's parameters."""
+    obs = obs.detach().float()
+    with torch.no_grad():
+        greedy = q_network(obs).argmax(-1)
+    if eps == 0:
+        return margin_violation(q_network(obs), greedy, margin).mean()
+    step = 2.5 * eps / steps
+    x = obs.clone()
+    for _ in range(steps):
+        x.requires_grad_(True)
+        violation = margin_violation(q_network(x), greedy, margin).sum()
+        (grad,) = torch.autograd.grad(violation, x)
+        with torch.no_grad():
+            x = torch.clamp(x + step * grad.sign(), obs - eps, obs + eps)
+    return margin_violation(q_network(x.detach()), greedy, margin).mean()
