@@ -120,7 +120,8 @@ class TabularSAMDP:
                 f"prob[{s}, {a}] sums to {float(sums[s, a]):.10g}; transition probabilities "
                 "of every (state, action) must sum to 1"
             )
-        if (sums - 1).abs().max() > 1e-12:  # within the tolerance: make the rows exact
+        # rows built in float32: make them exact (float64-built ones are left bit-identical)
+        if (sums - 1).abs().max() > 1e-9:
             object.__setattr__(self, "prob", p / sums.unsqueeze(-1))
         if self.initial.shape != (S,):
             raise ValueError(f"initial must be [S]=[{S}], got {tuple(self.initial.shape)}")
@@ -131,7 +132,7 @@ class TabularSAMDP:
                 f"initial must be a probability distribution (non-negative, sum 1); "
                 f"it sums to {float(self.initial.sum()):.10g}"
             )
-        if abs(float(self.initial.sum()) - 1) > 1e-12:
+        if abs(float(self.initial.sum()) - 1) > 1e-9:
             object.__setattr__(self, "initial", self.initial / self.initial.sum())
         try:
             gamma = float(self.gamma)
