@@ -94,3 +94,34 @@ def test_sizes_beyond_the_documented_limits_are_refused(override, key):
     with pytest.raises(ConfigError, match=rf"{key}: \d+ is out of range; must be an integer "
                                           r"in \[\d+, \d+\]"):
         parse_config({}, [override] if "demos" not in key else [override, "demos.max_steps=5"])
+
+
+def test_a_model_whose_demonstrations_leave_the_world_is_refused(tmp_path):
+    import dataclasses
+    import shutil
+
+    import yaml
+
+    from neural_samm.config import load_config
+    from neural_samm.data import load_demonstrations
+    from neural_samm.data.files import save_demonstrations
+    from neural_samm.jobs import build_problem
+    from neural_samm.jobs.pipeline import expert_from_model
+
+    model = tmp_path / "m"
+    shutil.copytree("models/grid_critic_dqn", model)
+    cfg = load_config("configs/irl_grid_critic_dqn.yaml")
+    problem = build_problem(cfg)
+    expert_from_model(cfg, problem, model)  # the shipped model is accepted
+    demos = load_demonstrations(model / "demos.pt")
+    far = demos.observed.clone()
+    far[0, 0] = problem.grid.state(4, 4) if int(demos.state[0, 0]) == 0 else 0
+    save_demonstrations(dataclasses.replace(demos, observed=far), model / "demos.pt")
+    with pytest.raises(ValueError, match=r"outside its perturbation set B\(s\)"):
+        expert_from_model(cfg, problem, model)
+    shutil.copy("models/grid_critic_dqn/demos.pt", model / "demos.pt")
+    card = yaml.safe_load((model / "card.yaml").read_text())
+    card["metrics"]["adversary"] = "uniform"  # an edited card no longer reports the run
+    (model / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
+    with pytest.raises(ValueError, match=r"metrics\.adversary 'uniform' differs"):
+        expert_from_model(cfg, problem, model)

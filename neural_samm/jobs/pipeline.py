@@ -229,6 +229,11 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
     if abs(loaded.demos.gamma - problem.samdp.gamma) > 1e-12:
         raise ValueError(f"{where}: its demonstrations are discounted with gamma "
                          f"{loaded.demos.gamma}, the world with {problem.samdp.gamma}")
+    if loaded.card.get("metrics", {}).get("adversary") != theirs["adversary"]["kind"]:
+        raise ValueError(f"{where}: card.yaml's metrics.adversary "
+                         f"{loaded.card.get('metrics', {}).get('adversary')!r} differs from its "
+                         f"config's adversary.kind {theirs['adversary']['kind']!r}")
+    _check_demos_in_world(problem.samdp, loaded.demos, where)
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
     policy = loaded.policy.to(torch.float64)
     values = evaluate(samdp, policy, reward, loaded.kernel, reward_on=reward_on)
@@ -240,6 +245,23 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
                     value_worst=float("nan"))
     mu_E = empirical_feature_expectations(loaded.demos, problem.features)[1]
     return expert, mu_E
+
+
+def _check_demos_in_world(samdp, demos, where: str) -> None:
+    """Refuse recorded states outside the world or shown states outside B(true state)."""
+    valid = demos.valid.bool()
+    state, shown = demos.state[valid].long(), demos.observed[valid].long()
+    S = samdp.num_states
+    for name, t in (("state", state), ("observed", shown)):
+        if t.numel() and (int(t.min()) < 0 or int(t.max()) >= S):
+            raise ValueError(f"{where}: demos.pt {name} holds states outside [0, {S})")
+    inside = ((samdp.perturb_set[state] == shown.unsqueeze(-1))
+              & samdp.perturb_mask[state]).any(-1)
+    if not bool(inside.all()):
+        k = int((~inside).nonzero()[0, 0])
+        raise ValueError(f"{where}: demos.pt shows state {int(shown[k])} at true state "
+                         f"{int(state[k])}, outside its perturbation set B(s); the "
+                         "demonstrations do not belong to this world")
 
 
 def run_experiment(problem: Problem, adversary: str, method: str, irl: IRLConfig,
