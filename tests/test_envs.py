@@ -489,6 +489,37 @@ def test_gymnasium_make_and_check_env():
     picture = text.render()
     assert picture.count("G") == 1 and picture.count("X") == 3 and picture.count("A") == 1
     neural_samm.samdp.register_envs()  # idempotent
+    assert env.spec.max_episode_steps == 100  # TimeLimit truncates, and says so
+    obs, _ = env.reset(seed=0)
+    for t in range(1, 101):
+        obs, _, terminated, truncated, _ = env.step(0)  # up from the top row: stays put
+        assert not terminated and truncated == (t == 100)
+    short = gymnasium.make("neural_samm/Grid-v0", max_episode_steps=3)
+    short.reset(seed=0)
+    assert [short.step(0)[3] for _ in range(3)] == [False, False, True]
+
+
+def test_rgb_array_render_draws_the_grid_the_goal_the_danger_and_the_agent():
+    from gymnasium.utils.env_checker import check_env
+
+    env = GridGymEnv(render_mode="rgb_array")
+    check_env(env, skip_render_check=False)
+    env.reset(seed=0, options={"state": 0})
+    frame = env.render()
+    g = env.grid
+    assert frame.shape == (g.rows * 16, g.cols * 16, 3) and frame.dtype == np.uint8
+
+    def colour(r, c):  # the middle pixel of a cell
+        return tuple(frame[r * 16 + 8, c * 16 + 8])
+
+    assert colour(0, 0) == (31, 119, 180)  # the agent
+    assert colour(*g.goal) == (44, 160, 44)
+    assert all(colour(*d) == (214, 39, 40) for d in g.danger)
+    state = env.step(3)[4]["state"]  # right (or a slip)
+    frame = env.render()
+    r, c = divmod(state, g.cols)
+    assert colour(r, c) == (31, 119, 180)
+    assert state == 0 or colour(0, 0) == (235, 235, 235)
 
 
 def test_sync_vector_env():

@@ -70,6 +70,12 @@ def _spec(grid: GridWorld | None, given: dict) -> GridWorld:
     return GridWorld(**spec)
 
 
+#: pixels per cell and the colours of the ``rgb_array`` picture
+_CELL = 16
+_RGB = {"free": (235, 235, 235), "danger": (214, 39, 40), "goal": (44, 160, 44),
+        "agent": (31, 119, 180), "line": (90, 90, 90)}
+
+
 class GridGymEnv(gymnasium.Env):
     """One grid-world SA-MDP as a gymnasium ``Env`` (see the module docstring).
 
@@ -86,8 +92,11 @@ class GridGymEnv(gymnasium.Env):
             cols]``, channels agent, goal, danger); values equal ``grid.observe(s, mode)``.
         reward: ``[S]`` per-state reward R(s) (default +1 goal, -1 danger, 0 elsewhere).
         max_steps: truncation horizon (default 100; ``None``: never).
-        render_mode: ``None`` or ``"ansi"`` (a text picture: ``A`` agent, ``G`` goal,
-            ``X`` danger).
+        render_mode: ``None``, ``"ansi"`` (a text picture: ``A`` agent, ``G`` goal,
+            ``X`` danger) or ``"rgb_array"`` (``[rows * 16, cols * 16, 3]`` uint8: agent
+            blue, goal green, danger red, free cells light grey, grid lines dark), for
+            ``RecordVideo`` and notebooks. ``"human"`` is refused: there is no window
+            backend; show the ``rgb_array`` frames instead.
 
     Attributes:
         grid, samdp: the spec (``terminal_goal=True``) and its tabular model.
@@ -99,7 +108,7 @@ class GridGymEnv(gymnasium.Env):
             ``render_mode``).
     """
 
-    metadata: ClassVar[dict] = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata: ClassVar[dict] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
     action_names = ACTION_NAMES
 
     def __init__(self, rows: int | None = None, cols: int | None = None, goal=None,
@@ -189,6 +198,8 @@ class GridGymEnv(gymnasium.Env):
         return self._obs(self._state), reward, terminated, truncated, self._info()
 
     def render(self):
+        if self.render_mode == "rgb_array":
+            return self._rgb()
         if self.render_mode != "ansi":
             return None
         g = self.grid
@@ -208,4 +219,15 @@ class GridGymEnv(gymnasium.Env):
             lines.append(" ".join(row))
         return "\n".join(lines) + "\n"
 
-
+    def _rgb(self) -> np.ndarray:
+        """``[rows * CELL, cols * CELL, 3]`` uint8 picture of the grid and the agent."""
+        g = self.grid
+        img = np.full((g.rows, g.cols, 3), _RGB["free"], np.uint8)
+        for r, c in g.danger:
+            img[r, c] = _RGB["danger"]
+        img[g.goal] = _RGB["goal"]
+        img[divmod(self._state, g.cols)] = _RGB["agent"]
+        big = np.repeat(np.repeat(img, _CELL, 0), _CELL, 1)
+        big[::_CELL, :] = _RGB["line"]
+        big[:, ::_CELL] = _RGB["line"]
+        return big
