@@ -232,8 +232,11 @@ def test_coord_encoder_reads_any_layout_and_its_window_is_the_whole_image():
 def test_learned_features_hold_up_on_report_layouts():
     """The default learned features (an encoder trained across pretrain layouts on their
     known rewards), small: 8 pretrain layouts, 200 steps; SAMM-IRL on two report layouts
-    x three seeds under the critic adversary. Floor: mean SCC >= 0.80 and every cell >= 0.5
-    (measured: see docs/neural.md; the handcrafted five on the same cells for reference)."""
+    x three seeds under the critic adversary. Measured (this machine, 2026-12-18): learned
+    0.968 / 0.914 / 0.962 / 0.895 / 0.987 / 0.950 (mean 0.946), the handcrafted five on the
+    same cells 0.943-0.996. Floor: mean >= 0.85 and every cell >= 0.75, about 0.1 below what
+    was measured (the run is deterministic; the margin is for other platforms' float
+    rounding)."""
     from neural_samm.jobs.ablate import ablate
 
     cfg = parse_config({
@@ -250,4 +253,4 @@ def test_learned_features_hold_up_on_report_layouts():
     assert not result.failures
     learned = [c["scc"] for c in result.cells if c["feature_set"] == "learned"]
     assert len(learned) == 6
-    assert sum(learned) / 6 >= 0.80 and min(learned) >= 0.5, learned
+    assert sum(learned) / 6 >= 0.85 and min(learned) >= 0.75, learned
