@@ -124,3 +124,8 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   hidden: null
   max_grad_norm: null
   checkpoint_every: null
+  robust: null              # none | sa_pgd (SA-DQN's regulariser; continuous observations)
+  robust_kappa: null
+  robust_eps: null
+  robust_pgd_steps: null
+  robust_margin: null

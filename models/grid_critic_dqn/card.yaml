@@ -34,6 +34,11 @@ dqn:
   - 64
   max_grad_norm: 10.0
   checkpoint_every: 5120
+  robust: none
+  robust_kappa: 0.1
+  robust_eps: 0.05
+  robust_pgd_steps: 5
+  robust_margin: 0.0
   seed: 0
 metrics:
   frames: 20480
