@@ -1,5 +1,5 @@
 # Learned vs handcrafted features on layouts nobody tuned on (issue 10), paper-style family:
-# `neural-samm ablate --config configs/families_grid.yaml` (about an hour on 2 cores).
+# `neural-samm ablate --config configs/families_grid.yaml` (47 min on 2 cores).
 # 20 REPORT layouts (7x7-10x10 grids, 3-6 danger cells, 2-4 weighted starts; the true reward
 # is the paper's w* on each layout's five features) x 3 seeds x 4 adversaries. Every setting
 # was chosen on the tune layouts of configs/families_grid_tune.yaml and
@@ -19,14 +19,7 @@ layouts:
 ablate:
   feature_sets:
     - paper_grid
-    - one_hot
-    - rbf
-    - {kind: learned, encoder: mlp, name: mlp_coords}
-    - {kind: learned, encoder: local, dim: 4, pretrain: presence, name: local_presence_layout}
-    - {kind: learned, encoder: coord, dim: 3, pretrain: rewards, pretrain_steps: 400,
-       name: coord_rewards_d3}
-    - {kind: learned, encoder: coord, dim: 5, pretrain: rewards, pretrain_steps: 400,
-       name: coord_rewards_d5}
+    - {kind: learned, name: learned_default}
     - {kind: learned, encoder: coord, dim: 3, pretrain: rewards, pretrain_steps: 400,
        pretrain_weights: [1.0, 0.0, 0.0, -1.0, 0.0], name: coord_rewards_other_rule}
   adversaries: [uniform, rs, critic, optimal]
