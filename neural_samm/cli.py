@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -251,7 +252,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     args.overrides = [*args.overrides, *extra]  # overrides may follow the options too
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
-    signal.signal(signal.SIGTERM, _terminated)  # clean up as on Ctrl-C (rundir, checkpoints)
+    on_main = threading.current_thread() is threading.main_thread()
+    # SIGTERM cleans up as Ctrl-C does (rundir, checkpoints); restored on return
+    previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
+    try:
+        return _dispatch(args)
+    finally:
+        if on_main and previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _dispatch(args) -> int:
     handlers = {"demo": _reproduce, "reproduce": _reproduce, "irl": _irl, "experts": _experts,
                 "ablate": _ablate, "train-expert": _train_expert, "evaluate": _evaluate}
     try:
