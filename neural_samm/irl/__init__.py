@@ -6,7 +6,7 @@
   (Eq. 30-31), mixture weights;
 - :mod:`.samm`: SAMM-IRL (Algorithm 3) and Max-Margin IRL (Algorithm 1) on tabular SA-MDPs;
 - :mod:`.neural`: the same over a learned encoder, optionally trained inside the loop;
-- :mod:`.mce`: maximum causal entropy IRL and its SA-MDP sibling over believed expectations
+- :mod:`.maxent`: maximum causal entropy IRL and its SA-MDP sibling over believed expectations
   (``mce_irl``, ``sa_mce_irl``);
 - :mod:`.deep`: the same with a DQN inner solver on any TorchRL environment (imports
   TorchRL; not imported here).
@@ -25,7 +25,7 @@ from .loop import (
     max_margin_loop,
 )
 from .max_margin import MarginStep, max_margin_step, mixture_weights, projection_step
-from .mce import MCE_OPTIMIZERS, MCEResult, mce_irl, sa_mce_irl
+from .maxent import MCE_OPTIMIZERS, MCEResult, mce_irl, sa_mce_irl
 from .samm import ADVERSARY_MODES, EXPECTATIONS, initial_policy, max_margin_irl, samm_irl
 from .solvers import INNER_SOLVERS, SOLVER_KINDS, InnerSolver, make_inner_solver
 

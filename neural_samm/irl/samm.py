@@ -76,10 +76,18 @@ def initial_policy(samdp: TabularSAMDP, initial: str = "random", *, seed: int = 
     return policy.to(samdp.device)
 
 
-def _check_reachable(phi: Tensor, mu_E: Tensor, gamma: float) -> None:
-    """Refuse an expert_mu no policy can have: every discounted feature expectation (Eq.
-    10-11, with a distribution P0, episodes that may end early) lies in
-    [min(min phi, 0), max(max phi, 0)] / (1 - gamma) per feature."""
+def checked_features_and_mu(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor
+                            ) -> tuple[Tensor, Tensor]:
+    """``(phi [S, k], mu_E [k])`` as float64 on the problem's device, after the checks every
+    IRL method needs: the shapes, finite values, and an expert_mu some policy can have
+    (every discounted feature expectation, Eq. 10-11, with a distribution P0 and episodes
+    that may end early, lies in [min(min phi, 0), max(max phi, 0)] / (1 - gamma))."""
+    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
+    mu_E = torch.as_tensor(expert_mu, dtype=torch.float64, device=samdp.device)
+    if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
+        raise ValueError(f"features must be [S={samdp.num_states}, k] and expert_mu [k]; got "
+                         f"{tuple(phi.shape)} and {tuple(mu_E.shape)}")
+    gamma = samdp.gamma
     if not bool(torch.isfinite(phi).all()) or not bool(torch.isfinite(mu_E).all()):
         raise ValueError("features and expert_mu must be finite (NaN or inf found)")
     slack = 1e-6 * (1.0 + phi.abs().max()) / (1.0 - gamma)
@@ -92,6 +100,7 @@ def _check_reachable(phi: Tensor, mu_E: Tensor, gamma: float) -> None:
                          f"can reach with these features and gamma ([{float(low[j]):.6g}, "
                          f"{float(high[j]):.6g}]); was it computed with other features, "
                          "another gamma or another scale?")
+    return phi, mu_E
 
 
 def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
@@ -144,12 +153,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
     if adversary_mode == "adaptive" and adversary is None:
         raise ValueError("adversary_mode='adaptive' needs the adversary to re-derive")
     reward_on = check_reward_on(reward_on)
-    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
-    mu_E = torch.as_tensor(expert_mu, dtype=torch.float64, device=samdp.device)
-    if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
-        raise ValueError(f"features must be [S={samdp.num_states}, k] and expert_mu [k]; got "
-                         f"{tuple(phi.shape)} and {tuple(mu_E.shape)}")
-    _check_reachable(phi, mu_E, samdp.gamma)
+    phi, mu_E = checked_features_and_mu(samdp, features, expert_mu)
     fixed_kernel = samdp.as_kernel(adversary_kernel)
     solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed)
     sample_round = [0]

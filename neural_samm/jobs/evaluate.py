@@ -29,7 +29,7 @@ import torch
 
 from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
 from .build import build_problem
-from .deep_expert import MODEL_FILES, attack_kinds, load_deep_expert
+from .deep_expert import attack_kinds, load_deep_expert
 from .io import write_json
 
 __all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
@@ -56,17 +56,15 @@ def check_model_dir(model_dir: str | os.PathLike) -> tuple[ExperimentConfig, obj
     root = Path(model_dir)
     if not root.is_dir():
         raise ConfigError([f"--model {root}: not a directory"], "command line")
-    missing = [f for f in MODEL_FILES if not (root / f).is_file()]
-    if missing:
-        raise ConfigError([f"--model {root}: not a model directory; missing "
-                           f"{', '.join(missing)}"], "command line")
-    cfg = load_config(root / "config.yaml")
     try:
         loaded = load_deep_expert(root)
+    except FileNotFoundError as e:  # names the missing file of MODEL_FILES
+        raise ConfigError([f"--model {e}"], "command line") from None
     except (RuntimeError, KeyError, TypeError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ConfigError([f"{root / 'q_network.pt'}: does not match card.yaml's q_network "
                            f"({first})"], "command line") from None
+    cfg = load_config(root / "config.yaml")
     card = loaded.card
     listed = [f for f in card.get("files", []) if not (root / f).is_file()]
     if listed:

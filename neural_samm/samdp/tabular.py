@@ -25,6 +25,10 @@ from .kernel import PROB_ATOL, PerturbationKernel
 
 __all__ = ["TabularSAMDP"]
 
+#: rows (within PROB_ATOL of 1) that deviate more than this are renormalised: float32-built
+#: tables are made exact, float64-built ones (deviations ~1e-16) stay bit-identical
+_RENORMALISE_ABOVE = 1e-9
+
 
 def _as_float64(x, name: str) -> Tensor:
     if isinstance(x, np.ndarray):
@@ -121,7 +125,7 @@ class TabularSAMDP:
                 "of every (state, action) must sum to 1"
             )
         # rows built in float32: make them exact (float64-built ones are left bit-identical)
-        if (sums - 1).abs().max() > 1e-9:
+        if (sums - 1).abs().max() > _RENORMALISE_ABOVE:
             object.__setattr__(self, "prob", p / sums.unsqueeze(-1))
         if self.initial.shape != (S,):
             raise ValueError(f"initial must be [S]=[{S}], got {tuple(self.initial.shape)}")
@@ -132,7 +136,7 @@ class TabularSAMDP:
                 f"initial must be a probability distribution (non-negative, sum 1); "
                 f"it sums to {float(self.initial.sum()):.10g}"
             )
-        if abs(float(self.initial.sum()) - 1) > 1e-9:
+        if abs(float(self.initial.sum()) - 1) > _RENORMALISE_ABOVE:
             object.__setattr__(self, "initial", self.initial / self.initial.sum())
         try:
             gamma = float(self.gamma)

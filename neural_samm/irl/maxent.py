@@ -34,6 +34,7 @@ from torch import Tensor
 
 from ..rl.soft import soft_value_iteration
 from ..samdp import PerturbationKernel, TabularSAMDP, feature_expectations
+from .samm import checked_features_and_mu
 
 __all__ = ["MCE_OPTIMIZERS", "MCEResult", "mce_irl", "sa_mce_irl"]
 
@@ -77,13 +78,7 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
     for name, value in (("lr", lr), ("tol", tol)):
         if isinstance(value, bool) or not (math.isfinite(float(value)) and value > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
-    mu_E = torch.as_tensor(expert_mu, dtype=torch.float64, device=samdp.device)
-    if phi.dim() != 2 or phi.shape[0] != samdp.num_states or mu_E.shape != phi.shape[1:]:
-        raise ValueError(f"features must be [S={samdp.num_states}, k] and expert_mu [k]; got "
-                         f"{tuple(phi.shape)} and {tuple(mu_E.shape)}")
-    if not bool(torch.isfinite(phi).all()) or not bool(torch.isfinite(mu_E).all()):
-        raise ValueError("features and expert_mu must be finite (NaN or inf found)")
+    phi, mu_E = checked_features_and_mu(samdp, features, expert_mu)
     believed = method == "sa_mce"
     w = torch.zeros(phi.shape[1], dtype=torch.float64, requires_grad=True)
     # mce has the dual's value, P0 . V_w - w . mu_E (its gradient is -g(w)), for a line search

@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.special import logsumexp
 
-from neural_samm.irl.mce import mce_irl, sa_mce_irl
+from neural_samm.irl.maxent import mce_irl, sa_mce_irl
 from neural_samm.rl import value_iteration
 from neural_samm.rl.soft import soft_value_iteration
 from neural_samm.samdp import TabularSAMDP, feature_expectations
