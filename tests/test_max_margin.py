@@ -422,3 +422,13 @@ def test_float32_input_is_converted():
                            solver="nnls")
     assert step.w.dtype == F64 and step.mixture.dtype == F64
     assert step.margin == pytest.approx(2**-0.5, rel=1e-7)
+
+
+def test_clarabel_without_cvxpy_says_how_to_install_it(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "cvxpy", None)  # import cvxpy now raises ImportError
+    mu_e, mus = outside_case(np.random.default_rng(0), 3, 2)
+    with pytest.raises(ImportError, match=r"neural-samm\[cvxpy\]"):
+        max_margin_step(t64(mu_e), t64(mus), solver="clarabel")
+    assert max_margin_step(t64(mu_e), t64(mus), solver="nnls").solver == "nnls"  # scipy only

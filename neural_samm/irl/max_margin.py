@@ -292,7 +292,12 @@ def _normalised_duals(dual: object, what: str) -> np.ndarray:
 
 def _step_clarabel(g: np.ndarray, tol: float) -> tuple[np.ndarray, float, np.ndarray, bool]:
     """Scaled problem ``G`` ``[n, k]`` -> ``(w [k], t, lambda [n], converged)``."""
-    import cvxpy as cp  # heavy import; only this path needs it
+    try:
+        import cvxpy as cp  # heavy import, and an optional dependency: only this path needs it
+    except ImportError:
+        raise ImportError("qp_solver='clarabel' needs cvxpy, an optional dependency: "
+                          "pip install 'neural-samm[cvxpy]' (the default qp_solver='nnls' "
+                          "does not)") from None
 
     ok = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
     k = g.shape[1]
