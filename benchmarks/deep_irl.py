@@ -101,7 +101,7 @@ def main() -> None:
            "frames_per_iteration": args.frames, "iterations": args.iterations,
            "features": features.dim, "expert": evaluate(expert.q_network), "learners": {}}
     print(f"[deep_irl] expert: {out['expert']}", file=sys.stderr, flush=True)
-    dqn = DQNConfig.cartpole(frames=args.frames, checkpoint_every=None)
+    dqn = DQNConfig.cartpole(frames=args.frames, checkpoint_every=None, select_every=0)
     for name, clean in (("samm", False), ("max_margin", True)):
         t = time.perf_counter()
         res = deep_samm_irl(_env, features, mu_E, attack=fixed_attack, dqn=dqn,

@@ -4,14 +4,21 @@ What it measures: for each seed and each ``double_dqn`` setting, ``train_dqn`` o
 CartPole-v1 (one ``GymEnv``) with ``DQNConfig.cartpole(seed=s, double_dqn=d, **--set)`` (the
 job's preset: rl-baselines3-zoo's hyper-parameters, 50k frames), then the greedy return
 over ``--episodes`` episodes (``evaluate_policy``, evaluation seed 10000 + s), the mean of
-the last 10 training episodes, the best training episode and the wall time. The anchor,
-stable-baselines3's DQN with the same hyper-parameters, reaches 500 on seeds 0-2 (issue 11);
-``benchmarks/dqn.py`` runs it side by side when it is installed.
+the last 10 training episodes, the best training episode, the frame counter of the
+snapshot the run returned (``DQNConfig.select_every``: the best of its greedy evaluations)
+and the wall time.
+
+The anchor runs in the same command, seed by seed between the project's runs:
+stable-baselines3's ``DQN`` with the same rl-zoo hyper-parameters (``peers/sb3_dqn.py``, in
+the peers' own virtualenv made by ``bash peers/make_venv.sh``; ``--peer PYTHON`` picks the
+interpreter, ``--peer none`` skips it), its final model evaluated greedily over the same
+number of episodes.
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::
 
-    .venv/bin/python benchmarks/dqn_returns.py --seeds 0 1 2        # ~2 min a run on 1 core
-    .venv/bin/python benchmarks/dqn_returns.py --seeds 0 --set '{"checkpoint_every": null}'
+    bash peers/make_venv.sh
+    .venv/bin/python benchmarks/dqn_returns.py --seeds 0 1 2 3 4     # ~2 min a run, 1 core
+    .venv/bin/python benchmarks/dqn_returns.py --seeds 0 --set '{"select_every": null}'
 """
 
 from __future__ import annotations
@@ -19,8 +26,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -38,7 +47,27 @@ def _run(seed: int, double: bool, extra: dict, episodes: int) -> dict:
     r = res.episode_returns
     return {"seed": seed, "double_dqn": double, "greedy_return": ev.mean_return,
             "train_last10": float(r[-10:].mean()), "train_max": float(r.max()),
-            "wall_seconds": round(wall, 1)}
+            "selected_frames": res.selected_frames, "wall_seconds": round(wall, 1)}
+
+
+def _peer(python: str, seed: int, frames: int, episodes: int) -> dict:
+    script = Path(__file__).resolve().parents[1] / "peers" / "sb3_dqn.py"
+    out = subprocess.run([python, str(script), "--seed", str(seed), "--frames", str(frames),
+                          "--episodes", str(episodes)], check=True, capture_output=True,
+                         text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _summary(runs: list[dict], peers: list[dict]) -> dict:
+    """Per setting: the greedy returns by seed, their mean and how many reach 475."""
+    groups: dict[str, list[float]] = {}
+    for r in runs:
+        groups.setdefault(f"neural_samm_double_{str(r['double_dqn']).lower()}",
+                          []).append(r["greedy_return"])
+    if peers:
+        groups["stable_baselines3"] = [r["greedy_return"] for r in peers]
+    return {k: {"greedy_returns": v, "mean": sum(v) / len(v),
+                "seeds_at_least_475": sum(x >= 475 for x in v)} for k, v in groups.items()}
 
 
 def main() -> None:
@@ -48,19 +77,32 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--set", default="{}", help="JSON of DQNConfig fields to override")
     p.add_argument("--out", default=None, help="also write the JSON here")
+    p.add_argument("--peer", default=None, help="python of the peers' virtualenv (default "
+                   "peers/.venv/bin/python when it exists; 'none': skip stable-baselines3)")
     args = p.parse_args()
+    peer = args.peer
+    if peer is None:
+        default = Path(__file__).resolve().parents[1] / "peers" / ".venv" / "bin" / "python"
+        peer = str(default) if default.exists() else "none"
     torch.set_num_threads(1)
     import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     extra = json.loads(args.set)
     doubles = {"both": (True, False), "on": (True,), "off": (False,)}[args.double]
-    runs = []
+    from neural_samm.rl.deep.config import DQNConfig
+
+    frames = DQNConfig.cartpole(**extra).frames
+    runs, peers = [], []
     for seed in args.seeds:
         for double in doubles:
             runs.append(_run(seed, double, extra, args.episodes))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-    out = {"preset": "cartpole", "overrides": extra, "runs": runs}
+        if peer != "none":
+            peers.append(_peer(peer, seed, frames, args.episodes))
+            print(json.dumps(peers[-1]), file=sys.stderr, flush=True)
+    out = {"preset": "cartpole", "overrides": extra, "runs": runs, "stable_baselines3": peers,
+           "summary": _summary(runs, peers)}
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:

@@ -70,6 +70,8 @@ irl:
   inner_steps: 100
   inner_restarts: 2
   solver: exact
+  mce_steps: 300            # irl.method=mce | sa_mce: optimiser steps, soft-policy temperature
+  temperature: 1.0
 reproduce:
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm, max_margin]
@@ -124,6 +126,8 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   hidden: null
   max_grad_norm: null
   checkpoint_every: null
+  select_every: null        # keep the best of greedy evaluations every N frames (0: the last)
+  select_episodes: null
   robust: null              # none | sa_pgd (SA-DQN's regulariser; continuous observations)
   robust_kappa: null
   robust_eps: null

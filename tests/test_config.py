@@ -88,9 +88,9 @@ def test_null_sections_mean_defaults():
 def test_choice_constants():
     assert ENV_KINDS == ("grid", "objectworld", "cartpole", "grid_family", "objectworld_family")
     assert FEATURE_KINDS == ("paper_grid", "one_hot", "rbf", "learned")
-    assert ADVERSARIES.names()[:5] == ("none", "uniform", "rs", "critic", "optimal")
+    assert ADVERSARIES.names() == ("none", "uniform", "rs", "critic", "optimal", "learned")
     assert EXPERT_SOLVERS == ("exact", "sarsa", "modified_sarsa")
-    assert IRL_METHODS == ("samm", "max_margin")
+    assert IRL_METHODS == ("samm", "max_margin", "mce", "sa_mce")
     assert IRL_INNER == ("best_response", "robust")
     assert IRL_QP == ("max_margin", "projection")
     assert IRL_SELECT == ("last", "closest", "mixture")

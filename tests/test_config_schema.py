@@ -113,7 +113,7 @@ def test_a_registered_kind_refuses_bad_keys_with_their_paths(toy_kind):
 
 
 def test_a_misspelt_kind_gets_the_registered_names(toy_kind):
-    names = "none, uniform, rs, critic, optimal, toy"
+    names = "none, uniform, rs, critic, optimal, learned, toy"
     assert (f"adversary.kind: 'toyy' is not one of {names}; did you mean 'toy'?"
             in _message({"adversary": {"kind": "toyy"}}))
     assert f"ablate.adversaries[1]: 'toyy' is not one of {names}" in _message(
@@ -202,7 +202,8 @@ _BAD_DQN = [(name, value) for name in DQNConfig.model_fields
 
 @pytest.mark.parametrize("field, value", [
     *_BAD_DQN, ("lr", float("nan")), ("hidden", ()), ("hidden", (64, 0)),
-    ("init_random_frames", 100), ("checkpoint_every", 1000),  # not whole batches of 256
+    ("init_random_frames", 100), ("checkpoint_every", 1000),
+    ("select_every", 1000),  # not whole batches of 256
 ])
 def test_dqn_config_rejects_a_bad_field_naming_it(field, value):
     with pytest.raises(ValueError, match=rf"DQNConfig\.{field}(\[\d+\])?: "):

@@ -693,13 +693,13 @@ _SHIPPED = {
         "done": ((256, 50), torch.bool, "1385fa3d64044782"),
         "valid": ((256, 50), torch.bool, "614f5f4b61120bc6"),
     }),
-    "models/cartpole_critic_dqn/demos.pt": (0.99, {
-        "state": ((32, 127, 4), torch.float32, "bf8e738c4fbe18fd"),
-        "observed": ((32, 127, 4), torch.float32, "60b0fa9e43b62d6d"),
-        "action": ((32, 127), torch.int64, "c00dd3376626fa0c"),
-        "reward": ((32, 127), torch.float64, "0a5abd8f4e29621d"),
-        "done": ((32, 127), torch.bool, "439e01d0eda166c0"),
-        "valid": ((32, 127), torch.bool, "d7db32759490ec91"),
+    "models/cartpole_critic_dqn/demos.pt": (0.99, {  # re-trained 2026-12-18 (issue 11)
+        "state": ((32, 387, 4), torch.float32, "1bcdef93c9aea163"),
+        "observed": ((32, 387, 4), torch.float32, "37571a364d3c6b10"),
+        "action": ((32, 387), torch.int64, "7f45a8318ce7ab08"),
+        "reward": ((32, 387), torch.float64, "9bca6271629992ad"),
+        "done": ((32, 387), torch.bool, "557bbfca75183bd6"),
+        "valid": ((32, 387), torch.bool, "b6d2847a96b08deb"),
     }),
 }
 

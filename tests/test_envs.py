@@ -401,7 +401,7 @@ def test_collector_over_grid_env():
 @pytest.mark.parametrize("obs_mode", OBSERVATION_MODES)
 def test_gym_env_matches_tabular_replay(obs_mode):
     spec = dict(rows=3, cols=4, goal=(2, 3), danger=((1, 1),), initial=((0, 0, 1.0),))
-    env = GridGymEnv(**spec, obs_mode=obs_mode, max_steps=None)
+    env = GridGymEnv(**spec, obs_mode=obs_mode, max_steps=None, reward_timing="departure")
     grid, m = env.grid, env.samdp
     assert grid.terminal_goal
     actions = np.random.default_rng(0).integers(0, 4, 200)
@@ -433,13 +433,21 @@ def test_gym_env_matches_tabular_replay(obs_mode):
 
 
 def test_gym_env_goal_terminates_and_truncates():
-    env = GridGymEnv(rows=1, cols=3, goal=(0, 2), initial=((0, 1, 1.0),), obs_mode="index")
+    corridor = dict(rows=1, cols=3, goal=(0, 2), initial=((0, 1, 1.0),), obs_mode="index")
+    env = GridGymEnv(**corridor)  # arrival: the step onto the goal pays it and ends
+    assert env.reset(seed=0)[0] == 1
+    obs, r, term, trunc, info = env.step(3)
+    assert (obs, r, term, trunc, info["state"]) == (2, 1.0, True, False, 2)
+    env = GridGymEnv(**corridor, reward_timing="departure")  # the tabular convention
     obs, _ = env.reset(seed=0)
     assert obs == 1
     obs, r, term, trunc, info = env.step(3)
     assert (obs, r, term, trunc, info["state"]) == (2, 0.0, False, False, 2)
     obs, r, term, trunc, _ = env.step(0)
     assert (r, term, trunc) == (1.0, True, False)
+    start_on_goal = GridGymEnv(**{**corridor, "initial": ((0, 2, 1.0),)})
+    start_on_goal.reset(seed=0)
+    assert start_on_goal.step(0)[1:3] == (1.0, True)  # pays R(goal) and ends at once
     env = GridGymEnv(rows=1, cols=3, goal=(0, 2), initial=((0, 0, 1.0),), max_steps=3)
     env.reset(seed=0)
     flags = [env.step(2)[3] for _ in range(3)]  # left into the wall
@@ -555,3 +563,44 @@ def test_bad_arguments_raise_value_error():
         env = GridGymEnv()
         env.reset(seed=0)
         env.step(4)
+
+
+def test_gym_make_ends_on_arrival_with_the_goal_reward():
+    # issue 14's check: down 5 and right 3 reach the goal; that step pays R(goal) and ends
+    env = gymnasium.make("neural_samm/Grid-v0", rows=6, cols=4, goal=[5, 3], danger=(),
+                         initial=((0, 0, 1.0),), slip=0.0)
+    env.reset(seed=0)
+    steps = [env.step(a) for a in [1] * 5 + [3] * 3]
+    assert [s[1] for s in steps] == [0.0] * 7 + [1.0]
+    assert [s[2] for s in steps] == [False] * 7 + [True]
+    assert steps[-1][4]["state"] == 23
+
+
+@pytest.mark.parametrize("timing", ["arrival", "departure"])
+def test_gym_returns_match_the_tabular_values_under_each_timing(timing):
+    # Monte-Carlo discounted returns of a fixed stochastic policy on a slippery grid against
+    # exact policy evaluation: V(s0) (departure) and (V(s0) - R(s0)) / gamma (arrival)
+    from gymnasium.utils.env_checker import check_env
+
+    spec = dict(rows=3, cols=4, goal=(2, 3), danger=((1, 1), (0, 2)), initial=((1, 0, 1.0),),
+                slip=0.2)
+    env = GridGymEnv(**spec, obs_mode="index", max_steps=None, reward_timing=timing)
+    check_env(GridGymEnv(**spec, reward_timing=timing), skip_render_check=True)
+    m, r = env.samdp, torch.as_tensor(env.reward_table)
+    rng = np.random.default_rng(0)
+    policy = torch.as_tensor(rng.dirichlet(np.ones(4), size=m.num_states))
+    v = policy_evaluation_dense(m, policy, r).v
+    s0 = env.grid.state(1, 0)
+    expected = float(v[s0]) if timing == "departure" else float((v[s0] - r[s0]) / m.gamma)
+    env.reset(seed=1)
+    returns = []
+    for _ in range(3000):
+        s, _ = env.reset()
+        g, disc, done = 0.0, 1.0, False
+        while not done:
+            s, rew, done, _, _ = env.step(int(rng.choice(4, p=policy[s].numpy())))
+            g += disc * rew
+            disc *= m.gamma
+        returns.append(g)
+    se = np.std(returns) / np.sqrt(len(returns))
+    assert abs(np.mean(returns) - expected) <= 4 * se + 1e-9, (np.mean(returns), expected)

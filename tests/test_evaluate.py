@@ -78,6 +78,10 @@ def test_a_model_directory_that_does_not_match_its_card_is_refused(tmp_path):
     (bad / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
     with pytest.raises(ConfigError, match=r"does not match card\.yaml.s q_network"):
         check_model_dir(bad)
+    card["q_network"]["hidden"] = [100_000, 100_000]  # 40 GB of weights: sized, not built
+    (bad / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
+    with pytest.raises(ConfigError, match=r"10,00\d,\d{3},\d{3} parameters; at most 50,000,000"):
+        check_model_dir(bad)
     (bad / "demos.pt").unlink()
     with pytest.raises(ConfigError, match=r"missing demos\.pt"):
         check_model_dir(bad)
@@ -94,3 +98,12 @@ def test_evaluate_refusals_are_one_line(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "ev").exists()
+
+
+def test_pgd_steps_strengthen_the_attack_and_grids_refuse_them(tmp_path):
+    one = evaluate_model(CARTPOLE, tmp_path / "a", episodes=2, attacks=["pgd"], eps=[0.2])
+    ten = evaluate_model(CARTPOLE, tmp_path / "b", episodes=2, attacks=["pgd"], eps=[0.2],
+                         pgd_steps=10)
+    assert one.table["pgd"]["0.2"]["mean_return"] != ten.table["pgd"]["0.2"]["mean_return"]
+    with pytest.raises(ConfigError, match="--pgd-steps: a grid's attacks"):
+        evaluate_model(GRID, tmp_path / "c", episodes=2, pgd_steps=10)

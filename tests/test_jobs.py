@@ -18,7 +18,8 @@ def test_config_kinds_match_the_registries():
     # the kinds a config accepts are exactly the registry's (the config reads the registry)
     for kind in adversaries.ADVERSARIES.names():
         assert parse_config({}, [f"adversary.kind={kind}"]).adversary.kind == kind
-    assert adversaries.ADVERSARIES.names() == ("none", "uniform", "rs", "critic", "optimal")
+    assert adversaries.ADVERSARIES.names() == ("none", "uniform", "rs", "critic", "optimal",
+                                               "learned")
     with pytest.raises(config.ConfigError, match="is not one of none, uniform, rs, critic, "
                                                  "optimal"):
         parse_config({}, ["adversary.kind=pgd"])

@@ -83,12 +83,17 @@ def test_under_an_adversary_the_soft_expert_is_fed_shown_states():
     assert torch.allclose(soft.values_under_attack, expected, atol=1e-8)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_mce_irl_recovers_the_soft_experts_reward(seed):
+def _soft_expert(seed):
+    """A random problem, a random true w*, its clean soft expert and mu_E (Eq. 10)."""
     model, _, phi, rng = _problem(seed)
     w_star = torch.as_tensor(rng.normal(size=K))
     expert = soft_value_iteration(model, phi @ w_star).policy
-    mu_E = feature_expectations(model, expert, phi).actual
+    return model, phi, w_star, expert, feature_expectations(model, expert, phi).actual
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mce_irl_recovers_the_soft_experts_reward(seed):
+    model, phi, w_star, expert, mu_E = _soft_expert(seed)
     res = mce_irl(model, phi, mu_E, iterations=100, tol=1e-6)
     assert res.converged and res.iterations < 60, res.gaps[-5:]
     assert (res.policy - expert).abs().max() < 1e-5
@@ -126,3 +131,38 @@ def test_bad_arguments_are_refused():
         mce_irl(model, phi, torch.zeros(K + 1))
     with pytest.raises(ValueError, match="finite"):
         mce_irl(model, phi, torch.full((K,), float("nan")))
+
+
+@pytest.mark.parametrize("seed", [8, 9])
+def test_the_irl_result_of_a_maxent_run_replays_its_steps(seed):
+    model, phi, _, expert, mu_E = _soft_expert(seed)
+    res = mce_irl(model, phi, mu_E, iterations=40, tol=1e-9)
+    out = res.as_irl_result(mu_E)
+    assert out.iterations == res.iterations and out.select == "last"
+    assert torch.equal(out.w, res.w) and torch.equal(out.policy, res.policy)
+    # every iterate's distance is the recorded gap, and the start is w = 0 (uniform policy)
+    assert [it.distance for it in out.history[1:]] == pytest.approx(list(res.gaps), rel=1e-9)
+    uniform = feature_expectations(model, torch.full_like(expert, 1 / expert.shape[1]),
+                                   phi).actual
+    assert torch.allclose(out.history[0].believed_mu, uniform)
+    assert out.final_distance == pytest.approx(res.gaps[-1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_irl_job_runs_the_maxent_methods(tmp_path, seed):
+    import json
+
+    from neural_samm.cli import main
+
+    got = {}
+    for method in ("mce", "sa_mce"):
+        out = tmp_path / method
+        assert main(["irl", f"irl.method={method}", "irl.mce_steps=40", f"seed={seed}",
+                     "--out", str(out), "--quiet"]) == 0
+        got[method] = json.loads((out / "metrics.json").read_text())
+        history = json.loads((out / "history.json").read_text())
+        assert len(history) == got[method]["iterations"] + 1
+        assert history[-1]["distance"] == pytest.approx(got[method]["feature_gap"])
+    # the clean soft expert reads the believed mu~_E as if actual; SA-MCE feeds it shown
+    # states: on the paper grid under the uniform adversary the second recovers the reward
+    assert got["sa_mce"]["scc"] > got["mce"]["scc"] + 0.3

@@ -1,9 +1,9 @@
 name: cartpole_critic_dqn
-description: DQN expert on cartpole trained against the critic adversary (pgd attack)
+description: DQN expert on cartpole trained against the critic adversary (critic attack)
 command: neural-samm train-expert --config configs/expert_cartpole_critic.yaml --out
   models/cartpole_critic_dqn --quiet
 seed: 0
-created: '2026-12-13T22:53:09+00:00'
+created: '2026-12-18T06:56:11+00:00'
 q_network:
   obs_shape:
   - 4
@@ -34,6 +34,8 @@ dqn:
   - 256
   max_grad_norm: 10.0
   checkpoint_every: 10240
+  select_every: 5120
+  select_episodes: 5
   robust: none
   robust_kappa: 0.1
   robust_eps: 0.05
@@ -42,33 +44,45 @@ dqn:
   seed: 0
 metrics:
   frames: 50176
-  train_wall_seconds: 154.819641391
-  frames_per_second: 324.0932452057523
+  train_wall_seconds: 515.5562334620008
+  frames_per_second: 97.32400995923219
   final_epsilon: 0.03999999910593033
   adversary: critic
+  selected_frames: 40960
+  selection_returns:
+  - 152.0
+  - 186.60000610351562
+  - 155.0
+  - 14.0
+  - 48.0
+  - 153.39999389648438
+  - 116.80000305175781
+  - 339.3999938964844
+  - 306.0
+  - 11.600000381469727
   env_attack: pgd
   evaluation:
     none:
-      mean_return: 99.55
-      std_return: 10.259020421073348
+      mean_return: 132.25
+      std_return: 39.321590761310766
       success_rate: null
-      mean_length: 99.55
+      mean_length: 132.25
       episodes: 20
     uniform:
-      mean_return: 81.05
-      std_return: 23.616678428602103
+      mean_return: 128.3
+      std_return: 48.24427427166876
       success_rate: null
-      mean_length: 81.05
+      mean_length: 128.3
       episodes: 20
     critic:
-      mean_return: 80.15
-      std_return: 30.721775664827707
+      mean_return: 329.15
+      std_return: 43.040997897353634
       success_rate: null
-      mean_length: 80.15
+      mean_length: 329.15
       episodes: 20
   demos:
     episodes: 32
-    steps: 2431
+    steps: 11128
 versions:
   neural_samm: 0.1.0
   python: 3.11.7
@@ -176,6 +190,8 @@ config:
     inner_steps: 100
     inner_restarts: 2
     solver: exact
+    mce_steps: 300
+    temperature: 1.0
   reproduce:
     adversaries:
     - uniform
@@ -205,6 +221,24 @@ config:
       kind: paper_grid[-boundary]
     - name: one_hot
       kind: one_hot
+    - name: learned_coord_image_d3_rewards
+      kind: learned
+      encoder: coord
+      obs: auto
+      dim: 3
+      hidden:
+      - 64
+      - 64
+      spectral_norm: false
+      pretrain: rewards
+      pretrain_on: auto
+      pretrain_weights: null
+      pretrain_steps: 400
+      pretrain_episodes: 200
+      pretrain_radius: 3
+      joint: false
+      joint_steps: 20
+      joint_lr: 0.01
     - name: learned_mlp_coords
       kind: learned
       encoder: mlp
@@ -217,7 +251,7 @@ config:
       pretrain: none
       pretrain_on: auto
       pretrain_weights: null
-      pretrain_steps: 300
+      pretrain_steps: 400
       pretrain_episodes: 200
       pretrain_radius: 3
       joint: false
@@ -253,7 +287,7 @@ config:
       pretrain: none
       pretrain_on: auto
       pretrain_weights: null
-      pretrain_steps: 300
+      pretrain_steps: 400
       pretrain_episodes: 200
       pretrain_radius: 3
       joint: false

@@ -50,7 +50,8 @@ adversary: {kind: critic, eps: 0.05, pgd_steps: 1}
 expert: {solver: exact}
 demos: {exact: true}
 irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
-  tol: 1.0e-06, adversary_mode: fixed, inner_steps: 100, inner_restarts: 2, solver: exact}
+  tol: 1.0e-06, adversary_mode: fixed, inner_steps: 100, inner_restarts: 2, solver: exact,
+  mce_steps: 300, temperature: 1.0}
 reproduce:
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm, max_margin]
@@ -67,6 +68,22 @@ ablate:
   - {name: 'paper_grid[-danger]', kind: 'paper_grid[-danger]'}
   - {name: 'paper_grid[-boundary]', kind: 'paper_grid[-boundary]'}
   - {name: one_hot, kind: one_hot}
+  - name: learned_coord_image_d3_rewards
+    kind: learned
+    encoder: coord
+    obs: auto
+    dim: 3
+    hidden: [64, 64]
+    spectral_norm: false
+    pretrain: rewards
+    pretrain_on: auto
+    pretrain_weights: null
+    pretrain_steps: 400
+    pretrain_episodes: 200
+    pretrain_radius: 3
+    joint: false
+    joint_steps: 20
+    joint_lr: 0.01
   - name: learned_mlp_coords
     kind: learned
     encoder: mlp
@@ -77,7 +94,7 @@ ablate:
     pretrain: none
     pretrain_on: auto
     pretrain_weights: null
-    pretrain_steps: 300
+    pretrain_steps: 400
     pretrain_episodes: 200
     pretrain_radius: 3
     joint: false
@@ -109,7 +126,7 @@ ablate:
     pretrain: none
     pretrain_on: auto
     pretrain_weights: null
-    pretrain_steps: 300
+    pretrain_steps: 400
     pretrain_episodes: 200
     pretrain_radius: 3
     joint: false

@@ -34,6 +34,8 @@ dqn:
   - 64
   max_grad_norm: 10.0
   checkpoint_every: 5120
+  select_every: 0
+  select_episodes: 5
   robust: none
   robust_kappa: 0.1
   robust_eps: 0.05

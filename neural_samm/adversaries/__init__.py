@@ -1,4 +1,5 @@
-"""Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal.
+"""Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal, and the
+optimal adversary of a fixed policy learned by DQN in its MDP (:mod:`.learned`).
 
 One class per kind (:class:`Adversary`), registered by name in
 :data:`neural_samm.registry.ADVERSARIES` (:mod:`.registry`), with a tabular face (a kernel
@@ -11,6 +12,7 @@ environment pieces import TorchRL / gymnasium and are loaded on first use.
 from .._lazy import lazy_exports
 from .base import FACES, Adversary, AdversaryParams
 from .critic import CRITIC_MODES, CriticAdversary
+from .learned_kind import LearnedAdversary
 from .optimal import OptimalAdversary, OptimalAdversaryResult, solve_optimal_adversary
 from .registry import ADVERSARIES, kinds_for, make_adversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
@@ -22,6 +24,7 @@ _LAZY = {
     **dict.fromkeys(("PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
                      "project_ball"), ".ball_attacks"),
     "ObservationAttack": ".transform",
+    **dict.fromkeys(("AdversaryMDPEnv", "LearnedAdversaryResult", "learn_adversary"), ".learned"),
     "ObservationAttackWrapper": ".gym_wrappers",
 }
 
@@ -37,6 +40,7 @@ __all__ = [
     "AdversaryParams",
     "CriticAdversary",
     "GoalDistanceAdversary",
+    "LearnedAdversary",
     "NoAdversary",
     "OptimalAdversary",
     "OptimalAdversaryResult",

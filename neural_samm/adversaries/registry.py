@@ -13,19 +13,20 @@ from ..registry import ADVERSARIES
 from ..samdp import GridWorld
 from .base import Adversary
 from .critic import CriticAdversary
+from .learned_kind import LearnedAdversary
 from .optimal import OptimalAdversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
 
 __all__ = ["ADVERSARIES", "kinds_for", "make_adversary"]
 
 for _cls in (NoAdversary, RandomAdversary, GoalDistanceAdversary, CriticAdversary,
-             OptimalAdversary):
+             OptimalAdversary, LearnedAdversary):
     ADVERSARIES.register(_cls.name, _cls)
 
 
 def make_adversary(kind: str, *, grid: GridWorld | None = None, **params) -> Adversary:
     """Build an adversary from its config name (``none``, ``uniform``, ``rs``, ``critic``,
-    ``optimal``, or any registered kind); ``params`` are the kind's config keys (e.g.
+    ``optimal``, ``learned``, or any registered kind); ``params`` are the kind's config keys (e.g.
     ``mode="q"`` for the critic), and kinds that read the world take ``grid``."""
     try:
         cls = ADVERSARIES[kind]

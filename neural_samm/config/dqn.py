@@ -92,6 +92,12 @@ class DQNConfig(ConfigModel):
     checkpoint_every: PosInt | None = Field(
         10_240, description="frames between checkpoint boundaries, where the env is reseeded "
                             "(a multiple of frames_per_batch; null: none)")
+    select_every: NonNegInt = Field(
+        5_120, description="frames between greedy evaluations in the training conditions; the run "
+                       "returns the best-scoring snapshot (rl-zoo's EvalCallback rule; a "
+                       "multiple of frames_per_batch; 0: no evaluations, the last network)")
+    select_episodes: PosInt = Field(5, le=10_000, description="episodes of each evaluation "
+                                                           "(select_every)")
     robust: Robust = Field("none", description="robust training: sa_pgd adds SA-DQN's hinge "
                            "on the greedy action's Q-margin over the eps-ball (Zhang et al. "
                            "2020), maximised by PGD (continuous observations)")
@@ -103,11 +109,11 @@ class DQNConfig(ConfigModel):
     robust_margin: Float = Field(0.0, ge=0, description="the hinge is on Q-margin < this")
     seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
 
-    @field_validator("init_random_frames", "checkpoint_every")
+    @field_validator("init_random_frames", "checkpoint_every", "select_every")
     @classmethod
     def _whole_batches(cls, value: int | None, info: ValidationInfo) -> int | None:
         batch = info.data.get("frames_per_batch")
-        if value is not None and batch is not None and value % batch:
+        if value and batch is not None and value % batch:
             raise PydanticCustomError("config_multiple", "{value} must be a multiple of "
                                       "frames_per_batch ({batch})",
                                       {"value": value, "batch": batch})
@@ -129,7 +135,10 @@ class DQNConfig(ConfigModel):
         batch 64, buffer 1e5, learning starts ~1k, gamma 0.99, train every 256 frames with
         128 gradient steps, target copied before each training phase, epsilon 1 -> 0.04
         over 16% of 50k frames, MLP [256, 256], Huber loss, gradient norm <= 10 (SB3's
-        defaults). ``learning_starts`` is 1024 here (a multiple of the batch)."""
+        defaults). ``learning_starts`` is 1024 here (a multiple of the batch). The run
+        returns the best of its greedy evaluations (5 episodes every 5120 frames and at the
+        end, rl-zoo's ``EvalCallback`` rule; :mod:`neural_samm.rl.deep.selection`), since
+        the return of these hyper-parameters is not monotone in training time."""
         return cls.preset("cartpole", **overrides)
 
     @classmethod
@@ -148,13 +157,13 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         batch_size=64, updates_per_batch=128, lr=2.3e-3, gamma=0.99, double_dqn=True,
         loss_function="smooth_l1", target_update="hard", target_update_every=128,
         eps_start=1.0, eps_end=0.04, eps_frames=8_000, hidden=(256, 256), max_grad_norm=10.0,
-        checkpoint_every=10_240)),
+        checkpoint_every=10_240, select_every=5_120, select_episodes=5)),
     "grid": MappingProxyType(dict(
         frames=20_480, frames_per_batch=256, init_random_frames=512, buffer_size=50_000,
         batch_size=128, updates_per_batch=32, lr=1e-3, gamma=0.9, double_dqn=True,
         loss_function="smooth_l1", target_update="soft", tau=0.02, target_update_every=1,
         eps_start=1.0, eps_end=0.05, eps_frames=6_144, hidden=(64, 64), max_grad_norm=10.0,
-        checkpoint_every=5_120)),
+        checkpoint_every=5_120, select_every=0)),
 })
 
 #: The :class:`DQNConfig` fields a ``dqn`` section sets (the seed is the experiment's).

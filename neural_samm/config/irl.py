@@ -17,7 +17,7 @@ __all__ = ["EXPERT_SOLVERS", "IRL_ADVERSARY_MODES", "IRL_INNER", "IRL_METHODS", 
 ExpertSolver = Literal["exact", "sarsa", "modified_sarsa"]
 EXPERT_SOLVERS: tuple[str, ...] = get_args(ExpertSolver)
 #: IRL algorithms (``irl.method``).
-IRLMethod = Literal["samm", "max_margin"]
+IRLMethod = Literal["samm", "max_margin", "mce", "sa_mce"]
 IRL_METHODS: tuple[str, ...] = get_args(IRLMethod)
 #: Inner policy optimisation of each IRL iteration (``irl.inner``).
 IRLInner = Literal["best_response", "robust"]
@@ -99,8 +99,9 @@ class IRLConfig(ConfigModel):
 
     section: ClassVar[str] = "irl"
 
-    method: IRLMethod = Field("samm", description="SAMM-IRL (Algorithm 3) or the clean "
-                                                  "max-margin baseline")
+    method: IRLMethod = Field("samm", description="SAMM-IRL (Algorithm 3), the clean "
+                              "max-margin baseline, MCE IRL (Ziebart et al. 2010) or SA-MCE "
+                              "IRL (MaxEnt over believed features, docs/equations.md)")
     iterations: PosInt = Field(30, le=MAX_ITERATIONS,
                                description="at most this many IRL iterations")
     inner: IRLInner = Field("best_response", description="policy optimisation of each "
@@ -118,3 +119,8 @@ class IRLConfig(ConfigModel):
     inner_restarts: PosInt = Field(2, le=MAX_ITERATIONS,
                                    description="starts of each exact inner solve")
     solver: ExpertSolver = Field("exact", description="the inner forward solver")
+    mce_steps: PosInt = Field(300, le=MAX_ITERATIONS, description="optimiser steps of mce / "
+                              "sa_mce (L-BFGS for mce, Adam for sa_mce); they stop at the "
+                              "feature gap tol")
+    temperature: Float = Field(1.0, gt=0, description="the soft policy's temperature (mce, "
+                               "sa_mce)")

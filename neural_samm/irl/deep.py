@@ -92,7 +92,9 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
             adversary).
         feature_key: the tensordict entry phi reads (and rollouts record as observed).
         dqn: the inner DQN's hyper-parameters (``frames`` per IRL iteration); default
-            :meth:`DQNConfig.cartpole` with 10k frames.
+            :meth:`DQNConfig.cartpole` with 10k frames and the last network of each
+            iteration (``select_every=0``: the learner of iteration i is its DQN's end
+            point, as before the preset kept best snapshots).
         num_envs: sub-envs the DQN trains on.
         iterations, tol: at most ``iterations`` weight steps; stop when the margin
             (projection: ||mu~_E - mu_bar||) falls below tol.
@@ -112,7 +114,7 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
     if select not in ("closest", "last"):
         raise ValueError(f"select must be closest or last (DQN policies cannot be mixed); "
                          f"got {select!r}")
-    cfg = dqn or DQNConfig.cartpole(frames=10_240, checkpoint_every=None)
+    cfg = dqn or DQNConfig.cartpole(frames=10_240, checkpoint_every=None, select_every=0)
     gamma = cfg.gamma if gamma is None else gamma
     mu_E = torch.as_tensor(expert_mu, dtype=torch.float64)
     if iterations < 1 or episodes < 1:

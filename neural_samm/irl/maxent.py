@@ -54,6 +54,9 @@ class MCEResult:
         gaps: ||mu_E - mu_{pi_w}|| after each step (the stopping quantity).
         converged: ``gaps[-1] <= tol``.
         method: ``mce`` or ``sa_mce``.
+        ws, mus: ``[n + 1, k]`` w and the learner's compared feature expectations (actual
+            for ``mce``, believed for ``sa_mce``) before the first step (w = 0) and after
+            each step; ``actual_mus`` its actual ones (Eq. 10).
     """
 
     w: Tensor
@@ -61,10 +64,38 @@ class MCEResult:
     gaps: tuple[float, ...]
     converged: bool
     method: str
+    ws: Tensor | None = None
+    mus: Tensor | None = None
+    actual_mus: Tensor | None = None
 
     @property
     def iterations(self) -> int:
         return len(self.gaps)
+
+    def as_irl_result(self, expert_mu: Tensor, options: dict | None = None):
+        """The run as the :class:`~neural_samm.irl.loop.IRLResult` the jobs read: one
+        :class:`~neural_samm.irl.loop.IRLIteration` per step (the w = 0 start first), with
+        ``distance`` the feature gap and ``select="last"`` (MaxEnt's answer is the final w
+        of its concave dual, not an iterate chosen afterwards); only the last iterate holds
+        its policy. ``margin`` and ``inner_value`` are nan (no QP, no inner objective)."""
+        from .loop import IRLIteration, IRLResult
+
+        n = self.ws.shape[0]
+        history = []
+        for i in range(n):
+            mu = self.mus[i]
+            history.append(IRLIteration(
+                index=i, w=None if i == 0 else self.ws[i], margin=math.nan,
+                believed_mu=mu, actual_mu=self.actual_mus[i],
+                distance=float((expert_mu.to(mu) - mu).norm()),
+                policy=self.policy if i == n - 1 else None, inner_value=math.nan))
+        mixture = torch.zeros(n, dtype=torch.float64)
+        mixture[-1] = 1.0
+        return IRLResult(method=self.method, options=dict(options or {}),
+                         expert_mu=expert_mu, history=tuple(history),
+                         converged=self.converged,
+                         stop_reason="tol" if self.converged else "iterations",
+                         mixture=mixture, select="last")
 
 
 def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
@@ -88,6 +119,9 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
                                   history_size=20, line_search_fn=search,
                                   tolerance_grad=0.0, tolerance_change=0.0))  # ours: tol
     gaps: list[float] = []
+    ws: list[Tensor] = []
+    mus: list[Tensor] = []
+    actual: list[Tensor] = []
     state: dict[str, Tensor] = {}
 
     def gradient() -> Tensor:
@@ -96,7 +130,8 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
                                     tol=_SOLVE_TOL)
         fe = feature_expectations(samdp, soft.policy, phi, kernel if believed else None)
         gap = mu_E - (fe.believed if believed else fe.actual)
-        state["policy"], state["gap"] = soft.policy, gap
+        state["policy"], state["gap"], state["w"] = soft.policy, gap, w.detach().clone()
+        state["actual"] = fe.actual
         state["dual"] = samdp.initial @ soft.values - w.detach() @ mu_E
         return gap
 
@@ -105,8 +140,16 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
         w.grad = -gradient()  # ascend the concave dual: minimise its negative
         return state["dual"]
 
+    def record() -> None:
+        ws.append(state["w"])
+        mus.append(mu_E - state["gap"])
+        actual.append(state["actual"])
+
+    gradient()  # the start, w = 0
+    record()
     for _ in range(iterations):
         opt.step(closure)
+        record()
         gaps.append(float(state["gap"].norm()))
         if gaps[-1] <= tol:
             break
@@ -115,8 +158,11 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
                 group["lr"] *= 0.9
     gap = gradient()  # the final w's own policy and gap
     gaps[-1] = float(gap.norm())
+    ws.pop(), mus.pop(), actual.pop()
+    record()
     return MCEResult(w=w.detach().clone(), policy=state["policy"], gaps=tuple(gaps),
-                     converged=gaps[-1] <= tol, method=method)
+                     converged=gaps[-1] <= tol, method=method, ws=torch.stack(ws),
+                     mus=torch.stack(mus), actual_mus=torch.stack(actual))
 
 
 def mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,

@@ -276,6 +276,8 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
                "frames_per_second": result.frames_per_second,
                "final_epsilon": result.epsilon, "adversary": cfg.adversary.kind,
+               "selected_frames": result.selected_frames,
+               "selection_returns": result.eval_returns.tolist(),
                "env_attack": _env_attack_name(cfg, problem, kind, q_network),
                "evaluation": _evaluate(cfg, problem, q_network,
                                                            cfg.seed + 1)}
@@ -343,6 +345,10 @@ class LoadedExpert:
     kernel: PerturbationKernel | None
 
 
+#: the largest Q-network a model directory may describe (200 MB of float32 weights)
+MAX_Q_PARAMETERS = 50_000_000
+
+
 def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
     """Read a directory written by :func:`train_deep_expert` (tensors with
     ``weights_only=True``); raises ``FileNotFoundError`` naming a missing file."""
@@ -354,6 +360,12 @@ def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
             raise FileNotFoundError(f"{root}: not a model directory; missing {name}")
     card = yaml.safe_load((root / "card.yaml").read_text(encoding="utf-8"))
     spec = card["q_network"]
+    with torch.device("meta"):  # sized before anything is allocated (an edited card)
+        size = sum(p.numel() for p in make_q_network(spec["obs_shape"], spec["num_actions"],
+                                                     spec["hidden"]).parameters())
+    if size > MAX_Q_PARAMETERS:
+        raise ValueError(f"card.yaml's q_network has {size:,} parameters; at most "
+                         f"{MAX_Q_PARAMETERS:,} are loaded")
     q_network = make_q_network(spec["obs_shape"], spec["num_actions"], spec["hidden"])
     q_network.load_state_dict(torch.load(root / "q_network.pt", weights_only=True))
     policy = kernel = None

@@ -21,6 +21,7 @@ from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
 from ..eval.evd import expected_value_difference
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
+from ..irl.maxent import mce_irl, sa_mce_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
 from ..samdp import feature_expectations
@@ -137,10 +138,26 @@ def _joint_samm(problem: Problem, expert: Expert, irl: IRLConfig, demos: DemosCo
     return out, out.features
 
 
+def _maxent(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
+            irl: IRLConfig):
+    """MCE IRL (the clean soft expert, mu~_E read as actual expectations, as Max-Margin IRL
+    reads it) or SA-MCE IRL (the soft policy fed the expert's adversary, believed
+    expectations); exact learner expectations (irl/maxent.py)."""
+    common = dict(temperature=irl.temperature, iterations=irl.mce_steps, tol=irl.tol)
+    if method == "mce":
+        res = mce_irl(problem.samdp, problem.features, expert_mu, **common)
+    else:
+        res = sa_mce_irl(problem.samdp, problem.features, expert_mu, expert.kernel,
+                         reward_on=problem.reward_on, **common)
+    return res.as_irl_result(expert_mu, {"temperature": irl.temperature,
+                                         "reward_on": problem.reward_on})
+
+
 def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None,
                evd: bool = True) -> Outcome:
-    """Run SAMM-IRL or Max-Margin IRL against a trained expert and evaluate it (with
+    """Run SAMM-IRL, Max-Margin IRL, MCE or SA-MCE IRL against a trained expert and
+    evaluate it (with
     ``evd``, also the expected value difference of the recovered reward: two best
     responses and two value iterations more).
 
@@ -169,8 +186,11 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
         solver = make_inner_solver(problem.samdp, "clean", solver=irl.solver, seed=seed)
         result = max_margin_irl(problem.samdp, problem.features, expert_mu, solver=solver,
                                 **kwargs)
+    elif method in ("mce", "sa_mce"):
+        result = _maxent(problem, expert, expert_mu, method, irl)
     else:
-        raise ValueError(f"irl.method must be samm or max_margin; got {method!r}")
+        raise ValueError(f"irl.method must be samm, max_margin, mce or sa_mce; got "
+                         f"{method!r}")
     w = result.w
     recovered = features @ w
     corr = reward_correlation(problem.true_reward, recovered)

@@ -5,11 +5,18 @@
 TorchRL :class:`~neural_samm.samdp.GridEnv`:
 
 - ``s_0 ~ P0``; at step t the agent in true state ``s_t`` takes ``a_t`` (``0 up, 1 down,
-  2 left, 3 right``), receives ``r_t = R(s_t)`` and moves to ``s_{t+1} ~ P(. | s_t, a_t)``.
-- The goal is always terminal here: reaching it ends the episode after its reward is
-  received, i.e. the step taken on the goal pays ``R(goal)`` and returns
-  ``terminated=True`` (so returns equal the tabular values of ``grid.build()`` with
-  ``terminal_goal=True``).
+  2 left, 3 right``) and moves to ``s_{t+1} ~ P(. | s_t, a_t)``. The goal is always terminal.
+- ``reward_timing="arrival"`` (the default, as FrozenLake and MiniGrid): the step pays
+  ``r_t = R(s_{t+1})``, the reward of the cell arrived at, and arriving at the goal ends the
+  episode there (``terminated=True`` with ``R(goal)``). The start cell's reward is never
+  paid (an episode started on the goal pays ``R(goal)`` on its first step and ends). The
+  discounted return from ``s_0`` is ``(V(s_0) - R(s_0)) / gamma`` in expectation, with V the
+  tabular values of ``grid.build()`` (``terminal_goal=True``).
+- ``reward_timing="departure"`` (the tabular convention, :class:`~neural_samm.samdp.GridEnv`
+  and the exact solvers): the step pays ``r_t = R(s_t)``, the reward of the cell left, and
+  the step taken *on* the goal pays ``R(goal)`` and returns ``terminated=True``; the
+  discounted return from ``s_0`` is ``V(s_0)`` in expectation. ``docs/environments.md``
+  gives both relations.
 - ``truncated=True`` once ``max_steps`` steps have been taken (``None``: never).
 - ``info["state"]`` is the true state index (the observation may be perturbed by a wrapper).
 
@@ -44,9 +51,11 @@ from .torch_env import (
     transition_cdf,
 )
 
-__all__ = ["ENV_ID", "GridGymEnv", "register_envs"]
+__all__ = ["ENV_ID", "REWARD_TIMINGS", "GridGymEnv", "register_envs"]
 
 
+#: when a step pays its reward (see the module docs)
+REWARD_TIMINGS = ("arrival", "departure")
 _SPEC_FIELDS = ("rows", "cols", "goal", "danger", "initial", "slip", "gamma",
                 "perturb_radius", "perturb_goal")
 
@@ -92,6 +101,9 @@ class GridGymEnv(gymnasium.Env):
             cols]``, channels agent, goal, danger); values equal ``grid.observe(s, mode)``.
         reward: ``[S]`` per-state reward R(s) (default +1 goal, -1 danger, 0 elsewhere).
         max_steps: truncation horizon (default 100; ``None``: never).
+        reward_timing: ``"arrival"`` (default: the step pays the reward of the cell arrived
+            at and ends on arrival at the goal) or ``"departure"`` (the tabular convention:
+            the step pays the reward of the cell left); see the module docs.
         render_mode: ``None``, ``"ansi"`` (a text picture: ``A`` agent, ``G`` goal,
             ``X`` danger) or ``"rgb_array"`` (``[rows * 16, cols * 16, 3]`` uint8: agent
             blue, goal green, danger red, free cells light grey, grid lines dark), for
@@ -105,7 +117,7 @@ class GridGymEnv(gymnasium.Env):
 
     Raises:
         ValueError: naming the field (a spec field, ``obs_mode``, ``reward``, ``max_steps``,
-            ``render_mode``).
+            ``render_mode``, ``reward_timing``).
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
@@ -116,13 +128,17 @@ class GridGymEnv(gymnasium.Env):
                  gamma: float | None = None, perturb_radius: int | None = None,
                  perturb_goal: bool | None = None, *, grid: GridWorld | None = None,
                  obs_mode: str = "coords", reward=None, max_steps: int | None = 100,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, reward_timing: str = "arrival") -> None:
         given = dict(rows=rows, cols=cols, goal=goal, danger=danger, initial=initial,
                      slip=slip, gamma=gamma, perturb_radius=perturb_radius,
                      perturb_goal=perturb_goal)
         self.grid = _spec(grid, given)
         self.obs_mode = check_obs_mode(obs_mode)
         self.max_steps = _check_max_steps(max_steps)
+        if reward_timing not in REWARD_TIMINGS:
+            raise ValueError(f"reward_timing must be one of {', '.join(REWARD_TIMINGS)}; got "
+                             f"{reward_timing!r}")
+        self.reward_timing = reward_timing
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{', '.join(self.metadata['render_modes'])}; got {render_mode!r}")
@@ -187,12 +203,18 @@ class GridGymEnv(gymnasium.Env):
             raise ValueError(f"action must be one of 0..{self.action_space.n - 1} "
                              f"({', '.join(ACTION_NAMES)}), got {action!r}")
         s, a = self._state, int(action)
-        reward = float(self.reward_table[s])
-        terminated = bool(self._terminal[s])
         cdf = self._cdf[s, a]
         m = 0 if cdf.shape[0] == 1 else int(np.searchsorted(cdf, self.np_random.random(),
                                                              side="right"))
-        self._state = int(self._next_state[s, a, m])
+        if self.reward_timing == "departure" or self._terminal[s]:
+            # the reward of the cell left (an arrival episode can only stand on the goal
+            # when it started there: it pays R(goal) and ends, as on arrival)
+            reward, terminated = float(self.reward_table[s]), bool(self._terminal[s])
+            self._state = int(self._next_state[s, a, m])
+        else:  # arrival: the reward of the cell arrived at, which may end the episode
+            self._state = int(self._next_state[s, a, m])
+            reward = float(self.reward_table[self._state])
+            terminated = bool(self._terminal[self._state])
         self._steps += 1
         truncated = self.max_steps is not None and self._steps >= self.max_steps
         return self._obs(self._state), reward, terminated, truncated, self._info()

@@ -90,6 +90,7 @@ def save_checkpoint(path: Path, cfg: DQNConfig, learner: Learner, history: Histo
         "history": {"returns": returns, "successes": successes, "end_frames": end_frames,
                     "losses": losses, "loss_frames": loss_frames},
         "attack": history.attack_tensors(),
+        "selection": history.selection.state_dict(),
     }
     atomic_write(path, lambda fh: torch.save(state, fh), binary=True)
 

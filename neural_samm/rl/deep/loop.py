@@ -26,6 +26,7 @@ from .checkpoint import (
 from .config import DQNConfig, is_int
 from .learner import Learner, build_learner, train_phase
 from .records import DQNResult, History, attack_effect, log_batch
+from .selection import EVAL_SEED_OFFSET, Selection
 
 __all__ = ["train_dqn"]
 
@@ -91,6 +92,9 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
     learner = build_learner(env_fn, cfg, adversary=adversary, obs_kind=obs_kind,
                             device=device, init_q_network=init_q_network)
     history = History() if saved is None else restore_learner(learner, saved, cfg)
+    history.selection = Selection.from_state_dict(None if saved is None
+                                                  else saved.get("selection"))
+    judge = _judge(cfg, env_fn, adversary, learner)
     resumed_from = history.frames
     logger = None
     if log_dir is not None:
@@ -100,14 +104,18 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
     if history.frames < cfg.total_frames:
         _collect_and_learn(learner, history, cfg, saved=saved, ckpt_path=ckpt_path,
                            logger=logger, progress=progress,
-                           stop_after_frames=stop_after_frames)
+                           stop_after_frames=stop_after_frames, judge=judge)
+    sel = history.selection
+    if judge is not None and history.frames >= cfg.total_frames and (
+            not sel.frames or sel.frames[-1] != history.frames):
+        judge(history, logger)  # the last network is a candidate too
     if (ckpt_path is not None and history.frames >= cfg.total_frames
             and history.frames > resumed_from):
         save_checkpoint(ckpt_path, cfg, learner, history)
     wall = time.perf_counter() - t0
     if logger is not None:
         logger.experiment.flush()
-    return _result(learner, history, resumed_from, wall, ckpt_path)
+    return _result(learner, history, resumed_from, wall, ckpt_path, cfg.total_frames)
 
 
 def _checked_config(config: DQNConfig | None, resume: bool, checkpoint_dir,
@@ -124,9 +132,25 @@ def _checked_config(config: DQNConfig | None, resume: bool, checkpoint_dir,
     return cfg
 
 
+def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
+    """``judge(history, logger)``: one greedy evaluation of the live network into
+    ``history.selection`` (:mod:`.selection`), or ``None`` when ``cfg.select_every`` is 0."""
+    if not cfg.select_every:
+        return None
+
+    def judge(history: History, logger) -> None:
+        mean = history.selection.evaluate(
+            learner.q_network, learner.actor, env_fn, adversary,
+            episodes=cfg.select_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
+            frames=history.frames)
+        if logger is not None:
+            logger.log_scalar("eval/return", mean, step=history.frames)
+    return judge
+
+
 def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                        saved: dict | None, ckpt_path: Path | None, logger, progress: bool,
-                       stop_after_frames: int | None) -> None:
+                       stop_after_frames: int | None, judge) -> None:
     """Collect batches and learn from them until ``cfg.total_frames`` (or until the first
     checkpoint boundary at or after ``stop_after_frames``)."""
     from tqdm.auto import tqdm
@@ -151,6 +175,9 @@ def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
             now = time.perf_counter()
             fps, t_batch = data.numel() / max(now - t_batch, 1e-9), now
             _report(bar, logger, learner, history, fps, effect)
+            if judge is not None and history.frames % cfg.select_every == 0 \
+                    and history.frames < total:
+                judge(history, logger)
             if (cfg.checkpoint_every is not None and history.frames % cfg.checkpoint_every == 0
                     and history.frames < total):  # a checkpoint boundary
                 if ckpt_path is not None:
@@ -206,9 +233,14 @@ def _report(bar, logger, learner: Learner, history: History, fps: float,
 
 
 def _result(learner: Learner, history: History, resumed_from: int, wall: float,
-            ckpt_path: Path | None) -> DQNResult:
+            ckpt_path: Path | None, total: int) -> DQNResult:
+    """The run's :class:`DQNResult`; a finished run with evaluations returns its best
+    snapshot (:mod:`.selection`), an interrupted one its live network."""
     returns, successes, end_frames = history.episodes()
     losses, loss_frames = history.loss_tensors()
+    sel = history.selection
+    if sel.best_state is not None and history.frames >= total:
+        learner.q_network.load_state_dict(sel.best_state)
     return DQNResult(
         q_network=learner.q_network,
         policy=QValueActor(learner.q_network, in_keys=["observation"],
@@ -219,4 +251,7 @@ def _result(learner: Learner, history: History, resumed_from: int, wall: float,
         frames_per_second=(history.frames - resumed_from) / max(wall, 1e-9),
         train_seconds=history.train_seconds, attack=history.attack_tensors(),
         resumed_from=resumed_from,
+        eval_frames=torch.tensor(sel.frames, dtype=torch.int64),
+        eval_returns=torch.tensor(sel.returns, dtype=torch.float32),
+        selected_frames=sel.best_frames if sel.best_state is not None else None,
         checkpoint_path=ckpt_path if ckpt_path is not None and ckpt_path.exists() else None)

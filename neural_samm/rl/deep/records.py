@@ -22,6 +22,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor, nn
 
+from .selection import Selection
+
 if TYPE_CHECKING:
     from torchrl.modules import QValueActor
 
@@ -56,6 +58,10 @@ class DQNResult:
             ``"clean_observation"`` key): ``q_abs_diff``, ``action_changed``,
             ``value_loss`` (see :func:`attack_effect`), and ``frames``.
         resumed_from: frames of the checkpoint resumed from (0 for a fresh run).
+        eval_frames, eval_returns: ``[K]`` frame counter and mean greedy return of each
+            evaluation (``DQNConfig.select_every``; empty without).
+        selected_frames: the frame counter of the snapshot ``q_network`` holds, the best
+            evaluated one (:mod:`~neural_samm.rl.deep.selection`); ``None``: the last.
         checkpoint_path: the last checkpoint written or read, if any.
     """
 
@@ -73,6 +79,9 @@ class DQNResult:
     train_seconds: float = 0.0
     attack: dict[str, Tensor] = field(default_factory=dict)
     resumed_from: int = 0
+    eval_frames: Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.int64))
+    eval_returns: Tensor = field(default_factory=lambda: torch.zeros(0))
+    selected_frames: int | None = None
     checkpoint_path: Path | None = None
 
 
@@ -88,6 +97,8 @@ class History:
         losses, loss_frames: mean loss of each training phase and the frame counter then.
         attack: attack-effect history (``q_abs_diff``, ``action_changed``, ``value_loss``,
             ``frames``), one entry per batch.
+        selection: the greedy evaluations and the best snapshot
+            (:class:`~neural_samm.rl.deep.selection.Selection`).
         last_episodes: ``(returns, successes)`` of the newest batch, or ``None`` when no
             episode ended in it.
         train_seconds: wall time spent in training phases by this call.
@@ -101,6 +112,7 @@ class History:
     losses: list[float] = field(default_factory=list)
     loss_frames: list[int] = field(default_factory=list)
     attack: dict[str, list[float]] = field(default_factory=dict)
+    selection: Selection = field(default_factory=Selection)
     last_episodes: tuple[Tensor, Tensor] | None = None
     train_seconds: float = 0.0
 

@@ -1,0 +1,115 @@
+"""Robust training of deep experts on CartPole: plain DQN, DQN trained under attack and
+SA-DQN, each scored clean and under PGD at several radii (issue 11; prints JSON).
+
+What it runs, per seed, with the job's code (``neural-samm train-expert`` on
+``configs/expert_cartpole_critic.yaml``, the CartPole preset, 50k frames, best-snapshot
+selection as the preset does it), one model per training mode:
+
+- ``plain``: no attack while training (the critic adversary at eps 0, which is the identity:
+  ``tests/test_evaluate.py`` checks it);
+- ``under_attack``: the critic's PGD on the learner's live Q-network at the config's eps
+  (0.05) while training: the agent acts on and learns from perturbed observations;
+- ``sa_dqn``: clean training plus SA-DQN's hinge regulariser (``dqn.robust: sa_pgd``; Zhang
+  et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults, not tuned).
+
+Each model is then scored by ``neural-samm evaluate``'s code (``evaluate_model``): the greedy
+return over ``--episodes`` episodes under the critic's PGD on the model's own Q-network at
+each radius of ``--eps`` (eps 0: clean), with ``--pgd-steps`` signed-gradient steps
+(default 10; the training attack of ``under_attack`` takes the config's 1). Mean and spread
+over seeds per mode and radius are in ``summary``.
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/robustness.py --seeds 0 1 2          # ~5 min a model, 1 core
+    .venv/bin/python benchmarks/robustness.py --seeds 0 --frames 4096 --episodes 3  # a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "expert_cartpole_critic.yaml"
+MODES = {
+    "plain": ["adversary.eps=0.0"],
+    "under_attack": [],
+    "sa_dqn": ["adversary.eps=0.0", "dqn.robust=sa_pgd"],
+}
+
+
+def _one(mode: str, seed: int, frames: int | None, episodes: int, eps: list[float],
+         pgd_steps: int, work: Path) -> dict:
+    from neural_samm.config import load_config
+    from neural_samm.jobs.deep_expert import train_deep_expert
+    from neural_samm.jobs.evaluate import evaluate_model
+
+    overrides = [*MODES[mode], f"seed={seed}", f"name=robustness_{mode}_{seed}",
+                 "dqn.demo_episodes=1"]
+    if frames is not None:
+        overrides.append(f"dqn.frames={frames}")
+    cfg = load_config(CONFIG, overrides)
+    model = work / f"{mode}_{seed}"
+    t0 = time.perf_counter()
+    expert = train_deep_expert(cfg, model, progress=False, command="benchmarks/robustness.py")
+    wall = time.perf_counter() - t0
+    ev = evaluate_model(model, work / f"{mode}_{seed}_eval", episodes=episodes,
+                        attacks=["critic"], eps=eps, seed=20_000 + seed, pgd_steps=pgd_steps)
+    return {"mode": mode, "seed": seed, "train_wall_seconds": round(wall, 1),
+            "selected_frames": expert.result.selected_frames,
+            "returns": {e: v["mean_return"] for e, v in ev.table["critic"].items()}}
+
+
+def _summary(runs: list[dict], eps: list[float]) -> dict:
+    out: dict = {}
+    for mode in MODES:
+        rows = [r for r in runs if r["mode"] == mode]
+        if not rows:
+            continue
+        out[mode] = {}
+        for e in (f"{x:g}" for x in eps):
+            xs = [r["returns"][e] for r in rows]
+            out[mode][e] = {"mean": statistics.fmean(xs),
+                            "std": statistics.pstdev(xs) if len(xs) > 1 else 0.0,
+                            "min": min(xs), "by_seed": xs}
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
+    p.add_argument("--eps", type=float, nargs="+", default=[0.0, 0.025, 0.05, 0.1])
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--frames", type=int, default=None, help="override the preset's 50k")
+    p.add_argument("--pgd-steps", type=int, default=10, help="steps of the evaluation's PGD")
+    p.add_argument("--out", default=None, help="also write the JSON here")
+    args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    runs = []
+    with tempfile.TemporaryDirectory(prefix="robustness-") as tmp:
+        for seed in args.seeds:
+            for mode in args.modes:
+                runs.append(_one(mode, seed, args.frames, args.episodes, args.eps,
+                                 args.pgd_steps, Path(tmp)))
+                print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
+    out = {"env": "CartPole-v1", "attack": "critic (PGD on the model's own Q-network)",
+           "pgd_steps": args.pgd_steps,
+           "config": str(CONFIG.relative_to(ROOT)), "episodes": args.episodes,
+           "frames": args.frames or "preset", "runs": runs,
+           "summary": _summary(runs, args.eps)}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()

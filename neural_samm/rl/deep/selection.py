@@ -1,0 +1,100 @@
+"""Keeping the best Q-network a run passed through, judged by greedy evaluation episodes.
+
+Why: DQN's return on CartPole with rl-baselines3-zoo's tuned hyper-parameters is not
+monotone in training time. Every run reaches 500 at some point and many lose it again
+before the 50k-frame budget ends (the replay buffer fills with near-upright states and the
+Q-values of the rest drift); stable-baselines3's DQN does the same with the same
+hyper-parameters (``benchmarks/dqn_returns.py`` measures both side by side). What
+rl-baselines3-zoo publishes is the best model of its ``EvalCallback``; this is that rule,
+made exact and resumable:
+
+- every ``DQNConfig.select_every`` frames and at the end, the greedy policy plays
+  ``select_episodes`` whole episodes in a fresh copy of the training conditions
+  (``env_fn()`` with the adversary's transform over the live Q-network, when there is one),
+  always from the same seed (``config.seed + EVAL_SEED_OFFSET``): every snapshot faces the
+  same start states and adversary draws;
+- the snapshot with the highest mean return is kept (ties: the later one, which has had
+  more training) and is what the run returns;
+- the evaluation runs inside :func:`torch.random.fork_rng`, in an env of its own, so the
+  training run draws the same numbers with and without it, and the checkpoint holds the
+  evaluations and the kept weights, so a resumed run returns the same network.
+
+The episodes judged here are not the ones a report uses: ``neural-samm evaluate`` and the
+benchmarks play other seeds.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torchrl.envs import EnvBase, Transform
+
+from .evaluate import evaluate_policy
+
+__all__ = ["EVAL_SEED_OFFSET", "Selection"]
+
+#: evaluation episodes are seeded ``config.seed + EVAL_SEED_OFFSET`` (the training env is
+#: seeded ``config.seed + frames``: the two meet only in a run of 10^7 frames)
+EVAL_SEED_OFFSET = 10_000_000
+
+
+@dataclass
+class Selection:
+    """The evaluations of a run so far and the best snapshot.
+
+    Attributes:
+        frames: frame counter at each evaluation.
+        returns: mean greedy return of each evaluation.
+        best_return: the highest of ``returns`` (``-inf`` before the first).
+        best_frames: the frame counter of the kept snapshot (-1 before the first).
+        best_state: the kept Q-network's ``state_dict`` (``None`` before the first).
+    """
+
+    frames: list[int] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    best_return: float = -math.inf
+    best_frames: int = -1
+    best_state: dict | None = None
+
+    def evaluate(self, q_network: nn.Module, actor, env_fn: Callable[[], EnvBase],
+                 adversary: Callable[[nn.Module], Transform] | None, *, episodes: int,
+                 seed: int, frames: int) -> float:
+        """Play ``episodes`` greedy episodes with ``actor`` (over ``q_network``), record the
+        mean return at ``frames`` and keep a copy of ``q_network`` when it is the best so
+        far; returns the mean return."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            env = env_fn()
+            if adversary is not None:
+                env = env.append_transform(adversary(q_network))
+            try:
+                mean = float(evaluate_policy(env, actor, episodes=episodes,
+                                             seed=seed).mean_return)
+            finally:
+                env.close()
+        self.frames.append(int(frames))
+        self.returns.append(mean)
+        if mean >= self.best_return:
+            self.best_return, self.best_frames = mean, int(frames)
+            self.best_state = copy.deepcopy(q_network.state_dict())
+        return mean
+
+    def state_dict(self) -> dict:
+        """What a checkpoint holds of it (tensors and plain numbers)."""
+        return {"frames": list(self.frames), "returns": list(self.returns),
+                "best_return": self.best_return, "best_frames": self.best_frames,
+                "best_state": self.best_state}
+
+    @classmethod
+    def from_state_dict(cls, state: dict | None) -> Selection:
+        if not state:
+            return cls()
+        return cls(frames=[int(f) for f in state["frames"]],
+                   returns=[float(r) for r in state["returns"]],
+                   best_return=float(state["best_return"]),
+                   best_frames=int(state["best_frames"]), best_state=state["best_state"])
