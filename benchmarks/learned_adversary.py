@@ -4,12 +4,14 @@ For each grid and seed: the victim is the epsilon-greedy (0.1) optimal clean pol
 grid's default reward (+1 goal, -1 danger); the adversary is learned by DQN over the B(s)
 choices in its MDP (:func:`neural_samm.adversaries.learned.learn_adversary`, the grid DQN
 preset at 20480 frames, coords observations of the true state: settings kept after tune
-seeds 100-102 on the paper grid, where they gave a 2.4% mean value gap; nothing here was
+seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|; nothing here was
 chosen on the grids and seeds below). Reported per run: the victim's value clean, under the
 learned adversary, under the exact optimal one (``solve_optimal_adversary``, Eq. 6) and
-under the uniform adversary over B(s); ``gap`` = |V_learned - V_opt| / |V_opt| and
-``damage`` = (V_clean - V_learned) / (V_clean - V_opt), the fraction of the optimal
-attack's harm the learned one does.
+under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) / (V_clean - V_opt),
+the fraction of the optimal attack's harm the learned one does, and ``shortfall`` =
+1 - damage, the learned adversary's value gap as a fraction of the optimal attack's effect
+("within 5%" means shortfall <= 0.05). ``gap`` = |V_learned - V_opt| / |V_opt| is recorded
+too; it is meaningless where V_opt is near 0, as on several family layouts.
 
 Grids: the paper's 5 x 5 (terminal goal) and paper-style family layouts 2000-2004
 (``samdp.GridFamily``, 7x7-10x10).
@@ -52,6 +54,7 @@ def _case(name: str, grid, seed: int, frames: int) -> dict:
             "learned": la.value, "optimal": exact, "uniform": uniform,
             "gap": abs(la.value - exact) / abs(exact),
             "damage": (clean - la.value) / (clean - exact),
+            "shortfall": (la.value - exact) / (clean - exact),
             "wall_seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -64,6 +67,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
+
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     from neural_samm.samdp import paper_grid
     from neural_samm.samdp.families import GridFamily
@@ -76,10 +81,10 @@ def main() -> None:
         for seed in args.seeds:
             runs.append(_case(name, grid, seed, args.frames))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-    gaps = [r["gap"] for r in runs]
+    short = [r["shortfall"] for r in runs]
     out = {"runs": runs, "summary": {
-        "gap_mean": statistics.fmean(gaps), "gap_max": max(gaps),
-        "runs_within_5_percent": sum(g <= 0.05 for g in gaps), "runs": len(runs),
+        "shortfall_mean": statistics.fmean(short), "shortfall_max": max(short),
+        "runs_within_5_percent": sum(x <= 0.05 for x in short), "runs": len(runs),
         "damage_mean": statistics.fmean(r["damage"] for r in runs),
         "damage_min": min(r["damage"] for r in runs)}}
     print(json.dumps(out, indent=2))

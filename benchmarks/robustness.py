@@ -15,8 +15,10 @@ selection as the preset does it), one model per training mode:
 Each model is then scored by ``neural-samm evaluate``'s code (``evaluate_model``): the greedy
 return over ``--episodes`` episodes under the critic's PGD on the model's own Q-network at
 each radius of ``--eps`` (eps 0: clean), with ``--pgd-steps`` signed-gradient steps
-(default 10; the training attack of ``under_attack`` takes the config's 1). Mean and spread
-over seeds per mode and radius are in ``summary``.
+(default 10; the training attack of ``under_attack`` takes the config's 1), for each PGD
+objective of ``--objectives`` (``adversary.pgd_objective``: the Q-value of the clean greedy
+action, the config's, or SA-DQN's cross-entropy towards the worst action). Mean and spread
+over seeds per mode, objective and radius are in ``summary``.
 
 Run from the repository root::
 
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import statistics
 import sys
 import tempfile
@@ -36,6 +39,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "expert_cartpole_critic.yaml"
+OBJECTIVES = ("clean_action_q", "target_cross_entropy")
 MODES = {
     "plain": ["adversary.eps=0.0"],
     "under_attack": [],
@@ -44,7 +48,7 @@ MODES = {
 
 
 def _one(mode: str, seed: int, frames: int | None, episodes: int, eps: list[float],
-         pgd_steps: int, work: Path) -> dict:
+         pgd_steps: int, objectives: list[str], work: Path) -> dict:
     from neural_samm.config import load_config
     from neural_samm.jobs.deep_expert import train_deep_expert
     from neural_samm.jobs.evaluate import evaluate_model
@@ -58,25 +62,30 @@ def _one(mode: str, seed: int, frames: int | None, episodes: int, eps: list[floa
     t0 = time.perf_counter()
     expert = train_deep_expert(cfg, model, progress=False, command="benchmarks/robustness.py")
     wall = time.perf_counter() - t0
-    ev = evaluate_model(model, work / f"{mode}_{seed}_eval", episodes=episodes,
-                        attacks=["critic"], eps=eps, seed=20_000 + seed, pgd_steps=pgd_steps)
+    returns = {}
+    for objective in objectives:
+        ev = evaluate_model(model, work / f"{mode}_{seed}_{objective}", episodes=episodes,
+                            attacks=["critic"], eps=eps, seed=20_000 + seed,
+                            pgd_steps=pgd_steps, pgd_objective=objective)
+        returns[objective] = {e: v["mean_return"] for e, v in ev.table["critic"].items()}
     return {"mode": mode, "seed": seed, "train_wall_seconds": round(wall, 1),
-            "selected_frames": expert.result.selected_frames,
-            "returns": {e: v["mean_return"] for e, v in ev.table["critic"].items()}}
+            "selected_frames": expert.result.selected_frames, "returns": returns}
 
 
-def _summary(runs: list[dict], eps: list[float]) -> dict:
+def _summary(runs: list[dict], eps: list[float], objectives: list[str]) -> dict:
     out: dict = {}
     for mode in MODES:
         rows = [r for r in runs if r["mode"] == mode]
         if not rows:
             continue
         out[mode] = {}
-        for e in (f"{x:g}" for x in eps):
-            xs = [r["returns"][e] for r in rows]
-            out[mode][e] = {"mean": statistics.fmean(xs),
-                            "std": statistics.pstdev(xs) if len(xs) > 1 else 0.0,
-                            "min": min(xs), "by_seed": xs}
+        for objective in objectives:
+            out[mode][objective] = {}
+            for e in (f"{x:g}" for x in eps):
+                xs = [r["returns"][objective][e] for r in rows]
+                out[mode][objective][e] = {
+                    "mean": statistics.fmean(xs), "min": min(xs), "by_seed": xs,
+                    "std": statistics.pstdev(xs) if len(xs) > 1 else 0.0}
     return out
 
 
@@ -88,23 +97,27 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--frames", type=int, default=None, help="override the preset's 50k")
     p.add_argument("--pgd-steps", type=int, default=10, help="steps of the evaluation's PGD")
+    p.add_argument("--objectives", nargs="+", default=list(OBJECTIVES), choices=OBJECTIVES,
+                   help="what the evaluation's PGD minimises (adversary.pgd_objective)")
     p.add_argument("--out", default=None, help="also write the JSON here")
     args = p.parse_args()
     import torch
+    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
 
     torch.set_num_threads(1)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     runs = []
     with tempfile.TemporaryDirectory(prefix="robustness-") as tmp:
         for seed in args.seeds:
             for mode in args.modes:
                 runs.append(_one(mode, seed, args.frames, args.episodes, args.eps,
-                                 args.pgd_steps, Path(tmp)))
+                                 args.pgd_steps, args.objectives, Path(tmp)))
                 print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
     out = {"env": "CartPole-v1", "attack": "critic (PGD on the model's own Q-network)",
            "pgd_steps": args.pgd_steps,
            "config": str(CONFIG.relative_to(ROOT)), "episodes": args.episodes,
            "frames": args.frames or "preset", "runs": runs,
-           "summary": _summary(runs, args.eps)}
+           "summary": _summary(runs, args.eps, args.objectives)}
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:

@@ -7,7 +7,7 @@
     neural-samm train-expert --config FILE [--out DIR] [--resume] [key=value ...]
     neural-samm ablate [--config FILE] [--out DIR] [--workers N] [--backend process|ray] [k=v]
     neural-samm evaluate --model DIR [--out DIR] [--episodes N] [--attacks a,b] [--eps e,f]
-                         [--pgd-steps K]
+                         [--pgd-steps K] [--pgd-objective clean_action_q|target_cross_entropy]
 
 Every job takes ``key.sub=value`` overrides (e.g. ``irl.iterations=5``, before or after
 the options) and writes its run directory under ``runs/<name>/`` unless ``--out`` says
@@ -168,7 +168,8 @@ def _evaluate(args) -> int:
     out = Path(args.out) if args.out is not None else Path("runs") / f"evaluate_{name}"
     with claimed_run_dir(args.out, f"evaluate_{name}", overwrite=args.overwrite) as work:
         ev = evaluate_model(args.model, work, episodes=args.episodes, attacks=attacks,
-                            eps=eps, seed=args.seed, pgd_steps=args.pgd_steps)
+                            eps=eps, seed=args.seed, pgd_steps=args.pgd_steps,
+                            pgd_objective=args.pgd_objective)
     print(format_evaluation(ev))
     print(f"Run directory: {out} (evaluation.json, robustness.png)")
     return 0
@@ -222,6 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--pgd-steps", type=_positive_int, default=None,
                            help="steps of the PGD attack (continuous observations; default: "
                                 "the model's adversary.pgd_steps)")
+            p.add_argument("--pgd-objective", default=None,
+                           choices=("clean_action_q", "target_cross_entropy"),
+                           help="what PGD minimises (default: the model's "
+                                "adversary.pgd_objective)")
             p.add_argument("--seed", type=int, default=0, help="seed of the rollouts")
         if name == "ablate":
             p.add_argument("--backend", choices=("process", "ray"), default="process",

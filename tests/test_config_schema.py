@@ -130,9 +130,11 @@ def test_an_unregistered_kind_is_refused():
 def test_builtin_kind_keys():
     critic = parse_config({"env": {"kind": "cartpole"},
                            "adversary": {"kind": "critic", "eps": 0.05, "pgd_steps": 1}})
-    assert critic.adversary.options() == {"eps": 0.05, "mode": "value", "pgd_steps": 1}
-    assert "adversary.tol: unknown key; allowed: kind, eps, mode, pgd_steps" in _message(
-        {"adversary": {"kind": "critic", "tol": 1}})
+    assert critic.adversary.options() == {"eps": 0.05, "mode": "value", "pgd_steps": 1,
+                                          "pgd_objective": "clean_action_q"}
+    assert ("adversary.tol: unknown key; allowed: kind, eps, mode, pgd_steps, pgd_objective"
+            in _message(
+        {"adversary": {"kind": "critic", "tol": 1}}))
     assert "adversary.mode: 'Q' is not one of value, q" in _message(
         {"adversary": {"kind": "critic", "mode": "Q"}})
     # switching kinds with replace starts from the new kind's defaults

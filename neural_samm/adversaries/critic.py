@@ -30,6 +30,11 @@ class CriticParams(EpsParams):
     pgd_steps: PosInt = Field(10, json_schema_extra={"env": "continuous"},
                            description="signed-gradient steps of the PGD attack on the "
                                        "Q-network (continuous observations only)")
+    pgd_objective: Literal["clean_action_q", "target_cross_entropy"] = Field(
+        "clean_action_q", json_schema_extra={"env": "continuous"},
+        description="what PGD minimises: the Q-value of the clean greedy action, or the "
+                    "cross-entropy towards the worst clean action (SA-DQN's attack; it flips "
+                    "more actions) (continuous observations only)")
 
 
 class CriticAdversary(Adversary):
@@ -110,7 +115,8 @@ class CriticAdversary(Adversary):
         from .ball_attacks import PGDAttack
 
         return PGDAttack(q_network, self.params.eps, steps=self.params.pgd_steps, low=low,
-                         high=high, seed=seed)
+                         high=high, seed=seed,
+                         targeted=self.params.pgd_objective == "target_cross_entropy")
 
     def __repr__(self) -> str:
         return f"CriticAdversary(mode={self.mode!r})"

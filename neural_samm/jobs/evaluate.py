@@ -101,10 +101,11 @@ def _attacks(cfg: ExperimentConfig, requested: list[str] | None) -> list[tuple[s
 def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                    episodes: int = 20, attacks: list[str] | None = None,
                    eps: list[float] | None = None, seed: int = 0,
-                   pgd_steps: int | None = None) -> Evaluation:
+                   pgd_steps: int | None = None,
+                   pgd_objective: str | None = None) -> Evaluation:
     """Evaluate the model in ``model_dir`` (see the module docs) into ``out_dir``;
-    ``pgd_steps`` replaces the model's ``adversary.pgd_steps`` for the critic's PGD on
-    continuous observations."""
+    ``pgd_steps`` and ``pgd_objective`` replace the model's ``adversary.pgd_steps`` /
+    ``adversary.pgd_objective`` for the critic's PGD on continuous observations."""
     from torchrl.modules import QValueActor
 
     from ..rl.deep import evaluate_policy
@@ -114,12 +115,16 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         raise ConfigError([f"--episodes: an int >= 1, got {episodes!r}"], "command line")
     cfg, loaded = check_model_dir(model_dir)
     grid = cfg.env.kind != "cartpole"
-    if grid and pgd_steps is not None:
-        raise ConfigError(["--pgd-steps: a grid's attacks choose within B(s); PGD steps "
-                           "apply to continuous observations"], "command line")
-    if pgd_steps is not None and "pgd_steps" not in cfg.adversary.options():
-        raise ConfigError([f"--pgd-steps: the model's adversary ({cfg.adversary.kind}) has no "
-                           "PGD steps"], "command line")
+    pgd = {k: v for k, v in (("pgd_steps", pgd_steps), ("pgd_objective", pgd_objective))
+           if v is not None}
+    for key in pgd:
+        flag = "--" + key.replace("_", "-")
+        if grid:
+            raise ConfigError([f"{flag}: a grid's attacks choose within B(s); PGD applies "
+                               "to continuous observations"], "command line")
+        if key not in cfg.adversary.options():
+            raise ConfigError([f"{flag}: the model's adversary ({cfg.adversary.kind}) has no "
+                               "PGD"], "command line")
     if grid and eps:
         raise ConfigError(["--eps: a grid's attacks choose within B(s) "
                            f"(env.perturb_radius {cfg.env.perturb_radius}); eps is the radius "
@@ -134,7 +139,7 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         table[name] = {}
         for e in ([None] if grid else radii):
             run = cfg if e is None else cfg.replace(adversary=cfg.adversary.replace(
-                eps=e, **({} if pgd_steps is None else {"pgd_steps": pgd_steps})))
+                eps=e, **pgd))
             torch.manual_seed(seed)
             env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1, seed)
             actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
