@@ -4,8 +4,8 @@ For each grid and seed: the victim is the epsilon-greedy (0.1) optimal clean pol
 grid's default reward (+1 goal, -1 danger); the adversary is learned by DQN over the B(s)
 choices in its MDP (:func:`neural_samm.adversaries.learned.learn_adversary`, the grid DQN
 preset at 20480 frames, coords observations of the true state: settings kept after tune
-seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|; nothing here was
-chosen on the grids and seeds below). Reported per run: the victim's value clean, under the
+seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|;
+nothing here was chosen on the grids and seeds below). Reported per run: the victim's value clean, under the
 learned adversary, under the exact optimal one (``solve_optimal_adversary``, Eq. 6) and
 under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) / (V_clean - V_opt),
 the fraction of the optimal attack's harm the learned one does, and ``shortfall`` =
