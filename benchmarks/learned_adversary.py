@@ -6,8 +6,8 @@ choices in its MDP (:func:`neural_samm.adversaries.learned.learn_adversary`, the
 preset at 20480 frames, coords observations of the true state: settings kept after tune
 seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|;
 nothing here was chosen on the grids and seeds below). Reported per run: the victim's
-value clean, under the learned adversary, under the exact optimal one (``solve_optimal_adversary``, Eq. 6) and
-under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) / (V_clean - V_opt),
+value clean, under the learned adversary, under the exact optimal one
+(``solve_optimal_adversary``, Eq. 6) and under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) / (V_clean - V_opt),
 the fraction of the optimal attack's harm the learned one does, and ``shortfall`` =
 1 - damage, the learned adversary's value gap as a fraction of the optimal attack's effect
 ("within 5%" means shortfall <= 0.05). ``gap`` = |V_learned - V_opt| / |V_opt| is recorded
