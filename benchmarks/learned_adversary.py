@@ -5,13 +5,15 @@ grid's default reward (+1 goal, -1 danger); the adversary is learned by DQN over
 choices in its MDP (:func:`neural_samm.adversaries.learned.learn_adversary`, the grid DQN
 preset at 20480 frames, coords observations of the true state: settings kept after tune
 seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|;
-nothing here was chosen on the grids and seeds below). Reported per run: the victim's
-value clean, under the learned adversary, under the exact optimal one
-(``solve_optimal_adversary``, Eq. 6) and under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) / (V_clean - V_opt),
-the fraction of the optimal attack's harm the learned one does, and ``shortfall`` =
-1 - damage, the learned adversary's value gap as a fraction of the optimal attack's effect
-("within 5%" means shortfall <= 0.05). ``gap`` = |V_learned - V_opt| / |V_opt| is recorded
-too; it is meaningless where V_opt is near 0, as on several family layouts.
+nothing here was chosen on the grids and seeds below).
+
+Reported per run: the victim's value clean, under the learned adversary, under the exact
+optimal one (``solve_optimal_adversary``, Eq. 6) and under the uniform adversary over B(s);
+``damage`` = (V_clean - V_learned) / (V_clean - V_opt), the fraction of the optimal attack's
+harm the learned one does; ``shortfall`` = 1 - damage, the learned adversary's value gap as
+a fraction of the optimal attack's effect ("within 5%": shortfall <= 0.05). ``gap`` =
+|V_learned - V_opt| / |V_opt| is recorded too; it means little where V_opt is near 0, as on
+several family layouts.
 
 Grids: the paper's 5 x 5 (terminal goal) and paper-style family layouts 2000-2004
 (``samdp.GridFamily``, 7x7-10x10).
