@@ -10,13 +10,13 @@ and the wall time.
 
 The anchor runs in the same command, seed by seed between the project's runs:
 stable-baselines3's ``DQN`` with the same rl-zoo hyper-parameters (``peers/sb3_dqn.py``, in
-the peers' own virtualenv made by ``bash peers/make_venv.sh``; ``--peer PYTHON`` picks the
+the peers' own virtualenv made by ``bash peers/make_venv.sh sb3``; ``--peer PYTHON`` picks the
 interpreter, ``--peer none`` skips it), its final model evaluated greedily over the same
 number of episodes.
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::
 
-    bash peers/make_venv.sh
+    bash peers/make_venv.sh sb3
     .venv/bin/python benchmarks/dqn_returns.py --seeds 0 1 2 3 4     # ~2 min a run, 1 core
     .venv/bin/python benchmarks/dqn_returns.py --seeds 0 --set '{"select_every": null}'
 """
@@ -78,11 +78,11 @@ def main() -> None:
     p.add_argument("--set", default="{}", help="JSON of DQNConfig fields to override")
     p.add_argument("--out", default=None, help="also write the JSON here")
     p.add_argument("--peer", default=None, help="python of the peers' virtualenv (default "
-                   "peers/.venv/bin/python when it exists; 'none': skip stable-baselines3)")
+                   "peers/.venv-sb3/bin/python when it exists; 'none': skip stable-baselines3)")
     args = p.parse_args()
     peer = args.peer
     if peer is None:
-        default = Path(__file__).resolve().parents[1] / "peers" / ".venv" / "bin" / "python"
+        default = Path(__file__).resolve().parents[1] / "peers" / ".venv-sb3" / "bin" / "python"
         peer = str(default) if default.exists() else "none"
     torch.set_num_threads(1)
     import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)

@@ -1,8 +1,8 @@
 """stable-baselines3's DQN on CartPole-v1 with rl-baselines3-zoo's tuned hyper-parameters:
 the anchor of ``benchmarks/dqn_returns.py``. Runs in the peers' own virtualenv
-(``peers/make_venv.sh``), never in the project's: SB3 pins its own gymnasium.
+(``bash peers/make_venv.sh sb3``), never in the project's: SB3 pins its own gymnasium.
 
-Usage: ``peers/.venv/bin/python peers/sb3_dqn.py --seed S [--frames N] [--episodes E]``;
+Usage: ``peers/.venv-sb3/bin/python peers/sb3_dqn.py --seed S [--frames N] [--episodes E]``;
 prints one JSON line: the greedy return over ``--episodes`` episodes after training (the
 evaluation env seeded ``10000 + S``, as the project's side), the mean of the last 10
 training episodes and the wall time.

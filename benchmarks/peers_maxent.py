@@ -1,0 +1,172 @@
+"""The project's soft-optimal control and MCE IRL against imitation's, on the same tables and
+demonstrations, in one run (issue 12; prints JSON).
+
+1. **Primitives.** On the paper grid (absorbing goal, the default reward) and on a seeded
+   random MDP, the project's :func:`~neural_samm.rl.soft_value_iteration` (infinite horizon,
+   temperature 1) and its discounted state occupancy against imitation's
+   ``mce_partition_fh`` / ``mce_occupancy_measures`` at t = 0 with the same discount and a
+   horizon of ``--horizon`` steps (the truncation error is of order gamma^horizon): max
+   absolute differences of V, pi and the occupancy.
+2. **MCE IRL on a realizable target.** The clean soft expert of the paper grid's true reward:
+   both implementations must find the same reward (up to the constant imitation's bias
+   adds): SCC / PCC between the two recovered rewards.
+3. **MCE IRL on the paper grid's perturbed demonstrations.** The expert of the default
+   config under each adversary; the demonstrations' discounted occupancy of *shown* states
+   (what the observer sees: its features are mu~_E, Eq. 11); the paper's five features.
+   imitation's ``MCEIRL`` (a linear reward net on the five features, Adam, its defaults)
+   and the project's ``mce_irl`` both read that occupancy as if it were the expert's own;
+   ``sa_mce_irl`` feeds the soft policy the adversary. SCC of each recovered reward with the
+   true one. imitation 1.0.1's ``MCEIRL`` plans its soft policy with discount 1 whatever its
+   ``discount`` (its occupancy step calls ``mce_occupancy_measures`` without a policy, which
+   calls ``mce_partition_fh`` with the default discount); ``MCEIRL_policy_discounted`` is the
+   same run with the policy planned with gamma, the objective ``mce_irl`` ascends.
+
+imitation runs in its own virtualenv (``bash peers/make_venv.sh imitation``;
+``peers/imitation_mce.py``), the project's side here; the tables travel as ``.npz`` files.
+
+Run from the repository root::
+
+    bash peers/make_venv.sh imitation
+    .venv/bin/python benchmarks/peers_maxent.py            # about 3 min on 1 core
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _peer(python: str, tables: dict, work: Path, name: str) -> dict:
+    src, dst = work / f"{name}_in.npz", work / f"{name}_out.npz"
+    np.savez(src, **tables)
+    subprocess.run([python, str(ROOT / "peers" / "imitation_mce.py"), str(src), str(dst)],
+                   check=True, capture_output=True, text=True)
+    return dict(np.load(dst))
+
+
+def _tables(samdp, reward, phi, occupancy, horizon: int, mce_iter: int) -> dict:
+    return {"P": samdp.dense_transitions().numpy(), "R": reward.numpy(),
+            "P0": samdp.initial.numpy(), "gamma": samdp.gamma, "horizon": horizon,
+            "phi": phi.numpy(), "occupancy": occupancy.numpy(), "mce_iter": mce_iter}
+
+
+def _primitives(name: str, samdp, reward, python: str, horizon: int, work: Path) -> dict:
+    from neural_samm.rl import soft_value_iteration
+    from neural_samm.samdp import feature_expectations
+
+    soft = soft_value_iteration(samdp, reward, tol=1e-13)
+    eye = torch.eye(samdp.num_states, dtype=torch.float64)
+    occ = feature_expectations(samdp, soft.policy, eye, tol=1e-13).actual
+    peer = _peer(python, _tables(samdp, reward, eye, occ, horizon, 1), work, name)
+    return {"case": name, "states": samdp.num_states, "gamma": samdp.gamma,
+            "max_abs_V": float(np.abs(peer["V0"] - soft.values.numpy()).max()),
+            "max_abs_pi": float(np.abs(peer["pi0"] - soft.policy.numpy()).max()),
+            "max_abs_occupancy": float(np.abs(peer["Dcum"] - occ.numpy()).max())}
+
+
+def _random_mdp(seed: int, S: int = 30, A: int = 3):
+    from neural_samm.samdp import TabularSAMDP
+
+    rng = np.random.default_rng(seed)
+    P = torch.as_tensor(rng.dirichlet(np.full(S, 0.3), size=(S, A)))
+    P0 = torch.as_tensor(rng.dirichlet(np.ones(S)))
+    return TabularSAMDP.from_dense(P, P0, 0.9), torch.as_tensor(rng.normal(size=S))
+
+
+def _irl(adversary: str, seed: int, python: str, horizon: int, mce_iter: int,
+         work: Path) -> dict:
+    from neural_samm.config import parse_config
+    from neural_samm.eval import reward_correlation
+    from neural_samm.irl.maxent import mce_irl, sa_mce_irl
+    from neural_samm.jobs import build_problem
+    from neural_samm.jobs.experts import train_expert
+    from neural_samm.samdp import feature_expectations
+
+    problem = build_problem(parse_config({}, [f"seed={seed}"]))
+    expert = train_expert(problem, adversary, seed=seed)
+    m, phi = problem.samdp, problem.features
+    eye = torch.eye(m.num_states, dtype=torch.float64)
+    shown = feature_expectations(m, expert.result.policy, eye, expert.kernel).believed
+    mu_tilde = shown @ phi  # mu~_E (Eq. 11): the shown states' occupancy times phi
+    peer = _peer(python, _tables(m, problem.true_reward, phi, shown, horizon, mce_iter),
+                 work, f"irl_{adversary}_{seed}")
+    ours = mce_irl(m, phi, mu_tilde)
+    robust = sa_mce_irl(m, phi, mu_tilde, expert.kernel, reward_on=problem.reward_on)
+    scc = {k: reward_correlation(problem.true_reward, torch.as_tensor(r)).scc for k, r in (
+        ("imitation_MCEIRL", peer["reward"]),
+        ("imitation_MCEIRL_policy_discounted", peer["reward_policy_discounted"]),
+        ("neural_samm_mce", phi @ ours.w),
+        ("neural_samm_sa_mce", phi @ robust.w))}
+    return {"adversary": adversary, "seed": seed, "scc": scc,
+            "neural_samm_mce_gap": ours.gaps[-1], "neural_samm_sa_mce_gap": robust.gaps[-1]}
+
+
+def _realizable(python: str, horizon: int, mce_iter: int, work: Path) -> dict:
+    """A clean soft expert of the paper grid's true reward (phi_five . w*): its moments are
+    realizable, so the two MCE IRL implementations must agree on the reward they find."""
+    from neural_samm.config import parse_config
+    from neural_samm.eval import reward_correlation
+    from neural_samm.irl.maxent import mce_irl
+    from neural_samm.jobs import build_problem
+    from neural_samm.rl import soft_value_iteration
+    from neural_samm.samdp import feature_expectations
+
+    problem = build_problem(parse_config({}))
+    m, phi, r = problem.samdp, problem.features, problem.true_reward
+    expert = soft_value_iteration(m, r, tol=1e-13).policy
+    eye = torch.eye(m.num_states, dtype=torch.float64)
+    occ = feature_expectations(m, expert, eye, tol=1e-13).actual
+    peer = _peer(python, _tables(m, r, phi, occ, horizon, mce_iter), work, "realizable")
+    ours = mce_irl(m, phi, occ @ phi, tol=1e-9, iterations=500)
+    theirs = torch.as_tensor(peer["reward_policy_discounted"])
+    return {"ours_gap": ours.gaps[-1], "ours_converged": ours.converged,
+            "scc_ours_vs_true": reward_correlation(r, phi @ ours.w).scc,
+            "scc_imitation_vs_true": reward_correlation(r, theirs).scc,
+            "scc_ours_vs_imitation": reward_correlation(theirs, phi @ ours.w).scc,
+            "pcc_ours_vs_imitation": reward_correlation(theirs, phi @ ours.w).pcc}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--peer", default=str(ROOT / "peers" / ".venv-imitation" / "bin" / "python"))
+    p.add_argument("--horizon", type=int, default=400)
+    p.add_argument("--mce-iter", type=int, default=1000, help="imitation MCEIRL's max_iter")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--adversaries", nargs="+", default=["uniform", "rs", "critic", "optimal"])
+    args = p.parse_args()
+    if not Path(args.peer).exists():
+        sys.exit(f"--peer {args.peer}: not found; run `bash peers/make_venv.sh imitation` first")
+    torch.set_num_threads(1)
+    from neural_samm.samdp import paper_grid
+    from neural_samm.samdp.torch_env import default_reward
+
+    out: dict = {"horizon": args.horizon, "primitives": [], "irl": []}
+    with tempfile.TemporaryDirectory(prefix="peers-") as tmp:
+        work = Path(tmp)
+        g = paper_grid()
+        out["primitives"].append(_primitives("paper_grid", g.build(),
+                                             default_reward(g).double(), args.peer,
+                                             args.horizon, work))
+        out["primitives"].append(_primitives("random_mdp_seed0", *_random_mdp(0), args.peer,
+                                             args.horizon, work))
+        out["realizable"] = _realizable(args.peer, args.horizon, args.mce_iter, work)
+        print(json.dumps(out["realizable"]), file=sys.stderr, flush=True)
+        for adversary in args.adversaries:
+            for seed in args.seeds:
+                out["irl"].append(_irl(adversary, seed, args.peer, args.horizon,
+                                       args.mce_iter, work))
+                print(json.dumps(out["irl"][-1]), file=sys.stderr, flush=True)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
