@@ -22,14 +22,19 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["margin_violation", "sa_regulariser"]
+__all__ = ["margin_gap", "margin_violation", "sa_regulariser"]
+
+
+def margin_gap(q: Tensor, greedy: Tensor) -> Tensor:
+    """``[...]`` max_{a != a*} q[..., a] - q[..., a*] (negative while a* stays greedy)."""
+    q_star = q.gather(-1, greedy.unsqueeze(-1)).squeeze(-1)
+    others = q.masked_fill(nn.functional.one_hot(greedy, q.shape[-1]).bool(), float("-inf"))
+    return others.max(-1).values - q_star
 
 
 def margin_violation(q: Tensor, greedy: Tensor, margin: float = 0.0) -> Tensor:
     """``[...]`` relu(max_{a != a*} q[..., a] - q[..., a*] + margin)."""
-    q_star = q.gather(-1, greedy.unsqueeze(-1)).squeeze(-1)
-    others = q.masked_fill(nn.functional.one_hot(greedy, q.shape[-1]).bool(), float("-inf"))
-    return torch.relu(others.max(-1).values - q_star + margin)
+    return torch.relu(margin_gap(q, greedy) + margin)
 
 
 def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int = 5,
@@ -45,8 +50,10 @@ def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int 
     x = obs.clone()
     for _ in range(steps):
         x.requires_grad_(True)
-        violation = margin_violation(q_network(x), greedy, margin).sum()
-        (grad,) = torch.autograd.grad(violation, x)
+        # ascend the margin gap itself: the hinge's relu has no gradient where the margin
+        # holds, which is everywhere at the clean point when margin = 0
+        gap = margin_gap(q_network(x), greedy).sum()
+        (grad,) = torch.autograd.grad(gap, x)
         with torch.no_grad():
             x = torch.clamp(x + step * grad.sign(), obs - eps, obs + eps)
     return margin_violation(q_network(x.detach()), greedy, margin).mean()
