@@ -77,7 +77,6 @@ def test_robust_settings_are_validated():
 def test_train_dqn_adds_the_regulariser_to_the_td_loss():
     from neural_samm.jobs.deep_expert import cartpole_env
     from neural_samm.rl.deep import train_dqn
-    from neural_samm.rl.deep import train_dqn
 
     base = dict(seed=0, frames=1536, updates_per_batch=8, checkpoint_every=None)
     plain = train_dqn(lambda: cartpole_env(1), DQNConfig.cartpole(**base), progress=False)
