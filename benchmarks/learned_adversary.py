@@ -2,7 +2,7 @@
 
 For each grid and seed: the victim is the epsilon-greedy (0.1) optimal clean policy of the
 grid's default reward (+1 goal, -1 danger); the adversary is learned by DQN over the B(s)
-choices in its MDP (:func:`neural_samm.adversaries.learned.learn_adversary`, the grid DQN
+choices in its MDP (:func:`neural_samm.rl.deep.adversary.learn_adversary`, the grid DQN
 preset at 20480 frames, coords observations of the true state: settings kept after tune
 seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|;
 nothing here was chosen on the grids and seeds below).
@@ -38,9 +38,9 @@ def _case(name: str, grid, seed: int, frames: int) -> dict:
     import torch
 
     from neural_samm.adversaries import make_adversary
-    from neural_samm.adversaries.learned import learn_adversary
     from neural_samm.rl import evaluate, solve_optimal_adversary, value_iteration
     from neural_samm.rl.deep import DQNConfig
+    from neural_samm.rl.deep.adversary import learn_adversary
     from neural_samm.samdp.torch_env import default_reward
 
     m, r = grid.build(), default_reward(grid).double()

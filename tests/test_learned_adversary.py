@@ -1,4 +1,4 @@
-"""The learned adversary (neural_samm.adversaries.learned): its MDP against a hand-worked
+"""The learned adversary (neural_samm.rl.deep.adversary): its MDP against a hand-worked
 corridor, and DQN in it against the exact optimal adversary (solve_optimal_adversary)."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from neural_samm.adversaries.learned import AdversaryMDPEnv, learn_adversary
 from neural_samm.rl import evaluate, solve_optimal_adversary, value_iteration
 from neural_samm.rl.deep import DQNConfig
+from neural_samm.rl.deep.adversary import AdversaryMDPEnv, learn_adversary
 from neural_samm.samdp import GridWorld
 from neural_samm.samdp.torch_env import default_reward
 

@@ -1,5 +1,6 @@
 """Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal, and the
-optimal adversary of a fixed policy learned by DQN in its MDP (:mod:`.learned`).
+optimal adversary of a fixed policy learned by DQN in its MDP (``adversary.kind: learned``;
+its learner is :mod:`neural_samm.rl.deep.adversary`).
 
 One class per kind (:class:`Adversary`), registered by name in
 :data:`neural_samm.registry.ADVERSARIES` (:mod:`.registry`), with a tabular face (a kernel
@@ -24,7 +25,6 @@ _LAZY = {
     **dict.fromkeys(("PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
                      "project_ball"), ".ball_attacks"),
     "ObservationAttack": ".transform",
-    **dict.fromkeys(("AdversaryMDPEnv", "LearnedAdversaryResult", "learn_adversary"), ".learned"),
     "ObservationAttackWrapper": ".gym_wrappers",
 }
 

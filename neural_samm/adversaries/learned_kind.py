@@ -1,6 +1,8 @@
 """``adversary.kind: learned``: the optimal adversary of the agent's policy, learned by DQN
-in the adversary's MDP (:mod:`.learned`; Zhang et al. 2021, ATLA) instead of solved from the
-tables (``optimal``). A separate module so that registering the kind does not import TorchRL.
+in the adversary's MDP (:mod:`neural_samm.rl.deep.adversary`; Zhang et al. 2021, ATLA)
+instead of solved from the tables (``optimal``). A separate module so that registering the
+kind does not import TorchRL. Its tabular face still imports the deep learner (layer 2)
+when it runs: an upward import that ``shared/tools/check_layers.py`` reports (open).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ class LearnedAdversary(Adversary):
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
         from ..rl.deep import DQNConfig
-        from .learned import learn_adversary
+        from ..rl.deep.adversary import learn_adversary
 
         if reward_on != "true_state":
             raise ValueError("the learned adversary is paid the agent's reward on the true "

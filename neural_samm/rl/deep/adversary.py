@@ -34,8 +34,8 @@ from torch import Tensor, nn
 from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
-from ..samdp import PerturbationKernel, TabularSAMDP
-from ..samdp.operators import policy_evaluation
+from ...samdp import PerturbationKernel, TabularSAMDP
+from ...samdp.operators import policy_evaluation
 
 __all__ = ["AdversaryMDPEnv", "LearnedAdversaryResult", "learn_adversary"]
 
@@ -194,7 +194,8 @@ def learn_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *, conf
         num_envs, max_steps: parallel episodes and the episode cap of its MDP.
         progress: show the DQN's progress bar.
     """
-    from ..rl.deep import DQNConfig, train_dqn
+    from .config import DQNConfig
+    from .loop import train_dqn
 
     cfg = (config or DQNConfig.grid()).replace(gamma=float(samdp.gamma))
     seed = cfg.seed
