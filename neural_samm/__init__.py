@@ -14,6 +14,7 @@ See ``docs/equations.md`` for where each equation of the paper lives.
 __version__ = "0.1.0"
 
 from . import adversaries as _adversaries  # noqa: F401  (fills the adversary registry)
+from . import rl as _rl  # noqa: F401  (registers the learned adversary, which lives in rl)
 from .samdp.registration import register_envs as _register_envs
 
 _register_envs()  # gymnasium.make("neural_samm/Grid-v0", ...)

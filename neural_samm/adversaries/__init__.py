@@ -1,6 +1,7 @@
 """Adversaries: none, uniform ("Uniform"), goal-distance ("RS"), critic, optimal, and the
-optimal adversary of a fixed policy learned by DQN in its MDP (``adversary.kind: learned``;
-its learner is :mod:`neural_samm.rl.deep.adversary`).
+optimal adversary of a fixed policy learned by DQN in its MDP (``adversary.kind: learned``:
+a kind of this registry that lives and registers in :mod:`neural_samm.rl`, beside its learner
+:mod:`neural_samm.rl.deep.adversary`).
 
 One class per kind (:class:`Adversary`), registered by name in
 :data:`neural_samm.registry.ADVERSARIES` (:mod:`.registry`), with a tabular face (a kernel
@@ -13,7 +14,6 @@ environment pieces import TorchRL / gymnasium and are loaded on first use.
 from .._lazy import lazy_exports
 from .base import FACES, Adversary, AdversaryParams
 from .critic import CRITIC_MODES, CriticAdversary
-from .learned_kind import LearnedAdversary
 from .optimal import OptimalAdversary, OptimalAdversaryResult, solve_optimal_adversary
 from .registry import ADVERSARIES, kinds_for, make_adversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
@@ -40,7 +40,6 @@ __all__ = [
     "AdversaryParams",
     "CriticAdversary",
     "GoalDistanceAdversary",
-    "LearnedAdversary",
     "NoAdversary",
     "OptimalAdversary",
     "OptimalAdversaryResult",

@@ -2,9 +2,10 @@
 
 The registry itself is :data:`neural_samm.registry.ADVERSARIES` (the config schema reads it
 to validate ``adversary.kind`` and the kind's keys); this module fills it with the
-built-in kinds. A new kind is a subclass of :class:`~neural_samm.adversaries.Adversary`
-and one ``ADVERSARIES.register(name, cls)`` line (here, or in user code before the config is
-parsed).
+built-in kinds (``learned``, which runs a deep learner, is registered by
+:mod:`neural_samm.rl`, the layer that holds the learner). A new kind is a subclass of
+:class:`~neural_samm.adversaries.Adversary` and one ``ADVERSARIES.register(name, cls)`` line
+(here, or in user code before the config is parsed).
 """
 
 from __future__ import annotations
@@ -13,14 +14,13 @@ from ..registry import ADVERSARIES
 from ..samdp import GridWorld
 from .base import Adversary
 from .critic import CriticAdversary
-from .learned_kind import LearnedAdversary
 from .optimal import OptimalAdversary
 from .simple import GoalDistanceAdversary, NoAdversary, RandomAdversary
 
 __all__ = ["ADVERSARIES", "kinds_for", "make_adversary"]
 
 for _cls in (NoAdversary, RandomAdversary, GoalDistanceAdversary, CriticAdversary,
-             OptimalAdversary, LearnedAdversary):
+             OptimalAdversary):
     ADVERSARIES.register(_cls.name, _cls)
 
 

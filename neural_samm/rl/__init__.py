@@ -9,6 +9,9 @@
 - :func:`soft_value_iteration`: soft-optimal (maximum causal entropy) control, and the soft
   expert of an SA-MDP (:mod:`.soft`).
 
+Importing it registers the adversary kind ``learned`` (:class:`LearnedAdversary`, the
+optimal adversary of a policy learned by DQN, :mod:`.learned_adversary`).
+
 The deep loop (DQN in TorchRL with an observation adversary in it, checkpoints, evaluation)
 is the subpackage :mod:`neural_samm.rl.deep`; importing this package imports neither it nor
 TorchRL.
@@ -16,8 +19,9 @@ TorchRL.
 
 from torch import Tensor
 
-from ..adversaries import OptimalAdversaryResult, solve_optimal_adversary
+from ..adversaries import ADVERSARIES, OptimalAdversaryResult, solve_optimal_adversary
 from ..samdp import PolicyValues, TabularSAMDP, policy_evaluation
+from .learned_adversary import LearnedAdversary
 from .policy_gradient import best_response
 from .result import PolicyResult
 from .rso import RSO_METHODS, rso_optimize
@@ -25,9 +29,12 @@ from .sarsa import SARSA_DEFAULTS, SarsaResult, sarsa
 from .soft import SoftResult, soft_value_iteration
 from .value_iteration import value_iteration
 
+ADVERSARIES.register(LearnedAdversary.name, LearnedAdversary)
+
 __all__ = [
     "RSO_METHODS",
     "SARSA_DEFAULTS",
+    "LearnedAdversary",
     "OptimalAdversaryResult",
     "PolicyResult",
     "PolicyValues",

@@ -1,8 +1,12 @@
 """``adversary.kind: learned``: the optimal adversary of the agent's policy, learned by DQN
 in the adversary's MDP (:mod:`neural_samm.rl.deep.adversary`; Zhang et al. 2021, ATLA)
-instead of solved from the tables (``optimal``). A separate module so that registering the
-kind does not import TorchRL. Its tabular face still imports the deep learner (layer 2)
-when it runs: an upward import that ``shared/tools/check_layers.py`` reports (open).
+instead of solved from the tables (``optimal``).
+
+The kind lives in ``rl`` (layer 2), beside the learner it runs, not in ``adversaries``
+(layer 1), which may not import ``rl``; :mod:`neural_samm.rl` registers it when imported
+(``import neural_samm`` does), so configs name it like any other kind. A module apart from
+:mod:`neural_samm.rl.deep` so that registering the kind does not import TorchRL: its attack
+imports the deep learner when it runs.
 """
 
 from __future__ import annotations
@@ -11,9 +15,9 @@ from typing import Annotated
 
 from pydantic import Field, Strict
 
+from ..adversaries.base import Adversary, AdversaryParams, require
 from ..config.fields import NonNegInt
 from ..samdp import PerturbationKernel
-from .base import Adversary, AdversaryParams, require
 
 __all__ = ["LearnedAdversary", "LearnedParams"]
 
@@ -43,8 +47,8 @@ class LearnedAdversary(Adversary):
     summary = "the optimal adversary of the agent's policy learned by DQN in its MDP (ATLA)"
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
-        from ..rl.deep import DQNConfig
-        from ..rl.deep.adversary import learn_adversary
+        from .deep import DQNConfig
+        from .deep.adversary import learn_adversary
 
         if reward_on != "true_state":
             raise ValueError("the learned adversary is paid the agent's reward on the true "
