@@ -44,10 +44,11 @@ def _oracle(P, r, gamma, T):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("T", [0.3, 1.0, 4.0])
-def test_soft_value_iteration_matches_a_dense_oracle_and_the_entropy_value(seed, T):
+@pytest.mark.parametrize("solver", ["iteration", "newton"])
+def test_soft_value_iteration_matches_a_dense_oracle_and_the_entropy_value(seed, T, solver):
     model, P, _phi, rng = _problem(seed)
     r = torch.as_tensor(rng.normal(size=S))
-    soft = soft_value_iteration(model, r, temperature=T)
+    soft = soft_value_iteration(model, r, temperature=T, solver=solver)
     v, pi = _oracle(P, r.numpy(), 0.8, T)
     assert np.allclose(soft.values.numpy(), v, atol=1e-8)
     assert np.allclose(soft.policy.numpy(), pi, atol=1e-8)
@@ -55,6 +56,31 @@ def test_soft_value_iteration_matches_a_dense_oracle_and_the_entropy_value(seed,
     entropy = -(soft.policy * soft.policy.log()).sum(1)
     dense = policy_evaluation_dense(model, soft.policy, r + T * entropy)
     assert torch.allclose(dense.v, soft.values, atol=1e-8)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_newton_and_sweeps_agree_with_terminals_an_adversary_and_a_warm_start(seed):
+    """The two solvers of the soft fixed point on a grid with a terminal goal and the
+    uniform adversary (believed reward), from the default start and from a far warm start;
+    Newton needs a handful of steps where the sweeps need hundreds."""
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.samdp import GridWorld
+
+    grid = GridWorld(rows=4, cols=5, goal=(3, 4), danger=((1, 1), (2, 3)), slip=0.1,
+                     initial=((0, 0, 0.5), (3, 0, 0.5)), terminal_goal=True)
+    samdp = grid.build()
+    kernel = make_adversary("uniform").attack(samdp)
+    rng = np.random.default_rng(seed)
+    r = torch.as_tensor(rng.normal(size=samdp.num_states))
+    ref = soft_value_iteration(samdp, r, kernel, solver="iteration")
+    for init in (None, torch.as_tensor(rng.normal(scale=30.0, size=samdp.num_states))):
+        new = soft_value_iteration(samdp, r, kernel, solver="newton", init=init)
+        assert torch.allclose(new.values, ref.values, atol=1e-9, rtol=0)
+        assert torch.allclose(new.policy, ref.policy, atol=1e-9, rtol=0)
+        assert torch.allclose(new.values_under_attack, ref.values_under_attack, atol=1e-8)
+        assert new.iterations < 20 < ref.iterations
+    assert soft_value_iteration(samdp, r, kernel, value_under_attack=False
+                                ).values_under_attack is None
 
 
 def test_soft_values_approach_value_iteration_as_the_temperature_falls():

@@ -127,7 +127,9 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
     def gradient() -> Tensor:
         soft = soft_value_iteration(samdp, phi @ w.detach(), kernel if believed else None,
                                     temperature=temperature, reward_on=reward_on,
-                                    tol=_SOLVE_TOL)
+                                    tol=_SOLVE_TOL, init=state.get("values"),
+                                    value_under_attack=False)
+        state["values"] = soft.values  # the next, nearby w's solve starts here
         fe = feature_expectations(samdp, soft.policy, phi, kernel if believed else None)
         gap = mu_E - (fe.believed if believed else fe.actual)
         state["policy"], state["gap"], state["w"] = soft.policy, gap, w.detach().clone()
