@@ -35,11 +35,13 @@ ObservationKind = Literal["coords", "one_hot", "image"]
 OBSERVATION_KINDS: tuple[str, ...] = get_args(ObservationKind)
 #: Self-supervised pretraining objectives (``features.pretrain``).
 PretrainObjective = Literal["none", "autoencoder", "dynamics", "neighbourhood", "presence",
-                            "rewards"]
+                            "rewards", "reward_rule"]
 PRETRAIN_OBJECTIVES: tuple[str, ...] = get_args(PretrainObjective)
 #: Objectives that can train across the pretrain layouts of a family
-#: (``pretrain_on: family``); ``rewards`` (those layouts' known rewards) trains only there.
-ACROSS_OBJECTIVES: tuple[str, ...] = ("presence", "rewards")
+#: (``pretrain_on: family``); the reward objectives (those layouts' known rewards) train only
+#: there: ``rewards`` with a readout per layout, ``reward_rule`` with one readout shared by all.
+ACROSS_OBJECTIVES: tuple[str, ...] = ("presence", "rewards", "reward_rule")
+REWARD_OBJECTIVES: tuple[str, ...] = ("rewards", "reward_rule")
 PretrainOn = Literal["auto", "layout", "family"]
 #: Encoders that read layouts of any size (they can be trained across a family).
 SIZE_AGNOSTIC_ENCODERS: tuple[str, ...] = ("coord",)
@@ -110,7 +112,8 @@ class FeaturesConfig(ConfigModel):
     pretrain: PretrainObjective = Field(
         "rewards", description="learned only: pretraining objective (none: frozen at its random "
                             "initialisation; rewards: the pretrain layouts' known rewards in the "
-                            "features' span, across layouts only)")
+                            "features' span, across layouts only; reward_rule: the same with one "
+                            "readout shared by every layout)")
     pretrain_on: PretrainOn = Field(
         "auto", description="learned only: pretrain on this layout's exploration data or "
                             "across the layouts.pretrain layouts of its family (auto: family for "
@@ -170,10 +173,11 @@ class FeaturesConfig(ConfigModel):
                 self.pretrain not in ACROSS_OBJECTIVES:
             issues.add(("pretrain_on",), f"only {' and '.join(ACROSS_OBJECTIVES)} train across "
                                          f"layouts; features.pretrain is {self.pretrain!r}")
-        elif self.kind == "learned" and self.pretrain == "rewards" and \
+        elif self.kind == "learned" and self.pretrain in REWARD_OBJECTIVES and \
                 self.pretrained_on != "family":
-            issues.add(("pretrain_on",), "the rewards objective trains across the family's "
-                                         "pretrain layouts only (pretrain_on: family or auto)")
+            issues.add(("pretrain_on",), f"the {self.pretrain} objective trains across the "
+                                         "family's pretrain layouts only (pretrain_on: family "
+                                         "or auto)")
         elif self.kind == "learned" and self.pretrained_on == "family" and \
                 self.encoder not in SIZE_AGNOSTIC_ENCODERS:
             issues.add(("encoder",), f"training across layouts needs an encoder that reads any "
@@ -181,8 +185,8 @@ class FeaturesConfig(ConfigModel):
                                      f"{self.encoder!r}")
         elif self.pretrain == "none" and self.pretrain_on != "auto":
             issues.add(("pretrain_on",), "only used with a pretrain objective")
-        elif self.pretrain_weights is not None and self.pretrain != "rewards":
-            issues.add(("pretrain_weights",), "only used with pretrain rewards")
+        elif self.pretrain_weights is not None and self.pretrain not in REWARD_OBJECTIVES:
+            issues.add(("pretrain_weights",), "only used with pretrain rewards or reward_rule")
         elif self.kind != "learned":
             defaults = type(self).model_fields
             for key in LEARNED_KEYS:
@@ -204,7 +208,7 @@ class FeaturesConfig(ConfigModel):
             return "none"
         if self.pretrain_on != "auto":
             return self.pretrain_on
-        return "family" if self.pretrain == "rewards" else "layout"
+        return "family" if self.pretrain in REWARD_OBJECTIVES else "layout"
 
     @property
     def observation(self) -> str:

@@ -18,6 +18,13 @@ size-agnostic encoder such as :class:`~neural_samm.features.CoordEncoder` reads 
   This is transfer from known rewards: it is only as general as the reward family of the
   pretrain layouts, which every report of it must name, and it must be measured also on a
   reward rule the encoder was not trained on.
+- ``reward_rule`` (the same known rewards, one readout): as ``rewards``, but the readout
+  coefficients are *shared* by every layout (:func:`shared_span_residual`; per-layout
+  offsets only). ``rewards`` lets each layout read its reward through other coefficients,
+  so a weight vector that is right on one layout can be wrong on the next (measured on the
+  tune layouts: the per-layout readouts of a dim-3 encoder have cosines down to 0.26
+  between layouts); the family's rule is one function of the observation, and with a
+  shared readout it is one direction of the feature space on every layout.
 
 Everything is seeded; run it with one torch thread for bit-identical encoders
 (:func:`neural_samm.jobs.build.single_threaded`).
@@ -34,9 +41,10 @@ from torch import Tensor, nn
 from .base import FeatureMap
 from .pretrain import NEIGHBOURHOOD_RADIUS, PretrainResult, presence_targets
 
-__all__ = ["ACROSS_OBJECTIVES", "LayoutData", "pretrain_across_layouts", "span_residual"]
+__all__ = ["ACROSS_OBJECTIVES", "LayoutData", "pretrain_across_layouts", "shared_span_residual",
+           "span_residual"]
 
-ACROSS_OBJECTIVES = ("presence", "rewards")
+ACROSS_OBJECTIVES = ("presence", "rewards", "reward_rule")
 #: ridge of the least-squares fit of the ``rewards`` objective
 RIDGE = 1e-3
 
@@ -63,6 +71,30 @@ def span_residual(features: Tensor, reward: Tensor, *, ridge: float = RIDGE) -> 
     return (res.pow(2).sum(0) / r.pow(2).sum(0).clamp_min(1e-12)).mean()
 
 
+def shared_span_residual(features: Sequence[Tensor], rewards: Sequence[Tensor], *,
+                         ridge: float = RIDGE) -> Tensor:
+    """The mean relative residual of each layout's ``reward [S_i]`` regressed on its
+    ``features [S_i, k]`` with *one* coefficient vector c for every layout and an offset per
+    layout: min_c mean_i ||r_i - z_i c||^2 / ||r_i||^2 (r_i, z_i centred per layout; ridge
+    ``ridge`` on c), solved in closed form, differentiable in the features. 0 when one
+    affine readout gives every layout's reward, 1 when the features explain none of it."""
+    zs, rs, norms = [], [], []
+    for z, r in zip(features, rewards, strict=True):
+        r = r.reshape(-1).to(z.dtype)
+        rs.append(r - r.mean())
+        zs.append(z - z.mean(0))
+        norms.append(rs[-1].pow(2).sum().clamp_min(1e-12))
+    k = zs[0].shape[1]
+    gram = ridge * torch.eye(k, dtype=zs[0].dtype, device=zs[0].device)
+    rhs = torch.zeros(k, dtype=zs[0].dtype, device=zs[0].device)
+    for z, r, n in zip(zs, rs, norms, strict=True):
+        gram = gram + z.T @ z / n
+        rhs = rhs + z.T @ r / n
+    coef = torch.linalg.solve(gram, rhs)
+    return torch.stack([(r - z @ coef).pow(2).sum() / n
+                        for z, r, n in zip(zs, rs, norms, strict=True)]).mean()
+
+
 def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], objective: str,
                             *, steps: int = 400, lr: float = 3e-3, seed: int = 0,
                             radius: int = NEIGHBOURHOOD_RADIUS,
@@ -72,7 +104,7 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
     Args:
         encoder: a learned :class:`FeatureMap` on ``image`` observations of any size.
         layouts: the pretrain layouts' :class:`LayoutData`.
-        objective: ``presence`` or ``rewards``.
+        objective: ``presence``, ``rewards`` or ``reward_rule``.
         steps, lr, seed: Adam steps, learning rate, seed (of the decoder and the layout
             sampling).
         radius: the window radius of ``presence``.
@@ -83,8 +115,8 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
                          f"{', '.join(ACROSS_OBJECTIVES)}; got {objective!r}")
     if not layouts:
         raise ValueError("cross-layout pretraining needs at least one layout")
-    if objective == "rewards" and any(d.reward is None for d in layouts):
-        raise ValueError("the rewards objective needs every layout's true reward")
+    if objective != "presence" and any(d.reward is None for d in layouts):
+        raise ValueError(f"the {objective} objective needs every layout's true reward")
     params = [p for p in encoder.parameters() if p.requires_grad]
     if not params:
         raise ValueError("the encoder has no trainable parameters (frozen?)")
@@ -104,14 +136,18 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
     for step in range(steps):
         pick = (range(len(layouts)) if per_step == len(layouts)
                 else torch.randperm(len(layouts), generator=gen)[:per_step].tolist())
-        loss = torch.zeros(())
-        for i in pick:
-            z = encoder(obs[i])
-            if objective == "rewards":
-                loss = loss + span_residual(z, layouts[i].reward)
-            else:
-                loss = loss + (heads[0](z) - targets[i]).pow(2).mean()
-        loss = loss / per_step
+        if objective == "reward_rule":
+            loss = shared_span_residual([encoder(obs[i]) for i in pick],
+                                        [layouts[i].reward for i in pick])
+        else:
+            loss = torch.zeros(())
+            for i in pick:
+                z = encoder(obs[i])
+                if objective == "rewards":
+                    loss = loss + span_residual(z, layouts[i].reward)
+                else:
+                    loss = loss + (heads[0](z) - targets[i]).pow(2).mean()
+            loss = loss / per_step
         opt.zero_grad()
         loss.backward()
         opt.step()

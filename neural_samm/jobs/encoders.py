@@ -23,6 +23,7 @@ import torch
 
 from ..atomic import atomic_write
 from ..config import ExperimentConfig
+from ..config.features import REWARD_OBJECTIVES
 from ..features import FeatureMap, make_features
 from ..features.across import LayoutData, pretrain_across_layouts
 
@@ -65,7 +66,7 @@ def tune_layout_data(cfg: ExperimentConfig) -> list[LayoutData]:
         grid = family.layout(index)
         obs = grid.observe(torch.arange(grid.num_states), "image")
         reward = None
-        if cfg.features.pretrain == "rewards":
+        if cfg.features.pretrain in REWARD_OBJECTIVES:
             phi, w = true_reward_of(cfg, grid, weights)
             reward = phi @ w
         data.append(LayoutData(obs, reward))
