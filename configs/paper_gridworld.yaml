@@ -43,9 +43,11 @@ features:
   dim: 3
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: rewards         # none | autoencoder | dynamics | neighbourhood | presence | rewards
-  pretrain_on: auto         # layout | family (across layouts.pretrain); auto: family for rewards
-  pretrain_weights: null    # pretrain rewards: the pretrain layouts' rule (null: true_weights)
+  pretrain: reward_rule     # none | autoencoder | dynamics | neighbourhood | presence |
+                            # rewards | reward_rule (known rewards, one shared readout)
+  pretrain_on: auto         # layout | family (across layouts.pretrain); auto: family for the
+                            # reward objectives
+  pretrain_weights: null    # reward objectives: the pretrain layouts' rule (null: true_weights)
   pretrain_steps: 400
   pretrain_episodes: 200
   pretrain_radius: 3        # image window of neighbourhood / presence

@@ -600,7 +600,7 @@ def test_learned_features_section():
     assert parse_config(config_to_dict(cfg)) == cfg
     default = parse_config({"features": {"kind": "learned"}}).features  # chosen on tune layouts
     assert (default.encoder, default.observation, default.dim, default.pretrain,
-            default.pretrained_on) == ("coord", "image", 3, "rewards", "family")
+            default.pretrained_on) == ("coord", "image", 3, "reward_rule", "family")
     sub = parse_config({"features": {"kind": "paper_grid[-danger]"}}).features
     assert sub.resolved_true_kind() == "paper_grid" and sub.base_kind() == "paper_grid"
 

@@ -83,10 +83,11 @@ class FeaturesConfig(ConfigModel):
     (``docs/neural.md``). The encoder's seed is the run's seed. The keys and their ranges
     are in ``docs/config.md``.
 
-    ``{kind: learned}`` alone is the setting chosen on the tune layouts of the grid and
-    object-world families (``docs/neural.md``): a ``coord`` encoder of 3 features trained
-    for 400 steps across the family's pretrain layouts so that their known rewards lie in
-    its span (``pretrain: rewards``).
+    ``{kind: learned}`` alone is the setting chosen on the tune layouts of the layout
+    families (``docs/neural.md``): a ``coord`` encoder of 3 features trained for 400 steps
+    across the family's pretrain layouts so that one linear readout, shared by every layout,
+    gives their known rewards (``pretrain: reward_rule``); on the tune layouts it was best
+    with ``irl.method: sa_mce``.
     """
 
     section: ClassVar[str] = "features"
@@ -110,10 +111,11 @@ class FeaturesConfig(ConfigModel):
     spectral_norm: Bool = Field(False, description="learned only: spectral-normalised layers "
                                                    "(a certified Lipschitz bound)")
     pretrain: PretrainObjective = Field(
-        "rewards", description="learned only: pretraining objective (none: frozen at its random "
-                            "initialisation; rewards: the pretrain layouts' known rewards in the "
-                            "features' span, across layouts only; reward_rule: the same with one "
-                            "readout shared by every layout)")
+        "reward_rule", description="learned only: pretraining objective (none: frozen at its "
+                                   "random initialisation; rewards: the pretrain layouts' known "
+                                   "rewards in the features' span, across layouts only; "
+                                   "reward_rule: the same with one readout shared by every "
+                                   "layout)")
     pretrain_on: PretrainOn = Field(
         "auto", description="learned only: pretrain on this layout's exploration data or "
                             "across the layouts.pretrain layouts of its family (auto: family for "

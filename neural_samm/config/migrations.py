@@ -8,7 +8,9 @@
 - The learned features' defaults changed (0.1: an MLP on coords with 8 features, no
   pretraining, 300 steps; now the setting chosen on the tune layouts, ``docs/neural.md``). A
   file written by 0.1 records them in full, also beside a handcrafted ``features.kind``,
-  where they were never read: there they are dropped (:data:`OLD_LEARNED_DEFAULTS`).
+  where they were never read: there they are dropped (:data:`OLD_LEARNED_DEFAULTS`). The
+  default ``pretrain`` changed again (``rewards`` -> ``reward_rule``), so a file written
+  between the two records ``pretrain: rewards`` beside a handcrafted kind: dropped too.
 """
 
 from __future__ import annotations
@@ -24,9 +26,9 @@ from .env import CONTINUOUS_ENV_KINDS
 
 __all__ = ["MOVED", "OLD_LEARNED_DEFAULTS", "migrate"]
 
-#: the 0.1 defaults of the learned-only keys that changed
-OLD_LEARNED_DEFAULTS: Mapping[str, Any] = MappingProxyType(
-    {"encoder": "mlp", "dim": 8, "pretrain": "none", "pretrain_steps": 300})
+#: the earlier defaults of the learned-only keys that changed
+OLD_LEARNED_DEFAULTS: Mapping[str, tuple[Any, ...]] = MappingProxyType(
+    {"encoder": ("mlp",), "dim": (8,), "pretrain": ("none", "rewards"), "pretrain_steps": (300,)})
 
 #: old place -> (new place, the old default)
 MOVED: Mapping[tuple[str, str], tuple[tuple[str, str], Any]] = MappingProxyType({
@@ -84,10 +86,10 @@ def migrate(raw: dict[str, Any]) -> tuple[dict[str, Any], list[str]]:
 
 
 def _unread_old_learned_defaults(raw: dict[str, Any]) -> dict[str, Any]:
-    """Drop learned-only keys at their 0.1 defaults beside a handcrafted kind (never read)."""
+    """Drop learned-only keys at an earlier default beside a handcrafted kind (never read)."""
     features = raw.get("features")
     if not isinstance(features, Mapping) or features.get("kind", "paper_grid") == "learned":
         return raw
     kept = {k: v for k, v in features.items()
-            if not (k in OLD_LEARNED_DEFAULTS and v == OLD_LEARNED_DEFAULTS[k])}
+            if not (k in OLD_LEARNED_DEFAULTS and v in OLD_LEARNED_DEFAULTS[k])}
     return raw if len(kept) == len(features) else {**raw, "features": kept}
