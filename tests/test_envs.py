@@ -604,3 +604,56 @@ def test_gym_returns_match_the_tabular_values_under_each_timing(timing):
         returns.append(g)
     se = np.std(returns) / np.sqrt(len(returns))
     assert abs(np.mean(returns) - expected) <= 4 * se + 1e-9, (np.mean(returns), expected)
+
+
+def test_torchrl_env_ends_on_arrival_with_the_goal_reward_and_passes_the_spec_check():
+    # the gym check above, on the batched TorchRL env with reward_timing="arrival"
+    grid = GridWorld(rows=6, cols=4, goal=(5, 3), initial=((0, 0, 1.0),), slip=0.0,
+                     terminal_goal=True)
+    env = GridEnv(grid, batch_size=(2,), obs_mode="index", categorical_action_encoding=True,
+                  reward_timing="arrival", max_steps=None, seed=0)
+    check_env_specs(env)
+    td = env.reset()
+    rewards, done = [], []
+    for a in [1] * 5 + [3] * 3:
+        td["action"] = torch.full((2,), a, dtype=torch.int64)
+        td = env.step(td)["next"]
+        rewards.append(td["reward"][0, 0].item())
+        done.append(bool(td["terminated"][0, 0]))
+    assert rewards == [0.0] * 7 + [1.0] and done == [False] * 7 + [True]
+    assert int(td["state"][0]) == grid.goal_state
+    with pytest.raises(ValueError, match="reward_timing"):
+        GridEnv(grid, reward_timing="later")
+
+
+@pytest.mark.parametrize("timing", ["arrival", "departure"])
+def test_torchrl_returns_match_the_tabular_values_under_each_timing(timing):
+    # Monte-Carlo discounted returns of a fixed stochastic policy in 4096 parallel episodes
+    # against exact policy evaluation: V(s0) (departure), (V(s0) - R(s0)) / gamma (arrival)
+    grid = GridWorld(rows=3, cols=4, goal=(2, 3), danger=((1, 1), (0, 2)),
+                     initial=((1, 0, 1.0),), slip=0.2, terminal_goal=True)
+    B = 4096
+    env = GridEnv(grid, batch_size=(B,), obs_mode="index", categorical_action_encoding=True,
+                  reward_timing=timing, max_steps=None, seed=3)
+    m, r = env.samdp, env.reward_table.double()
+    gen = torch.Generator().manual_seed(0)
+    draws = -torch.rand(m.num_states, 4, generator=gen, dtype=torch.float64).log()
+    policy = draws / draws.sum(1, keepdim=True)  # Dirichlet(1, 1, 1, 1) rows, seeded
+    v = policy_evaluation_dense(m, policy, r).v
+    s0 = grid.state(1, 0)
+    expected = float(v[s0]) if timing == "departure" else float((v[s0] - r[s0]) / m.gamma)
+    td = env.reset()
+    g = torch.zeros(B, dtype=torch.float64)
+    disc, alive = 1.0, torch.ones(B, dtype=torch.bool)
+    for _ in range(400):  # gamma^400 is negligible; episodes end at the goal
+        td["action"] = torch.multinomial(policy[td["state"]], 1, generator=gen).squeeze(1)
+        nxt = env.step(td)["next"]
+        g += disc * nxt["reward"][:, 0].double() * alive
+        alive &= ~nxt["terminated"][:, 0]
+        disc *= m.gamma
+        td = nxt.select("observation", "state", "step_count", "done", "terminated",
+                        "truncated")
+        if not alive.any():
+            break
+    se = float(g.std() / B ** 0.5)
+    assert abs(float(g.mean()) - expected) <= 4 * se + 1e-6, (float(g.mean()), expected)

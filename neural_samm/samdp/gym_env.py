@@ -44,6 +44,7 @@ from .grid import ACTION_NAMES, GridWorld, paper_grid
 from .registration import ENV_ID, register_envs
 from .torch_env import (
     _OBS_TABLE_LIMIT,
+    REWARD_TIMINGS,
     _check_max_steps,
     check_obs_mode,
     grid_reward,
@@ -53,9 +54,6 @@ from .torch_env import (
 
 __all__ = ["ENV_ID", "REWARD_TIMINGS", "GridGymEnv", "register_envs"]
 
-
-#: when a step pays its reward (see the module docs)
-REWARD_TIMINGS = ("arrival", "departure")
 _SPEC_FIELDS = ("rows", "cols", "goal", "danger", "initial", "slip", "gamma",
                 "perturb_radius", "perturb_goal")
 

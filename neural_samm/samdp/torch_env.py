@@ -15,6 +15,13 @@ operators):
   The agent therefore sees the goal once (an adversary may perturb that observation), just
   as a tabular episode records ``(goal, R(goal))`` as its last step. Without
   ``terminal_goal`` the goal is absorbing and keeps paying its reward.
+- ``reward_timing="arrival"`` (as the gymnasium env's default, FrozenLake and MiniGrid):
+  the step pays ``R(s_{t+1})``, the reward of the cell arrived at, and arriving at a terminal
+  state ends the episode there (an episode started on one pays its reward on the first step
+  and ends); the expected discounted return from ``s_0`` is ``(V(s_0) - R(s_0)) / gamma``
+  with V the tabular values (``docs/environments.md``). The default here stays
+  ``"departure"``, the semantics above: the DQN loop, its presets and the shipped models
+  were trained and scored with it.
 - ``truncated`` is set on the step after which ``step_count`` reaches ``max_steps``
   (``None``: never), so an episode has at most ``max_steps`` steps.
 
@@ -69,7 +76,11 @@ from torchrl.envs import EnvBase
 from .grid import ACTION_NAMES, OBSERVATION_MODES, GridWorld
 from .tabular import TabularSAMDP
 
-__all__ = ["GridEnv", "check_obs_mode", "default_reward", "grid_reward", "transition_cdf"]
+__all__ = ["REWARD_TIMINGS", "GridEnv", "check_obs_mode", "default_reward", "grid_reward",
+           "transition_cdf"]
+
+#: when a step pays its reward (module docs; the gymnasium env takes the same option)
+REWARD_TIMINGS = ("arrival", "departure")
 
 # An observation table [S, *obs] is precomputed when it has at most this many elements;
 # larger grids observe on the fly with grid.observe.
@@ -172,6 +183,9 @@ class GridEnv(EnvBase):
             from; default :func:`default_reward` (+1 goal, -1 danger, 0 elsewhere).
         max_steps: episode length limit (``truncated``), ``None`` for no limit.
         categorical_action_encoding: ``Categorical(4)`` actions instead of one-hot.
+        reward_timing: ``"departure"`` (default: the step pays the reward of the state left)
+            or ``"arrival"`` (of the state arrived at; arriving at a terminal state ends the
+            episode; module docs).
         device: where the tables and tensordicts live.
         seed: seed of the env's ``torch.Generator`` (``None``: a random seed).
 
@@ -181,7 +195,8 @@ class GridEnv(EnvBase):
         reward_table: ``[S]`` float32 R(s).
 
     Raises:
-        ValueError: naming the field (``obs_mode``, ``reward``, ``max_steps``, ``grid``).
+        ValueError: naming the field (``obs_mode``, ``reward``, ``max_steps``, ``grid``,
+            ``reward_timing``).
     """
 
     _supports_set_state = True
@@ -190,9 +205,15 @@ class GridEnv(EnvBase):
     def __init__(self, grid: GridWorld, *, batch_size: Sequence[int] | torch.Size = (),
                  obs_mode: str = "coords", reward: Tensor | None = None,
                  max_steps: int | None = 100, categorical_action_encoding: bool = False,
-                 device: torch.device | str = "cpu", seed: int | None = None) -> None:
+                 reward_timing: str = "departure", device: torch.device | str = "cpu",
+                 seed: int | None = None) -> None:
         if not isinstance(grid, GridWorld):
             raise ValueError(f"grid must be a GridWorld, got {type(grid).__name__}")
+        if reward_timing not in REWARD_TIMINGS:
+            raise ValueError(f"reward_timing must be one of {', '.join(REWARD_TIMINGS)}; got "
+                             f"{reward_timing!r}")
+        self.reward_timing = reward_timing
+        self._arrival = reward_timing == "arrival"
         self.obs_mode = check_obs_mode(obs_mode)
         self.max_steps = _check_max_steps(max_steps)
         super().__init__(device=device, batch_size=torch.Size(batch_size))
@@ -361,9 +382,19 @@ class GridEnv(EnvBase):
             u = torch.rand((idx.shape[0], 1), generator=self._rng, device=dev)
             m = (cdf.index_select(0, idx) <= u).sum(-1)
             nxt = next_flat.index_select(0, torch.add(m, idx, alpha=self._M))
-        reward = self.reward_table.index_select(0, s).view(col)
+        flat_next = nxt
+        if self._arrival:  # the arrived-at state pays; a terminal start pays its own reward
+            paid = nxt
+            if self._has_terminal:
+                paid = torch.where(self._terminal.index_select(0, s), s, nxt)
+            reward = self.reward_table.index_select(0, paid).view(col)
+        else:
+            reward = self.reward_table.index_select(0, s).view(col)
         count = tensordict.get("step_count") + 1
-        if self._has_terminal:
+        if self._has_terminal and self._arrival:
+            terminated = (self._terminal.index_select(0, s)
+                          | self._terminal.index_select(0, flat_next)).view(col)
+        elif self._has_terminal:
             terminated = self._terminal.index_select(0, s).view(col)
         else:
             terminated = torch.zeros(col, dtype=torch.bool, device=dev)
