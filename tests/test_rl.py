@@ -321,3 +321,27 @@ def test_rso_danskin_single_start_from_uniform_reaches_deterministic_optimum():
     uniform = torch.full((4, 2), 0.5, dtype=torch.float64)
     res = _check_rso(m, R, "true_state", "danskin", restarts=1, steps=300, init=uniform)
     assert res.value >= det.max() - 1e-6, res.value
+
+
+@pytest.mark.parametrize("gamma", [0.999, 0.9999, 0.99999])
+def test_solvers_work_as_gamma_approaches_one(gamma):
+    """A 1 x 4 corridor, goal absorbing at the right end paying 1 per step: the optimal
+    values are gamma^k / (1 - gamma) at distance k (closed form), where the sweeps would
+    need ~log(1e-14) / log(gamma) backups and a tolerance below the rounding of V."""
+    from neural_samm.rl import best_response
+    from neural_samm.samdp import GridWorld, occupancy, policy_evaluation
+
+    grid = GridWorld(rows=1, cols=4, goal=(0, 3), initial=((0, 0, 1.0),), slip=0.0,
+                     gamma=gamma)
+    m = grid.build()
+    r = torch.zeros(m.num_states, dtype=torch.float64)
+    r[grid.goal_state] = 1.0
+    exact = torch.tensor([gamma ** (3 - c) / (1 - gamma) for c in range(4)],
+                         dtype=torch.float64)
+    vi = value_iteration(m, r)
+    assert torch.allclose(vi.values, exact, rtol=1e-10, atol=0)
+    assert int(vi.policy[0].argmax()) == 3  # right
+    pe = policy_evaluation(m, vi.policy, r)
+    assert torch.allclose(pe.v, exact, rtol=1e-10, atol=0)
+    assert best_response(m, r).value == pytest.approx(float(exact[0]), rel=1e-10)
+    assert float(occupancy(m, vi.policy).sum()) == pytest.approx(1 / (1 - gamma), rel=1e-10)

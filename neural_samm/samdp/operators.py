@@ -16,7 +16,12 @@ Rewards are state rewards ``R [S]``. ``reward_on`` says which state earns it:
   sum_o nu(o | s) R(o)).
 
 Every operator has an iterative form (gathers over the padded tables; scales to millions
-of states) and the dense direct solves are kept as test oracles for small S.
+of states) and the dense direct solves are kept as test oracles for small S. As gamma -> 1
+the sweeps stop working: they need about log(tol) / log(gamma) backups (3 x 10^5 at gamma
+0.9999) and their stopping bound tol * (1 - gamma) falls below the rounding of values of
+order 1 / (1 - gamma). From :data:`HIGH_GAMMA` on, problems of up to
+:data:`HIGH_GAMMA_DENSE_MAX_STATES` states are therefore solved directly (:func:`use_dense`), to
+rounding accuracy; larger ones still sweep.
 """
 
 from __future__ import annotations
@@ -30,8 +35,20 @@ from torch import Tensor
 from .kernel import PROB_ATOL, PerturbationKernel
 from .tabular import TabularSAMDP
 
+#: discount from which small problems are solved by dense direct solves (module docs)
+HIGH_GAMMA = 0.999
+#: largest problem solved densely at a high discount (an S x S solve)
+HIGH_GAMMA_DENSE_MAX_STATES = 4096
+
+
+def use_dense(samdp: TabularSAMDP) -> bool:
+    """Whether the operators solve ``samdp`` directly instead of sweeping (module docs)."""
+    return samdp.gamma >= HIGH_GAMMA and samdp.num_states <= HIGH_GAMMA_DENSE_MAX_STATES
+
 __all__ = [
     "DENSE_MAX_STATES",
+    "HIGH_GAMMA",
+    "HIGH_GAMMA_DENSE_MAX_STATES",
     "REWARD_ON",
     "REWARD_ON_RENAMED",
     "FeatureExpectations",
@@ -44,6 +61,7 @@ __all__ = [
     "occupancy_dense",
     "policy_evaluation",
     "policy_evaluation_dense",
+    "use_dense",
 ]
 
 REWARD_ON = ("believed", "true_state")
@@ -194,7 +212,9 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     """V and Q of an observation policy under a fixed adversary (Eq. 4-5), iteratively.
 
     Repeats V <- R_eff + gamma * sum_a (pi o nu)(a|s) sum_m p[s,a,m] V[next[s,a,m]] until the
-    sup-norm error bound falls below ``tol``. Cost per backup ``O(S * A * M)``.
+    sup-norm error bound falls below ``tol``. Cost per backup ``O(S * A * M)``. At a
+    discount of :data:`HIGH_GAMMA` or more on up to :data:`HIGH_GAMMA_DENSE_MAX_STATES` states it is
+    :func:`policy_evaluation_dense` (module docs).
 
     Args:
         samdp: the problem.
@@ -208,6 +228,9 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     Returns:
         :class:`PolicyValues`.
     """
+    if use_dense(samdp):
+        return policy_evaluation_dense(samdp, policy, reward, adversary_kernel,
+                                       reward_on=reward_on)
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     r = effective_reward(samdp, reward, kernel, reward_on)
@@ -250,6 +273,8 @@ def occupancy(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None, *,
     Iterates d <- P0 + gamma * P_{pi o nu}^T d with a scatter-add (no dense matrix).
     Without terminal states, ``d.sum() == 1 / (1 - gamma)``.
     """
+    if use_dense(samdp):
+        return occupancy_dense(samdp, policy, adversary_kernel)
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     gamma = samdp.gamma
