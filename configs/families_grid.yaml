@@ -1,5 +1,5 @@
 # Learned vs handcrafted features on layouts nobody tuned on (issue 10), paper-style family:
-# `neural-samm ablate --config configs/families_grid.yaml`.
+# `neural-samm ablate --config configs/families_grid.yaml` (61 min on 2 cores).
 # 20 REPORT layouts (7x7-10x10 grids, 3-6 danger cells, 2-4 weighted starts; the true reward
 # is the paper's w* on each layout's five features) x 3 seeds x 4 adversaries x 2 methods
 # (SAMM-IRL, SA-MCE IRL). Every setting was chosen on the tune layouts

@@ -5,8 +5,10 @@
 # rule of neural_samm.samdp.ObjectWorld, outside the span of the paper's five features) x 3
 # seeds x 4 adversaries. The settings were chosen on the tune layouts of
 # configs/families_objectworld_tune.yaml and configs/families_grid_tune.yaml
-# (docs/neural.md); `{kind: learned}` is that choice (a coord encoder of 3 features trained
-# across layouts.pretrain on their known rewards).
+# (docs/neural.md). The learned set is pinned to `pretrain: rewards`, the default when these
+# numbers were measured (a coord encoder of 3 features trained across layouts.pretrain on
+# their known rewards, a readout per layout); the later default `reward_rule` (with SA-MCE)
+# has not been run on the object-world report layouts.
 name: families_objectworld
 env:
   kind: objectworld_family
@@ -19,7 +21,7 @@ layouts:
 ablate:
   feature_sets:
     - paper_grid
-    - {kind: learned, name: learned_default}
+    - {kind: learned, pretrain: rewards, name: learned_default}
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm]
   seeds: 3

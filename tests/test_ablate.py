@@ -90,6 +90,33 @@ def test_two_cell_ablation_matches_single_runs(tmp_path):
         result.summary["paper_grid[-danger]"]["samm"]["uniform"]["scc_mean"], abs=1e-6)
 
 
+def test_figures_of_a_two_method_ablation_show_every_method(tmp_path, monkeypatch):
+    """With two methods the bar charts group by (feature set, method), with the bar heights
+    the cells' means, and each (feature set, method) gets its reward maps."""
+    from neural_samm.jobs import ablate as ablate_module
+
+    seen = {}
+    real = ablate_module.metric_bars
+
+    def spy(path, values, **kwargs):
+        seen[path.name] = values
+        return real(path, values, **kwargs)
+
+    monkeypatch.setattr(ablate_module, "metric_bars", spy)
+    cfg = _two_cells(methods=["samm", "max_margin"])
+    result = ablate(cfg, tmp_path / "run", workers=1, progress=False)
+    figures = tmp_path / "run" / "figures"
+    assert set(seen["scc.png"]) == {f"{fs} ({m})" for fs in ("paper_grid", "paper_grid[-danger]")
+                                    for m in ("samm", "max_margin")}
+    for fs in ("paper_grid", "paper_grid[-danger]"):
+        for m in ("samm", "max_margin"):
+            bars = seen["scc.png"][f"{fs} ({m})"]["uniform"]
+            assert bars == [pytest.approx(result.summary[fs][m]["uniform"]["scc_mean"])]
+    for name in ("scc.png", "rewards_paper_grid_samm.png",
+                 "rewards_paper_grid(-danger)_max_margin.png"):
+        assert (figures / name).stat().st_size > 1000, name
+
+
 def test_a_failing_cell_is_reported_and_the_others_finish(tmp_path, monkeypatch, capsys):
     real = ablate_module.run_method
 

@@ -277,36 +277,45 @@ def _csv(cfg: ExperimentConfig, summary: dict) -> str:
 
 
 def _figures(cfg: ExperimentConfig, cells: list[dict], out: Path) -> list[Path]:
-    """The PNG figures of the run (see the module docs); returns their paths."""
+    """The PNG figures of the run (see the module docs); returns their paths. With several
+    methods, the bar charts group by (feature set, method) and each method gets its own
+    reward maps (``rewards_<set>_<method>.png``)."""
     paths = []
-    method = cfg.ablate.methods[0]
+    methods = cfg.ablate.methods
+    several = len(methods) > 1
+    label = (lambda fs, m: f"{fs} ({m})") if several else (lambda fs, m: fs)
     for metric in [m for m in ("scc", "evd", "transfer_scc", "transfer_evd")
                    if m in summary_metrics(cfg)]:
-        values = {fs.name: {adv: [c.get(metric, float("nan")) for c in cells
-                                  if (c["feature_set"], c["method"], c["adversary"])
-                                  == (fs.name, method, adv)]
-                            for adv in cfg.ablate.adversaries}
-                  for fs in cfg.ablate.feature_sets}
+        values = {label(fs.name, method):
+                  {adv: [c.get(metric, float("nan")) for c in cells
+                         if (c["feature_set"], c["method"], c["adversary"])
+                         == (fs.name, method, adv)]
+                   for adv in cfg.ablate.adversaries}
+                  for fs in cfg.ablate.feature_sets for method in methods}
+        shown = ", ".join(methods) if several else methods[0]
         paths.append(metric_bars(out / "figures" / f"{metric}.png", values, metric=metric,
-                                 title=f"{metric} per feature set ({method}; mean ± std over "
+                                 title=f"{metric} per feature set ({shown}; mean ± std over "
                                        "seeds and layouts)"))
     for fs in cfg.ablate.feature_sets:
-        runs = [c for c in cells if c["feature_set"] == fs.name and c["method"] == method
-                and c["scc"] == c["scc"]]
-        if not runs:
-            continue
-        best, worst = max(runs, key=lambda c: c["scc"]), min(runs, key=lambda c: c["scc"])
-        panels = []
-        for label, c in (("best", best), ("worst", worst)):
-            m = c["_maps"]
-            where = "" if c["layout"] is None else f"layout {c['layout']}, "
-            panels.append(MapPanel(f"{label} ({where}{c['adversary']}, seed {c['seed']}, "
-                                   f"SCC {c['scc']:.2f})", torch.tensor(m["true"]),
-                                   torch.tensor(m["recovered"]), m["rows"], m["cols"],
-                                   goal=m["goal"], danger=m["danger"], objects=m["objects"]))
-        safe = fs.name.replace("/", "_").replace("[", "(").replace("]", ")")
-        paths.append(reward_maps(out / "figures" / f"rewards_{safe}.png", panels,
-                                 suptitle=f"{fs.name} ({method})"))
+        for method in methods:
+            runs = [c for c in cells if c["feature_set"] == fs.name and c["method"] == method
+                    and c["scc"] == c["scc"]]
+            if not runs:
+                continue
+            best, worst = max(runs, key=lambda c: c["scc"]), min(runs, key=lambda c: c["scc"])
+            panels = []
+            for which, c in (("best", best), ("worst", worst)):
+                m = c["_maps"]
+                where = "" if c["layout"] is None else f"layout {c['layout']}, "
+                panels.append(MapPanel(f"{which} ({where}{c['adversary']}, seed {c['seed']}, "
+                                       f"SCC {c['scc']:.2f})", torch.tensor(m["true"]),
+                                       torch.tensor(m["recovered"]), m["rows"], m["cols"],
+                                       goal=m["goal"], danger=m["danger"],
+                                       objects=m["objects"]))
+            safe = fs.name.replace("/", "_").replace("[", "(").replace("]", ")")
+            name = f"rewards_{safe}_{method}.png" if several else f"rewards_{safe}.png"
+            paths.append(reward_maps(out / "figures" / name, panels,
+                                     suptitle=f"{fs.name} ({method})"))
     return paths
 
 
