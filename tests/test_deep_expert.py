@@ -246,3 +246,68 @@ def test_a_deep_grid_expert_against_the_goal_distance_adversary(tmp_path):
     loaded = load_deep_expert(tmp_path / "rs")
     assert torch.equal(loaded.kernel.shown_state(), table)
     assert set(expert.metrics["evaluation"]) == {"none", "uniform", "rs", "critic"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sigkill_at_random_points_then_resume_gives_the_same_model(tmp_path, seed):
+    """A ``train-expert`` subprocess SIGKILLed at (seeded) random moments, five times, each
+    time continued with ``--resume`` (or started again where no checkpoint was written yet),
+    ends with a Q-network and demonstrations bitwise equal to an uninterrupted run. Each
+    kill lands a random 0-0.5 s after the run writes a checkpoint (after a random 0-3 s
+    from its start for the first), so it falls inside training, not after it."""
+    import os
+    import random
+    import subprocess
+    import sys
+    import time
+
+    from neural_samm.config import dump_config
+    from neural_samm.rl.deep.checkpoint import CHECKPOINT_NAME
+
+    cfg = _grid_cfg(frames=8192, checkpoint_every=256)
+    config = tmp_path / "config.yaml"
+    dump_config(cfg, config)
+    full = tmp_path / "full"
+    train_deep_expert(cfg, full, progress=False)
+    out = tmp_path / "killed"
+    checkpoint = out / "checkpoints" / CHECKPOINT_NAME
+    command = [sys.executable, "-m", "neural_samm.cli", "train-expert", "--config",
+               str(config), "--out", str(out), "--quiet"]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    rng = random.Random(seed)
+
+    def stamp():
+        return checkpoint.stat().st_mtime_ns if checkpoint.is_file() else None
+
+    kills = 0
+    for attempt in range(12):
+        extra = (["--resume"] if checkpoint.is_file()
+                 else ["--overwrite"] if out.exists() else [])
+        proc = subprocess.Popen(command + extra, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        if kills < 5:
+            before, started = stamp(), time.monotonic()
+            delay = rng.uniform(0.0, 3.0) if attempt == 0 else None
+            while proc.poll() is None:
+                if delay is None and stamp() != before:
+                    delay, started = rng.uniform(0.0, 0.5), time.monotonic()
+                if delay is not None and time.monotonic() - started >= delay:
+                    break
+                time.sleep(0.02)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+                kills += 1
+                continue
+        proc.wait(timeout=600)
+        err = proc.stderr.read()
+        assert proc.returncode == 0, (attempt, extra, err)
+        break
+    else:
+        pytest.fail("the run never finished")
+    assert kills == 5, f"only {kills} kills landed before the run finished"
+    a = torch.load(full / "q_network.pt", weights_only=True)
+    b = torch.load(out / "q_network.pt", weights_only=True)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(load_deep_expert(full).demos.action, load_deep_expert(out).demos.action)

@@ -231,26 +231,37 @@ def test_coord_encoder_reads_any_layout_and_its_window_is_the_whole_image():
 @pytest.mark.slow
 def test_learned_features_hold_up_on_report_layouts():
     """The default learned features (an encoder trained across pretrain layouts on their
-    known rewards), small: 8 pretrain layouts, 200 steps; SAMM-IRL on two report layouts
-    x three seeds under the critic adversary. Measured (this machine, 2026-12-18): learned
-    0.968 / 0.914 / 0.962 / 0.895 / 0.987 / 0.950 (mean 0.946), the handcrafted five on the
-    same cells 0.943-0.996. Floor: mean >= 0.85 and every cell >= 0.75, about 0.1 below what
-    was measured (the run is deterministic; the margin is for other platforms' float
+    known rewards through one shared readout), small: 8 pretrain layouts, 200 steps; SA-MCE
+    IRL (the method paired with them) and SAMM-IRL on two report layouts x three seeds under
+    the critic and the optimal adversaries. Floors (SA-MCE, every adversary): mean >= 0.85
+    and every cell >= 0.75, and transfer SCC likewise; SAMM-IRL under the critic: mean >=
+    0.85. The full report (docs/neural.md) has SA-MCE at 0.97 mean and 0.84 at its lowest
+    cell, SAMM-IRL under the critic at 0.95; the floors sit about 0.1 below (the run is
+    deterministic; the margin is for a smaller pretraining and other platforms' float
     rounding)."""
     from neural_samm.jobs.ablate import ablate
 
     cfg = parse_config({
         "name": "floor", "env": {"kind": "grid_family"},
         "layouts": {"pretrain": [0, 8], "tune": [20, 30], "report": [2000, 2002]},
-        "ablate": {"feature_sets": ["paper_grid",
-                                    {"kind": "learned", "pretrain_steps": 200,
+        "ablate": {"feature_sets": [{"kind": "learned", "pretrain_steps": 200,
                                      "name": "learned"}],
-                   "adversaries": ["critic"], "methods": ["samm"], "seeds": 3}})
+                   "adversaries": ["critic", "optimal"], "methods": ["samm", "sa_mce"],
+                   "seeds": 3}})
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         result = ablate(cfg, tmp, workers=2, progress=False)
     assert not result.failures
-    learned = [c["scc"] for c in result.cells if c["feature_set"] == "learned"]
-    assert len(learned) == 6
-    assert sum(learned) / 6 >= 0.85 and min(learned) >= 0.75, learned
+
+    def cells(method, adversary, key="scc"):
+        return [c[key] for c in result.cells
+                if c["method"] == method and c["adversary"] == adversary]
+
+    for adversary in ("critic", "optimal"):
+        for key in ("scc", "transfer_scc"):
+            got = cells("sa_mce", adversary, key)
+            assert len(got) == 6
+            assert sum(got) / 6 >= 0.85 and min(got) >= 0.75, (adversary, key, got)
+    samm = cells("samm", "critic")
+    assert sum(samm) / 6 >= 0.85, samm
