@@ -37,8 +37,9 @@ from .tabular import TabularSAMDP
 
 #: discount from which small problems are solved by dense direct solves (module docs)
 HIGH_GAMMA = 0.999
-#: largest problem solved densely at a high discount (an S x S solve)
-HIGH_GAMMA_DENSE_MAX_STATES = 4096
+#: largest problem solved densely at a high discount (dense [S, A, S] tables: 134 MB at 2048
+#: states and 4 actions)
+HIGH_GAMMA_DENSE_MAX_STATES = 2048
 
 
 def use_dense(samdp: TabularSAMDP) -> bool:
