@@ -142,7 +142,8 @@ def grid_reward(grid: GridWorld, reward, device: torch.device | str | None = Non
 
 
 def transition_cdf(prob: Tensor) -> Tensor:
-    """``[S, A, M]`` cumulative outcome probabilities for inverse-CDF sampling.
+    """``[S, A, M]`` cumulative outcome probabilities for inverse-CDF sampling (any
+    ``[..., M]`` table of rows that sum to 1: a policy ``[S, A]``, P0 ``[S]``).
 
     Outcome ``m = #{k : cdf[s, a, k] <= u}`` for ``u ~ U[0, 1)``. The entries from the last
     outcome with positive probability on are set to 2, so rounding in the cumulative sum
@@ -382,22 +383,19 @@ class GridEnv(EnvBase):
             u = torch.rand((idx.shape[0], 1), generator=self._rng, device=dev)
             m = (cdf.index_select(0, idx) <= u).sum(-1)
             nxt = next_flat.index_select(0, torch.add(m, idx, alpha=self._M))
-        flat_next = nxt
-        if self._arrival:  # the arrived-at state pays; a terminal start pays its own reward
-            paid = nxt
-            if self._has_terminal:
-                paid = torch.where(self._terminal.index_select(0, s), s, nxt)
-            reward = self.reward_table.index_select(0, paid).view(col)
-        else:
-            reward = self.reward_table.index_select(0, s).view(col)
+        left = self._terminal.index_select(0, s) if self._has_terminal else None
+        if not self._arrival:  # the state left pays, and a terminal one ends the episode
+            paid, ends = s, left
+        elif left is None:
+            paid, ends = nxt, None
+        else:  # the arrived-at state pays; a terminal start pays its own reward and ends
+            paid, ends = torch.where(left, s, nxt), left | self._terminal.index_select(0, nxt)
+        reward = self.reward_table.index_select(0, paid).view(col)
         count = tensordict.get("step_count") + 1
-        if self._has_terminal and self._arrival:
-            terminated = (self._terminal.index_select(0, s)
-                          | self._terminal.index_select(0, flat_next)).view(col)
-        elif self._has_terminal:
-            terminated = self._terminal.index_select(0, s).view(col)
-        else:
+        if ends is None:
             terminated = torch.zeros(col, dtype=torch.bool, device=dev)
+        else:
+            terminated = ends.view(col)
         if self.max_steps is None:
             truncated = torch.zeros(col, dtype=torch.bool, device=dev)
             done = terminated.clone()

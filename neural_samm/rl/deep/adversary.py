@@ -36,15 +36,9 @@ from torchrl.envs import EnvBase
 
 from ...samdp import PerturbationKernel, TabularSAMDP
 from ...samdp.operators import policy_evaluation
+from ...samdp.torch_env import transition_cdf
 
 __all__ = ["AdversaryMDPEnv", "LearnedAdversaryResult", "learn_adversary"]
-
-
-def _cdf(p: Tensor) -> Tensor:
-    """Row-wise cumulative sums with the last column forced to 1 (inverse-CDF sampling)."""
-    c = p.cumsum(-1)
-    c[..., -1] = 1.0
-    return c
 
 
 class AdversaryMDPEnv(EnvBase):
@@ -95,12 +89,14 @@ class AdversaryMDPEnv(EnvBase):
         # a padded choice shows the first entry of B(s)
         self._shown = torch.where(samdp.perturb_mask, samdp.perturb_set,
                                   samdp.perturb_set[:, :1]).cpu()  # [S, J]
-        self._pi_cdf = _cdf(policy).to(torch.float32)  # [S, A]
-        self._p_cdf = _cdf(samdp.prob.cpu()).to(torch.float32).reshape(S * A, M)
+        # inverse-CDF tables whose entries from the last positive one on are 2, so rounding
+        # never draws a zero-probability action, outcome or start (as GridEnv's)
+        self._pi_cdf = transition_cdf(policy).to(torch.float32)  # [S, A]
+        self._p_cdf = transition_cdf(samdp.prob.cpu()).to(torch.float32).reshape(S * A, M)
         self._next = samdp.next_state.cpu().reshape(S * A, M)
         self._reward = (-reward).to(torch.float32).cpu()
         self._terminal = samdp.terminal.cpu()
-        self._init_cdf = _cdf(samdp.initial.cpu()).to(torch.float32)
+        self._init_cdf = transition_cdf(samdp.initial.cpu()).to(torch.float32)
         self._obs = observations.cpu()
         B = self.batch_size
         self.observation_spec = Composite(
@@ -122,9 +118,10 @@ class AdversaryMDPEnv(EnvBase):
             self._rng.manual_seed(int(seed))
 
     def _draw(self, cdf: Tensor) -> Tensor:
-        """One index per row of ``cdf [N, K]`` (inverse CDF, one uniform each)."""
+        """One index per row of ``cdf [N, K]`` (inverse CDF, one uniform each; the 2s of
+        :func:`~neural_samm.samdp.torch_env.transition_cdf` keep it below K)."""
         u = torch.rand((cdf.shape[0], 1), generator=self._rng)
-        return (cdf <= u).sum(-1).clamp_max(cdf.shape[1] - 1)
+        return (cdf <= u).sum(-1)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.batch_size
