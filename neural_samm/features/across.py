@@ -38,13 +38,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from ..config.features import ACROSS_OBJECTIVES, REWARD_OBJECTIVES
 from .base import FeatureMap
 from .pretrain import NEIGHBOURHOOD_RADIUS, PretrainResult, presence_targets
 
 __all__ = ["ACROSS_OBJECTIVES", "LayoutData", "pretrain_across_layouts", "shared_span_residual",
            "span_residual"]
 
-ACROSS_OBJECTIVES = ("presence", "rewards", "reward_rule")
 #: ridge of the least-squares fit of the ``rewards`` objective
 RIDGE = 1e-3
 
@@ -115,7 +115,7 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
                          f"{', '.join(ACROSS_OBJECTIVES)}; got {objective!r}")
     if not layouts:
         raise ValueError("cross-layout pretraining needs at least one layout")
-    if objective != "presence" and any(d.reward is None for d in layouts):
+    if objective in REWARD_OBJECTIVES and any(d.reward is None for d in layouts):
         raise ValueError(f"the {objective} objective needs every layout's true reward")
     params = [p for p in encoder.parameters() if p.requires_grad]
     if not params:
