@@ -345,3 +345,103 @@ def test_solvers_work_as_gamma_approaches_one(gamma):
     assert torch.allclose(pe.v, exact, rtol=1e-10, atol=0)
     assert best_response(m, r).value == pytest.approx(float(exact[0]), rel=1e-10)
     assert float(occupancy(m, vi.policy).sum()) == pytest.approx(1 / (1 - gamma), rel=1e-10)
+
+
+# ---------------------------------------------------------------- the ascent's objective
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_observation_objective_agrees_with_numpy_on_both_paths(seed):
+    """J, V and the ascent direction of a batch of logits: the fused dense path and the
+    per-start iterative path against a numpy evaluation and a finite difference of J."""
+    from neural_samm.rl.linear import ObservationObjective
+
+    rng = np.random.default_rng(1200 + seed)
+    S, A = int(rng.integers(4, 8)), int(rng.integers(2, 4))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=3, terminal=bool(seed % 2))
+    m = _build(P, p0, gamma, B, term)
+    K = O.random_kernel(rng, B)
+    kernel = m.as_kernel(torch.from_numpy(K))
+    R = rng.normal(size=S)
+    theta = torch.from_numpy(rng.normal(size=(3, S, A)))
+    outs = [ObservationObjective(m, kernel, torch.from_numpy(R), dense=d)(theta)
+            for d in (True, False)]
+    for J, direction, V in outs:
+        for b in range(3):
+            pi = torch.softmax(theta[b], 1).numpy()
+            V_np = O.evaluate(P, pi, K, R, gamma, term)
+            np.testing.assert_allclose(V[b].numpy(), V_np, atol=1e-9, rtol=0)
+            assert float(J[b]) == pytest.approx(p0 @ V_np, abs=1e-9)
+            # dJ/dtheta = pi * d_obs * direction, checked along a random direction u
+            d_obs = K.T @ O.occupancy(P, pi, K, p0, gamma, term)
+            u = rng.normal(size=(S, A))
+            h = 1e-6
+            Jp, Jm = (p0 @ O.evaluate(P, torch.softmax(theta[b] + t * torch.from_numpy(u), 1)
+                                      .numpy(), K, R, gamma, term) for t in (h, -h))
+            slope = (pi * d_obs[:, None] * direction[b].numpy() * u).sum()
+            assert slope == pytest.approx((Jp - Jm) / (2 * h), abs=1e-6)
+
+
+def _ascent_alone(objective, theta, steps, tol):
+    """The documented line-search rule, one start at a time (the reference the lockstep
+    ascent must follow)."""
+    J, direction, _ = objective(theta)
+    history = [J]
+    scale = float(direction.abs().max())
+    eta = 1.0 / scale if scale > 0 else 1.0
+    stalled = 0
+    for _ in range(steps):
+        scale = float(direction.abs().max())
+        if scale < 1e-14:
+            break
+        eta = min(eta, 1e6 / scale)
+        for _ in range(40):
+            cand = theta + eta * direction
+            Jc, dc, _ = objective(cand)
+            if Jc >= J - 1e-13 * (1 + abs(J)):
+                break
+            eta *= 0.5
+        else:
+            break
+        gain = Jc - J
+        theta, J, direction = cand, Jc, dc
+        history.append(J)
+        eta *= 2.0
+        stalled = stalled + 1 if gain <= tol * (1 + abs(J)) else 0
+        if stalled >= 20:
+            break
+    return theta, history
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_lockstep_ascent_follows_each_start_as_if_alone(seed):
+    from neural_samm.rl.linear import ObservationObjective
+    from neural_samm.rl.policy_gradient import per_start, softmax_ascent
+
+    rng = np.random.default_rng(1300 + seed)
+    S, A = 6, 3
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, terminal=seed == 1)
+    m = _build(P, p0, gamma, B, term)
+    kernel = m.as_kernel(torch.from_numpy(O.random_kernel(rng, B)))
+    fused = ObservationObjective(m, kernel, torch.from_numpy(rng.normal(size=S)))
+
+    def single(theta):
+        J, d, v = fused(theta.unsqueeze(0))
+        return float(J[0]), d[0], v[0]
+
+    # starts that stop at different rounds: far, random, and already at a deterministic policy
+    starts = torch.stack([torch.from_numpy(rng.normal(size=(S, A))),
+                          torch.from_numpy(3 * rng.normal(size=(S, A))),
+                          40.0 * torch.nn.functional.one_hot(torch.arange(S) % A, A).double()])
+    for steps, tol in ((25, 1e-10), (400, 1e-6)):
+        theta, finals, _, histories = softmax_ascent(per_start(single), starts, steps=steps,
+                                                     tol=tol)
+        lengths = set()
+        for b in range(3):
+            theta_b, hist_b = _ascent_alone(single, starts[b], steps, tol)
+            assert histories[b] == hist_b
+            assert finals[b] == hist_b[-1]
+            assert torch.equal(theta[b], theta_b)
+            lengths.add(len(hist_b))
+        if steps == 400:
+            assert len(lengths) > 1  # the starts did finish at different rounds

@@ -98,3 +98,77 @@ def observation_gradient(kernel: PerturbationKernel, d: Tensor, q: Tensor) -> tu
         0, flat, (dw.unsqueeze(-1) * q.unsqueeze(1)).reshape(-1, A))
     d_obs = torch.zeros(S, dtype=q.dtype, device=q.device).index_add_(0, flat, dw.reshape(-1))
     return grad, d_obs
+
+
+def ascent_direction(policy: Tensor, grad: Tensor, d_obs: Tensor) -> Tensor:
+    """``[..., S, A]``: the occupancy-preconditioned softmax ascent direction.
+
+    (g(o, a) - sum_b pi(b|o) g(o, b)) / d_obs(o); zero on observations never shown. Leading
+    dimensions (a batch of starts) broadcast.
+    """
+    adv = grad - (policy * grad).sum(-1, keepdim=True)
+    d = d_obs.unsqueeze(-1)
+    return torch.where(d > 0, adv / d.clamp_min(1e-300), torch.zeros_like(adv))
+
+
+class ObservationObjective:
+    """J(pi) = E_P0 V_{pi o nu} of softmax logits against a fixed adversary, with its
+    ascent direction, for a batch of starts at once.
+
+    Called with ``theta [R, S, A]``, returns ``(J [R], direction [R, S, A], V [R, S])``.
+    On problems of up to :data:`DENSE_MAX_STATES` states every start is evaluated by one
+    fused sequence of batched dense operations (the kernel nu and the transitions as dense
+    matrices, one LU factorisation shared by V and the occupancy): on small problems the
+    cost of a call is the Python overhead of each torch operation, so fewer, batched
+    operations are what makes the inner solve fast (issue 15). Larger problems loop over
+    the starts with :class:`LinearModel`'s iterative solves.
+
+    Args:
+        samdp: the problem.
+        kernel: the fixed adversary nu.
+        reward_eff: ``[S]`` the reward earned in each true state.
+        dense: force the fused dense path (True) or the per-start loop (False); default by
+            size.
+    """
+
+    def __init__(self, samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
+                 *, dense: bool | None = None):
+        self.samdp, self.kernel, self.r = samdp, kernel, reward_eff
+        self.model = LinearModel(samdp, dense=dense)
+        if self.model.dense:
+            S, A = samdp.num_states, samdp.num_actions
+            self.N = kernel.dense().to(torch.float64)  # [S, S] nu(o | s)
+            self.NT = self.N.T.contiguous()
+            self.P_by_state = self.model.P  # [S, A, S], zero from terminal states
+            self.P_next = self.model.P.reshape(S * A, S)  # Q's successor term
+            self.r_col = reward_eff.reshape(S, 1)
+            self.p0_col = samdp.initial.reshape(S, 1)
+
+    def __call__(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        if not self.model.dense:
+            return self._loop(theta)
+        R, S, A = theta.shape
+        g = self.samdp.gamma
+        pi = torch.softmax(theta, 2)
+        pi_eff = torch.matmul(self.N, pi)  # [R, S, A]
+        # P_pi[r, s, t] = sum_a pi_eff[r, s, a] P[s, a, t], as a batch over s
+        P_pi = torch.bmm(pi_eff.transpose(0, 1), self.P_by_state).transpose(0, 1)
+        lu, pivots = torch.linalg.lu_factor(self.model.eye - g * P_pi)
+        v = torch.linalg.lu_solve(lu, pivots, self.r_col.expand(R, S, 1))
+        d = torch.linalg.lu_solve(lu, pivots, self.p0_col.expand(R, S, 1), adjoint=True)
+        q = self.r_col + g * torch.matmul(self.P_next, v).view(R, S, A)
+        grad = torch.matmul(self.NT, d * q)
+        d_obs = torch.matmul(self.NT, d)[..., 0]
+        v = v[..., 0]
+        return v @ self.samdp.initial, ascent_direction(pi, grad, d_obs), v
+
+    def _loop(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        Js, dirs, vs = [], [], []
+        for th in theta:
+            pi = torch.softmax(th, 1)
+            v, d = self.model.values_and_occupancy(self.kernel.believe(pi), self.r)
+            grad, d_obs = observation_gradient(self.kernel, d, self.model.q_values(v, self.r))
+            Js.append(self.samdp.initial @ v)
+            dirs.append(ascent_direction(pi, grad, d_obs))
+            vs.append(v)
+        return torch.stack(Js), torch.stack(dirs), torch.stack(vs)

@@ -21,60 +21,102 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
-from .linear import LinearModel, observation_gradient
+from .linear import ObservationObjective, ascent_direction
 from .result import PolicyResult
 from .value_iteration import value_iteration
 
 __all__ = ["ascent_direction", "best_of_starts", "best_response", "initial_logits",
-           "softmax_ascent"]
+           "per_start", "softmax_ascent"]
 
-#: (theta) -> (objective J, ascent direction on theta, state values)
-Objective = Callable[[Tensor], tuple[float, Tensor, Tensor]]
+#: (theta [R, S, A]) -> (objective J [R], ascent direction [R, S, A], state values [R, S])
+Objective = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
 
 
-def ascent_direction(policy: Tensor, grad: Tensor, d_obs: Tensor) -> Tensor:
-    """``[S, A]``: the occupancy-preconditioned softmax ascent direction.
+def per_start(objective: Callable[[Tensor], tuple[float, Tensor, Tensor]]) -> Objective:
+    """An :data:`Objective` over a batch of starts from one that takes a single ``[S, A]``
+    logit table (called once per start)."""
+    def batched(theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        outs = [objective(th) for th in theta]
+        J = torch.tensor([o[0] for o in outs], dtype=torch.float64, device=theta.device)
+        return J, torch.stack([o[1] for o in outs]), torch.stack([o[2] for o in outs])
+    return batched
 
-    (g(o, a) - sum_b pi(b|o) g(o, b)) / d_obs(o); zero on observations never shown.
-    """
-    adv = grad - (policy * grad).sum(1, keepdim=True)
-    return torch.where(d_obs.unsqueeze(1) > 0, adv / d_obs.clamp_min(1e-300).unsqueeze(1),
-                       torch.zeros_like(adv))
+
+def _scales(direction: Tensor) -> list[float]:
+    """The sup norm of each start's direction ``[R, S, A]``."""
+    return direction.abs().amax(dim=(1, 2)).tolist()
 
 
 def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: float
-                   ) -> tuple[Tensor, float, Tensor, list[float]]:
-    """Line-searched ascent of ``objective`` over softmax logits.
+                   ) -> tuple[Tensor, list[float], Tensor, list[list[float]]]:
+    """Line-searched ascent of ``objective`` over softmax logits, from R starts at once.
 
-    Each step tries theta + eta * direction, halving eta until the objective does not
-    decrease, then doubles eta for the next step. Stops after ``steps`` accepted steps, when
-    the direction vanishes, or after 20 steps that each gain less than ``tol * (1 + |J|)``.
+    Each start, on its own: tries theta + eta * direction, halving eta until the objective
+    does not decrease, then doubles eta for the next step; stops after ``steps`` accepted
+    steps, when the direction vanishes, after 40 halvings without an acceptable step, or
+    after 20 steps that each gain less than ``tol * (1 + |J|)``. The starts run in lockstep:
+    each round evaluates the pending candidate of every unfinished start in one call of
+    ``objective``, so each start follows the path it would follow alone while small
+    problems pay the per-call overhead once per round instead of once per start.
+
+    Args:
+        objective: see :data:`Objective`.
+        theta: ``[R, S, A]`` starting logits.
+        steps: accepted steps per start at most.
+        tol: relative gain under which a step counts as stalled.
+
+    Returns:
+        ``(theta [R, S, A], final J per start, values [R, S], J history per start)``.
     """
-    J, direction, values = objective(theta)
-    history = [J]
-    scale = float(direction.abs().max())
-    eta = 1.0 / scale if scale > 0 else 1.0
-    stalled = 0
-    for _ in range(steps):
-        scale = float(direction.abs().max())
+    J_t, direction, values = objective(theta)
+    theta = theta.clone()
+    J = J_t.tolist()
+    R = len(J)
+    history = [[j] for j in J]
+    eta = [1.0 / s if s > 0 else 1.0 for s in _scales(direction)]
+    stalled, taken, failed = [0] * R, [0] * R, [0] * R
+    active = [steps > 0] * R
+
+    def begin_step(i: int, scale: float) -> None:
         if scale < 1e-14:
-            break
-        eta = min(eta, 1e6 / scale)
-        for _ in range(40):
-            cand = theta + eta * direction
-            Jc, dc, vc = objective(cand)
-            if Jc >= J - 1e-13 * (1 + abs(J)):
-                break
-            eta *= 0.5
+            active[i] = False
         else:
-            break
-        gain = Jc - J
-        theta, J, direction, values = cand, Jc, dc, vc
-        history.append(J)
-        eta *= 2.0
-        stalled = stalled + 1 if gain <= tol * (1 + abs(J)) else 0
-        if stalled >= 20:
-            break
+            eta[i] = min(eta[i], 1e6 / scale)
+            failed[i] = 0
+
+    for i, scale in enumerate(_scales(direction)):
+        if active[i]:
+            begin_step(i, scale)
+    while any(active):
+        idx = [i for i in range(R) if active[i]]
+        every = len(idx) == R
+        step = torch.tensor([eta[i] for i in idx], dtype=theta.dtype, device=theta.device)
+        cand = ((theta if every else theta[idx])
+                + step.view(-1, 1, 1) * (direction if every else direction[idx]))
+        Jc, dc, vc = objective(cand)
+        kept = []  # (row of cand, start) of the accepted candidates
+        for k, (i, jc, scale) in enumerate(zip(idx, Jc.tolist(), _scales(dc), strict=True)):
+            if jc < J[i] - 1e-13 * (1 + abs(J[i])):
+                eta[i] *= 0.5
+                failed[i] += 1
+                active[i] = failed[i] < 40
+                continue
+            kept.append((k, i))
+            gain = jc - J[i]
+            J[i] = jc
+            history[i].append(jc)
+            eta[i] *= 2.0
+            taken[i] += 1
+            stalled[i] = stalled[i] + 1 if gain <= tol * (1 + abs(jc)) else 0
+            if stalled[i] >= 20 or taken[i] >= steps:
+                active[i] = False
+            else:
+                begin_step(i, scale)
+        if every and len(kept) == R:
+            theta, direction, values = cand, dc, vc
+        elif kept:
+            rows, starts = [k for k, _ in kept], [i for _, i in kept]
+            theta[starts], direction[starts], values[starts] = cand[rows], dc[rows], vc[rows]
     return theta, J, values, history
 
 
@@ -107,15 +149,13 @@ def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
 
 
 def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, tol: float):
-    """Run :func:`softmax_ascent` from every start; returns the best
-    ``(theta, J, values, history)`` and the final J of every start."""
-    best, finals = None, []
-    for theta0 in starts:
-        theta, J, v, hist = softmax_ascent(objective, theta0, steps=steps, tol=tol)
-        finals.append(J)
-        if best is None or J > best[1]:
-            best = (theta, J, v, hist)
-    return (*best, finals)
+    """Run :func:`softmax_ascent` from every start (in lockstep); returns the best
+    ``(theta, J, values, history)`` (the first start on ties) and the final J of every
+    start."""
+    theta, finals, values, histories = softmax_ascent(objective, torch.stack(starts),
+                                                      steps=steps, tol=tol)
+    b = max(range(len(finals)), key=lambda i: (finals[i], -i))
+    return theta[b], finals[b], values[b], histories[b], finals
 
 
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
@@ -145,15 +185,7 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
     """
     kernel: PerturbationKernel = samdp.as_kernel(adversary_kernel)
     r = effective_reward(samdp, reward, kernel, reward_on)
-    model = LinearModel(samdp)
-
-    def objective(theta: Tensor):
-        pi = torch.softmax(theta, 1)
-        pi_eff = kernel.believe(pi)
-        v, d = model.values_and_occupancy(pi_eff, r)
-        grad, d_obs = observation_gradient(kernel, d, model.q_values(v, r))
-        return float(samdp.initial @ v), ascent_direction(pi, grad, d_obs), v
-
+    objective = ObservationObjective(samdp, kernel, r)
     starts = initial_logits(samdp, r, restarts, seed, init=init)
     theta, J, v, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
     return PolicyResult(policy=torch.softmax(theta, 1), value=J, values=v,

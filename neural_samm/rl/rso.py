@@ -24,7 +24,13 @@ from torch import Tensor
 from ..adversaries import solve_optimal_adversary
 from ..samdp import TabularSAMDP, effective_reward
 from .linear import LinearModel, observation_gradient
-from .policy_gradient import ascent_direction, best_of_starts, best_response, initial_logits
+from .policy_gradient import (
+    ascent_direction,
+    best_of_starts,
+    best_response,
+    initial_logits,
+    per_start,
+)
 from .result import PolicyResult
 
 __all__ = ["RSO_METHODS", "rso_optimize"]
@@ -70,7 +76,8 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
 
     # a small jitter of the warm start breaks exact ties between adversaries (kinks of J)
     starts = initial_logits(samdp, reward, restarts, seed, init=init, jitter=0.01)
-    theta, _, _, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
+    theta, _, _, hist, finals = best_of_starts(per_start(objective), starts, steps=steps,
+                                               tol=tol)
     policy = torch.softmax(theta, 1)
     adv = solve_optimal_adversary(samdp, policy, reward, reward_on=reward_on)
     return PolicyResult(policy=policy, value=adv.value, values=adv.values,

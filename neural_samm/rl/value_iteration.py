@@ -7,6 +7,7 @@ from torch import Tensor
 
 from ..samdp import TabularSAMDP, expected_next_value
 from ..samdp.operators import (
+    DENSE_MAX_STATES,
     _check_reward,
     _tolerance_reached,
     policy_evaluation_dense,
@@ -24,11 +25,14 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
     V <- R + gamma * max_a sum_s' P(s'|s,a) V(s') (the Bellman optimality operator; the
     policy is optimal in every state, Eq. 2). Ties go to the lowest action index.
 
-    At a discount of :data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more on a small
-    problem (:func:`~neural_samm.samdp.operators.use_dense`) the sweeps cannot converge in
-    floating point; it runs policy iteration with dense evaluations instead (Howard's: exact
-    in a finite number of improvements, at most ``max_iter``), which reaches the same
-    optimal values.
+    Problems of up to :data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` states, and
+    those up to :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` at a
+    discount of :data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more (where the sweeps
+    cannot converge in floating point; :func:`~neural_samm.samdp.operators.use_dense`), run
+    policy iteration with dense evaluations instead (Howard's: exact in a finite number of
+    improvements, at most ``max_iter``), which reaches the same optimal values: a handful of
+    small solves instead of hundreds of sweeps (the exact solvers call this for every start
+    of every inner solve).
 
     Args:
         samdp: the problem (its perturbation sets are ignored).
@@ -38,7 +42,7 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
         :class:`PolicyResult` with a one-hot ``policy [S, A]``.
     """
     r = _check_reward(samdp, reward)
-    if use_dense(samdp):
+    if use_dense(samdp) or samdp.num_states <= DENSE_MAX_STATES:
         v = _policy_iteration(samdp, r, max_iter)
     else:
         v = r.clone()
