@@ -97,6 +97,29 @@ def test_short_reproduction(tmp_path):
         assert c["scc"] == pytest.approx(spearmanr(true_reward, recovered)[0])
     report = (tmp_path / "results.md").read_text()
     assert "Table 1b" in report and "Table 2" in report and "0.91 ± 0.12" in report
+    # the figures: PNGs in the run directory, the same images in TensorBoard, and the
+    # numbers they draw checked against independent computations
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    names = {"table1b_scc", "table1b_pcc", "reward_maps", "convergence", "visitation"}
+    assert {p.stem for p in result.figures} == names
+    for p in result.figures:
+        assert p.parent == tmp_path / "figures" and p.stat().st_size > 1000, p
+        assert f"figures/{p.name}" in report
+    acc = EventAccumulator(str(tmp_path / "tb" / "figures"))
+    acc.Reload()
+    assert set(acc.Tags()["images"]) == names
+    gamma = cfg.env.gamma
+    for c in cells:
+        if c["setting"] != "default":
+            continue
+        recovered = grid_phi @ torch.tensor(c["w"], dtype=torch.float64)
+        assert torch.allclose(torch.tensor(c["recovered_reward"], dtype=torch.float64), recovered,
+                              atol=1e-12)
+        # no terminal state on the paper grid: a discounted occupancy sums to 1 / (1 - gamma)
+        for key in ("expert_visits", "learner_visits"):
+            assert sum(c[key]) == pytest.approx(1 / (1 - gamma), rel=1e-8)
+        assert len(c["distance"]) == c["iterations"] + 1  # the initial policy, then each
     assert result.tables["table1b_default"] in report
     tb = list((tmp_path / "tb").rglob("events.out.tfevents*"))
     assert len(tb) >= 16

@@ -1,7 +1,10 @@
 """PNG figures a person would rather look at than read (matplotlib, Agg backend).
 
-- :func:`reward_maps`: true and recovered reward heatmaps side by side, one row per panel,
-  the goal, danger cells and objects marked;
+- :func:`reward_maps`: two state tables side by side per panel (true and recovered reward,
+  or expert and learner state visitation), one row per panel, the goal, danger cells and
+  objects marked;
+- :func:`convergence_curves`: a quantity per iteration, one line per run (SAMM-IRL's
+  distance to mu~_E);
 - :func:`metric_bars`: a metric per feature set and adversary, mean with one-std error bars;
 - :func:`robustness_curves`: return against the attack radius, one line per attack (bars
   when an attack has one setting only, as on grids).
@@ -22,7 +25,8 @@ from torch import Tensor
 
 from ..atomic import atomic_write
 
-__all__ = ["MapPanel", "metric_bars", "reward_maps", "robustness_curves"]
+__all__ = ["MapPanel", "convergence_curves", "metric_bars", "reward_maps",
+           "robustness_curves"]
 
 
 def _pyplot():
@@ -36,9 +40,9 @@ def _pyplot():
 
 @dataclass(frozen=True)
 class MapPanel:
-    """One row of :func:`reward_maps`: a title, the true and recovered rewards ``[S]`` on a
-    ``rows x cols`` grid, and cells to mark (``goal``, ``danger``, ``objects`` as
-    ``(row, col)``)."""
+    """One row of :func:`reward_maps`: a title, two state tables ``[S]`` on a ``rows x cols``
+    grid (by default the true and the recovered reward; ``labels`` names them), and cells
+    to mark (``goal``, ``danger``, ``objects`` as ``(row, col)``)."""
 
     title: str
     true_reward: Tensor
@@ -48,6 +52,8 @@ class MapPanel:
     goal: tuple[int, int] | None = None
     danger: Sequence[tuple[int, int]] = ()
     objects: Sequence[tuple[int, int]] = ()
+    labels: tuple[str, str] = ("true", "recovered")
+    log_scale: bool = False  # logarithmic colour scale over four decades (visitation)
 
 
 def _save(fig, path: Path) -> Path:
@@ -60,15 +66,24 @@ def _save(fig, path: Path) -> Path:
 
 
 def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str = "") -> Path:
-    """Write a figure of true vs recovered reward heatmaps (each map on its own colour
+    """Write a figure of each panel's two heatmaps side by side (each map on its own colour
     scale: a reward is recovered up to scale and shift). Returns the path."""
     plt = _pyplot()
     fig, axes = plt.subplots(len(panels), 2, figsize=(7.2, 3.3 * len(panels)), squeeze=False)
     for row, panel in zip(axes, panels, strict=True):
-        for ax, (name, values) in zip(row, (("true", panel.true_reward),
-                                            ("recovered", panel.recovered)), strict=True):
+        first, second = panel.labels
+        for ax, (name, values) in zip(row, ((first, panel.true_reward),
+                                            (second, panel.recovered)), strict=True):
             img = torch.as_tensor(values, dtype=torch.float64).reshape(panel.rows, panel.cols)
-            im = ax.imshow(img.numpy(), cmap="viridis")
+            norm = None
+            if panel.log_scale and bool((img > 0).any()):
+                from matplotlib.colors import LogNorm
+
+                # four decades below the peak: rounding-level visits would set the scale
+                lo = max(float(img[img > 0].min()), float(img.max()) * 1e-4)
+                img = img.clamp_min(lo)
+                norm = LogNorm(vmin=lo, vmax=max(float(img.max()), lo * (1 + 1e-9)))
+            im = ax.imshow(img.numpy(), cmap="viridis", norm=norm)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
             for cells, marker, colour in ((panel.danger, "x", "red"),
                                           (panel.objects, "o", "white")):
@@ -78,8 +93,8 @@ def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str =
             if panel.goal is not None:
                 ax.scatter([panel.goal[1]], [panel.goal[0]], marker="*", c="gold", s=90,
                            edgecolors="black", linewidths=0.6)
-            ax.set_title(f"{panel.title}\n{name}" if name == "true" else f"\n{name}",
-                         fontsize=8, loc="left" if name == "true" else "center")
+            ax.set_title(f"{panel.title}\n{name}" if name == first else f"\n{name}",
+                         fontsize=8, loc="left" if name == first else "center")
             ax.set_xticks([])
             ax.set_yticks([])
     if suptitle:
@@ -113,6 +128,34 @@ def metric_bars(path: str | Path, values: Mapping[str, Mapping[str, Sequence[flo
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
+
+
+def convergence_curves(path: str | Path,
+                       panels: Mapping[str, Mapping[str, Sequence[float]]], *,
+                       ylabel: str, title: str = "", log: bool = True) -> Path:
+    """Write a quantity per iteration (0, 1, ...): ``panels[name][label]`` is one run's
+    values, a subplot per panel (methods whose iterations differ, e.g. Algorithm 3's
+    iterations and an MCE optimiser's steps) and a line per run; non-positive values are
+    left out of a ``log`` axis. Returns the path."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
+    for ax, (name, series) in zip(axes[0], panels.items(), strict=True):
+        for label, ys in series.items():
+            points = [(i, float(y)) for i, y in enumerate(ys)
+                      if math.isfinite(float(y)) and (float(y) > 0 or not log)]
+            if points:
+                xs, vs = zip(*points, strict=True)
+                ax.plot(xs, vs, marker=".", markersize=3, linewidth=1.2, label=label)
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("iteration")
+        ax.set_title(name, fontsize=9)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel(ylabel)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, Path(path))
 
 
 def robustness_curves(path: str | Path, values: Mapping[str, Mapping[str, tuple[float, float]]],

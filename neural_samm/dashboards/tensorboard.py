@@ -1,4 +1,5 @@
-"""TensorBoard writing: scalars grouped by prefix, reward heatmaps as images, hparams.
+"""TensorBoard writing: scalars grouped by prefix, reward heatmaps and figures as images,
+hparams.
 
 Dashboards only write; every number they show is computed elsewhere.
 """
@@ -74,6 +75,13 @@ class RunWriter:
                  for k, v in hparams.items()}
         self._writer.add_hparams(clean, {f"hparam/{k}": float(v) for k, v in metrics.items()},
                                  run_name=".")
+
+    def figure(self, tag: str, png: str | Path, step: int = 0) -> None:
+        """A PNG written by :mod:`.figures`, as an image under ``tag``."""
+        from matplotlib import image
+
+        pixels = image.imread(str(png))  # [H, W, 4] floats in [0, 1]
+        self._writer.add_image(tag, pixels[..., :3], step, dataformats="HWC")
 
     def text(self, tag: str, text: str, step: int = 0) -> None:
         self._writer.add_text(tag, text, step)

@@ -11,7 +11,8 @@ feature expectations to every method of ``reproduce.methods`` in two settings:
 
 and evaluates the recovered reward (PCC/SCC over states, Table 1b). The run directory gets
 ``config.yaml``, ``summary.json`` (default setting), ``summary_sampled.json``,
-``cells.json`` (every run's metrics), ``results.md`` (all tables) and TensorBoard events
+``cells.json`` (every run's metrics), ``results.md`` (all tables), ``figures/*.png``
+(:mod:`.reproduce_figures`) and TensorBoard events
 under ``tb/<setting>/<adversary>/<method>/seed<k>`` (per-iteration margin, distance, w and
 theorem diagnostics; true and recovered reward heatmaps; hparams).
 """
@@ -45,6 +46,7 @@ from .experts import train_expert
 from .io import write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method
 from .pool import run_cells
+from .reproduce_figures import figure_inputs, write_figures
 
 __all__ = ["PAPER_TABLE_1B", "ReproduceResult", "reproduce"]
 
@@ -71,6 +73,8 @@ class ReproduceResult:
         cells: every run's metrics (a list of dicts).
         tables: Markdown of every table, by name.
         seconds: wall time.
+        figures: the PNGs written under ``out_dir/figures``
+            (:mod:`~neural_samm.jobs.reproduce_figures`).
     """
 
     out_dir: Path
@@ -78,6 +82,7 @@ class ReproduceResult:
     cells: list
     tables: dict
     seconds: float
+    figures: tuple[Path, ...] = ()
 
 
 def _settings(cfg: ExperimentConfig) -> dict[str, DemosConfig]:
@@ -141,6 +146,7 @@ def _cell(cfg: ExperimentConfig, adversary: str, seed: int, out_dir: str) -> lis
             record["diagnostics"] = _summarise_diagnostics(diagnostics)
             if setting == "default":
                 record.update(_table_inputs(problem, outcome, cfg))
+                record.update(figure_inputs(problem, outcome))
             records.append(record)
     return records
 
@@ -282,7 +288,8 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
                            f"first ({adv}, seed {seed}):\n{failed[0].error}")
     cells: list[dict] = [record for r in results for record in r.value]
     summaries = {s: _summary(cells, s) for s in SETTINGS}
-    names = build_problem(cfg).feature_map.names
+    problem = build_problem(cfg)
+    names = problem.feature_map.names
     tables = {
         "table1b_default": _table_1b(summaries["default"], cfg.reproduce.methods),
         "table1b_sampled": _table_1b(summaries["sampled"], cfg.reproduce.methods),
@@ -295,9 +302,10 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
     write_json(out / "summary.json", summaries["default"])
     write_json(out / "summary_sampled.json", summaries["sampled"])
     write_json(out / "cells.json", cells)
+    figures = tuple(write_figures(cfg, problem, cells, out))
     seconds = time.perf_counter() - t0
     result = ReproduceResult(out_dir=out, summaries=summaries, cells=cells, tables=tables,
-                             seconds=seconds)
+                             seconds=seconds, figures=figures)
     (out / "results.md").write_text(format_report(cfg, result), encoding="utf-8")
     return result
 
@@ -324,4 +332,7 @@ def format_report(cfg: ExperimentConfig, result: ReproduceResult) -> str:
                         "adversary)\n\n" + result.tables["table2"])
     sections.append("## Theorem diagnostics (SAMM-IRL, default setting)\n\n"
                     + result.tables["theory"])
+    if result.figures:
+        sections.append("## Figures\n\n" + "\n".join(
+            f"![{p.stem}](figures/{p.name})" for p in result.figures))
     return "\n\n".join(sections) + "\n"
