@@ -54,6 +54,7 @@ class MapPanel:
     objects: Sequence[tuple[int, int]] = ()
     labels: tuple[str, str] = ("true", "recovered")
     log_scale: bool = False  # logarithmic colour scale over four decades (visitation)
+    shared_scale: bool = False  # one colour scale for both tables (comparable quantities)
 
 
 def _save(fig, path: Path) -> Path:
@@ -65,25 +66,35 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _image_and_norm(img: Tensor, scale_from: Sequence[Tensor], log: bool):
+    """``(pixels, norm)`` for imshow: the colour range of the tables in ``scale_from``, on a
+    log scale over the four decades below their peak when ``log`` (visits at rounding level
+    would otherwise set the scale)."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    hi = max(float(t.max()) for t in scale_from)
+    if log and hi > 0:
+        positive = [float(t[t > 0].min()) for t in scale_from if bool((t > 0).any())]
+        lo = max(min(positive), hi * 1e-4)
+        return img.clamp_min(lo).numpy(), LogNorm(vmin=lo, vmax=max(hi, lo * (1 + 1e-9)))
+    lo = min(float(t.min()) for t in scale_from)
+    return img.numpy(), Normalize(vmin=lo, vmax=hi if hi > lo else lo + 1e-12)
+
+
 def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str = "") -> Path:
     """Write a figure of each panel's two heatmaps side by side (each map on its own colour
-    scale: a reward is recovered up to scale and shift). Returns the path."""
+    scale, since a reward is recovered up to scale and shift, unless the panel asks for a
+    shared one). Returns the path."""
     plt = _pyplot()
     fig, axes = plt.subplots(len(panels), 2, figsize=(7.2, 3.3 * len(panels)), squeeze=False)
     for row, panel in zip(axes, panels, strict=True):
         first, second = panel.labels
-        for ax, (name, values) in zip(row, ((first, panel.true_reward),
-                                            (second, panel.recovered)), strict=True):
-            img = torch.as_tensor(values, dtype=torch.float64).reshape(panel.rows, panel.cols)
-            norm = None
-            if panel.log_scale and bool((img > 0).any()):
-                from matplotlib.colors import LogNorm
-
-                # four decades below the peak: rounding-level visits would set the scale
-                lo = max(float(img[img > 0].min()), float(img.max()) * 1e-4)
-                img = img.clamp_min(lo)
-                norm = LogNorm(vmin=lo, vmax=max(float(img.max()), lo * (1 + 1e-9)))
-            im = ax.imshow(img.numpy(), cmap="viridis", norm=norm)
+        tables = [torch.as_tensor(v, dtype=torch.float64).reshape(panel.rows, panel.cols)
+                  for v in (panel.true_reward, panel.recovered)]
+        for ax, name, img in zip(row, (first, second), tables, strict=True):
+            pixels, norm = _image_and_norm(img, tables if panel.shared_scale else [img],
+                                           panel.log_scale)
+            im = ax.imshow(pixels, cmap="viridis", norm=norm)
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
             for cells, marker, colour in ((panel.danger, "x", "red"),
                                           (panel.objects, "o", "white")):
@@ -97,8 +108,9 @@ def reward_maps(path: str | Path, panels: Sequence[MapPanel], *, suptitle: str =
                          fontsize=8, loc="left" if name == first else "center")
             ax.set_xticks([])
             ax.set_yticks([])
+    fig.tight_layout()
     if suptitle:
-        fig.suptitle(suptitle, fontsize=10)
+        fig.suptitle(suptitle, fontsize=10, y=1.0)
     return _save(fig, path)
 
 

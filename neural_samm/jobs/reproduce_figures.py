@@ -10,8 +10,8 @@ Written to ``<run>/figures`` and, as the same images, to TensorBoard under ``tb/
   stopping quantity; an MCE method's optimiser steps), a panel per method and a line per
   adversary;
 - ``visitation.png``: the expert's and SAMM-IRL's learner's discounted state visitation
-  under the expert's adversary (true states, logarithmic colour scale), one row per
-  adversary.
+  under the expert's adversary (true states, one logarithmic colour scale per row), one
+  row per adversary.
 
 The numbers come from the cells (:func:`figure_inputs` keeps what a figure needs of a run in
 ``cells.json``); the drawing is :mod:`neural_samm.dashboards.figures`.
@@ -77,7 +77,7 @@ def write_figures(cfg: ExperimentConfig, problem: Problem, cells: list[dict], ou
     paths.append(reward_maps(folder / "visitation.png", [
         MapPanel(f"{c['adversary']} adversary, seed {c['seed']}", c["expert_visits"],
                  c["learner_visits"], labels=("expert", f"learner ({mapped})"),
-                 log_scale=True, **marks)
+                 log_scale=True, shared_scale=True, **marks)
         for c in shown], suptitle="Discounted state visitation under the expert's adversary"))
     with RunWriter(out / "tb" / "figures") as writer:
         for path in paths:
