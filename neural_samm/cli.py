@@ -43,11 +43,7 @@ def _config(args) -> ExperimentConfig:
             what = "is a directory" if path.is_dir() else "no such file"
             raise ConfigError([f"--config {path}: {what}; give a YAML config file"],
                               "command line")
-        try:
-            return load_config(path, list(args.overrides))
-        except UnicodeDecodeError as e:
-            raise ConfigError([f"--config {path}: not UTF-8 text (byte {e.start})"],
-                              "command line") from None
+        return load_config(path, list(args.overrides))
     return parse_config({}, list(args.overrides), source="<embedded default config>",
                         default_name=DEFAULT_NAME)
 

@@ -92,13 +92,17 @@ def suggest(value: Any, choices: Sequence[Any]) -> str:
 
 
 def key_path(loc: Loc) -> str:
-    """``("env", "danger", 1)`` -> ``"env.danger[1]"``."""
+    """``("env", "danger", 1)`` -> ``"env.danger[1]"``; a key that is not a plain name (an
+    empty string, spaces, dots, a number) is quoted: ``env.'my key'``."""
     out = ""
     for part in loc:
         if isinstance(part, int) and not isinstance(part, bool):
             out += f"[{part}]"
-        else:
-            out += f".{part}" if out else str(part)
+            continue
+        name = str(part)
+        if not (isinstance(part, str) and name.isidentifier()):
+            name = repr(part)
+        out += f".{name}" if out else name
     return out or "<top level>"
 
 

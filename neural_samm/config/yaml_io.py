@@ -24,7 +24,8 @@ from .errors import ConfigError, describe, explain, lines, shown, suggest
 from .experiment import SECTIONS, ExperimentConfig
 from .migrations import MOVED, migrate
 
-__all__ = ["MAX_ALIAS_NODES", "config_to_dict", "dump_config", "load_config", "parse_config"]
+__all__ = ["MAX_ALIAS_NODES", "config_to_dict", "dump_config", "load_config", "load_yaml",
+           "parse_config"]
 
 #: How many nodes aliases may add to a YAML document (a config has a few hundred).
 MAX_ALIAS_NODES = 100_000
@@ -109,7 +110,10 @@ _ConfigLoader.add_implicit_resolver(
 )
 
 
-def _yaml_load(stream: Any) -> Any:
+def load_yaml(stream: Any) -> Any:
+    """YAML text or a file object, read as configs are: safe loading (no Python tags), at
+    most :data:`MAX_ALIAS_NODES` nodes added by aliases (:class:`AliasBombError`), no
+    repeated keys. Raises ``yaml.YAMLError``."""
     return yaml.load(stream, Loader=_ConfigLoader)  # a SafeLoader subclass
 
 
@@ -163,7 +167,7 @@ def _apply_overrides(mapping: Mapping[Any, Any],
             issues.append(f"override {name}: unknown key path {shown(key)}; {where}{hint}")
             continue
         try:
-            value = _yaml_load(text)
+            value = load_yaml(text)
         except yaml.YAMLError as exc:
             issues.append(f"override {name}: value is not valid YAML ({_yaml_problem(exc)})")
             continue
@@ -224,15 +228,17 @@ def load_config(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> 
     """Load and validate an experiment YAML file (every key: ``docs/config.md``).
 
     ``name`` defaults to the file's stem. ``overrides`` as in :func:`parse_config`. Raises
-    :class:`ConfigError` (naming the file) for invalid YAML or config, ``OSError`` if the file
-    cannot be read.
+    :class:`ConfigError` (naming the file) for a file that is not UTF-8 text, invalid YAML or an
+    invalid config, ``OSError`` if the file cannot be read.
     """
     path = Path(path)
     try:
         with path.open(encoding="utf-8") as fh:
-            data = _yaml_load(fh)  # a file object, so YAML errors name the file and line
+            data = load_yaml(fh)  # a file object, so YAML errors name the file and line
     except yaml.YAMLError as exc:
         raise ConfigError([f"invalid YAML: {_yaml_problem(exc)}"], str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError([f"not UTF-8 text (byte {exc.start})"], str(path)) from None
     return parse_config(data, overrides, source=str(path), default_name=path.stem)
 
 

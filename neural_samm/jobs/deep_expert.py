@@ -46,22 +46,29 @@ from torch import Tensor, nn
 
 from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
-from ..data import Demonstrations, load_demonstrations, record_demonstrations, save_demonstrations
-from ..samdp import PerturbationKernel
+from ..data import Demonstrations, record_demonstrations, save_demonstrations
 from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
+from .model_dir import (
+    GRID_FILES,
+    MAX_Q_PARAMETERS,
+    MODEL_FILES,
+    LoadedExpert,
+    ModelDirError,
+    load_deep_expert,
+)
 
 __all__ = [
+    "MAX_Q_PARAMETERS",
     "DeepExpert",
     "LoadedExpert",
+    "ModelDirError",
     "attack_kinds",
     "deep_adversary",
     "load_deep_expert",
     "train_deep_expert",
 ]
 
-MODEL_FILES = ("card.yaml", "config.yaml", "metrics.json", "q_network.pt", "demos.pt")
-GRID_FILES = ("policy.pt", "adversary_kernel.pt")
 
 
 def _family(cfg: ExperimentConfig) -> str:
@@ -333,46 +340,3 @@ def _record_serial(env, policy, episodes: int, max_steps: int, gamma: float) -> 
     return demonstrations_from_rollout(td, gamma=gamma)
 
 
-@dataclass(frozen=True)
-class LoadedExpert:
-    """A model directory read back: its card, Q-network, demonstrations and, on grids, the
-    greedy observation policy ``[S, A]`` and the adversary kernel it acted under."""
-
-    card: dict
-    q_network: nn.Module
-    demos: Demonstrations
-    policy: Tensor | None
-    kernel: PerturbationKernel | None
-
-
-#: the largest Q-network a model directory may describe (200 MB of float32 weights)
-MAX_Q_PARAMETERS = 50_000_000
-
-
-def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
-    """Read a directory written by :func:`train_deep_expert` (tensors with
-    ``weights_only=True``); raises ``FileNotFoundError`` naming a missing file."""
-    from ..rl.deep import make_q_network
-
-    root = Path(model_dir)
-    for name in MODEL_FILES:
-        if not (root / name).exists():
-            raise FileNotFoundError(f"{root}: not a model directory; missing {name}")
-    card = yaml.safe_load((root / "card.yaml").read_text(encoding="utf-8"))
-    spec = card["q_network"]
-    with torch.device("meta"):  # sized before anything is allocated (an edited card)
-        size = sum(p.numel() for p in make_q_network(spec["obs_shape"], spec["num_actions"],
-                                                     spec["hidden"]).parameters())
-    if size > MAX_Q_PARAMETERS:
-        raise ValueError(f"card.yaml's q_network has {size:,} parameters; at most "
-                         f"{MAX_Q_PARAMETERS:,} are loaded")
-    q_network = make_q_network(spec["obs_shape"], spec["num_actions"], spec["hidden"])
-    q_network.load_state_dict(torch.load(root / "q_network.pt", weights_only=True))
-    policy = kernel = None
-    if (root / "policy.pt").exists():
-        policy = torch.load(root / "policy.pt", weights_only=True)
-        k = torch.load(root / "adversary_kernel.pt", weights_only=True)
-        kernel = PerturbationKernel(k["index"], k["weight"])
-    return LoadedExpert(card=card, q_network=q_network.eval(),
-                        demos=load_demonstrations(root / "demos.pt"), policy=policy,
-                        kernel=kernel)

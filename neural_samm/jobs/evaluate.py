@@ -21,6 +21,7 @@ card's config against ``config.yaml``.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,8 +30,9 @@ import torch
 
 from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
 from .build import build_problem
-from .deep_expert import attack_kinds, load_deep_expert
+from .deep_expert import attack_kinds
 from .io import write_json
+from .model_dir import ModelDirError, load_deep_expert
 
 __all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
            "format_evaluation"]
@@ -60,12 +62,18 @@ def check_model_dir(model_dir: str | os.PathLike) -> tuple[ExperimentConfig, obj
         loaded = load_deep_expert(root)
     except FileNotFoundError as e:  # names the missing file of MODEL_FILES
         raise ConfigError([f"--model {e}"], "command line") from None
-    except (RuntimeError, KeyError, TypeError, ValueError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ConfigError([f"{root / 'q_network.pt'}: does not match card.yaml's q_network "
-                           f"({first})"], "command line") from None
+    except ModelDirError as e:  # names the file and what is wrong with it
+        raise ConfigError([str(e)], "command line") from None
     cfg = load_config(root / "config.yaml")
     card = loaded.card
+    try:
+        metrics = json.loads((root / "metrics.json").read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, ValueError) as e:
+        raise ConfigError([f"{root / 'metrics.json'}: not JSON text "
+                           f"({type(e).__name__})"], "command line") from None
+    if metrics != card.get("metrics"):
+        raise ConfigError([f"{root / 'metrics.json'}: differs from card.yaml's metrics; the "
+                           "directory was edited or mixed"], "command line")
     listed = [f for f in card.get("files", []) if not (root / f).is_file()]
     if listed:
         raise ConfigError([f"{root / 'card.yaml'}: lists {', '.join(listed)}, which the "
