@@ -236,3 +236,27 @@ def test_ray_backend_runs_cells(tmp_path):
     assert results[1].error.startswith("ValueError: invalid literal for int()")
     local = ablate(_two_cells(), tmp_path / "local", workers=1, progress=False)
     assert ray_run.summary == local.summary
+
+
+def test_a_sweep_that_dies_keeps_its_finished_cells(tmp_path, monkeypatch):
+    """Every finished cell is on disk as a JSON line before the sweep ends: a sweep killed
+    before writing its summary leaves exactly the cells a full run reports."""
+    import json
+
+    cfg = _two_cells()
+    full = ablate(cfg, tmp_path / "full", workers=1, progress=False)
+    assert not (tmp_path / "full" / ablate_module.PARTIAL_CELLS).exists()
+
+    def die(*args, **kwargs):
+        raise KeyboardInterrupt  # the sweep is stopped after its last cell
+
+    monkeypatch.setattr(ablate_module, "_summary", die)
+    with pytest.raises(KeyboardInterrupt):
+        ablate(cfg, tmp_path / "killed", workers=1, progress=False)
+    lines = (tmp_path / "killed" / ablate_module.PARTIAL_CELLS).read_text().splitlines()
+    kept = [json.loads(line) for line in lines]
+    assert len(kept) == len(full.cells) == 2
+    for got, want in zip(sorted(kept, key=lambda c: c["feature_set"]),
+                         sorted(full.cells, key=lambda c: c["feature_set"]), strict=True):
+        assert got["scc"] == pytest.approx(want["scc"], abs=1e-12)
+        assert got["feature_set"] == want["feature_set"] and got["seed"] == want["seed"]

@@ -23,7 +23,10 @@ adversary with error bars; true vs recovered reward maps of each feature set's b
 worst layout) and TensorBoard events under ``tb/<feature set>/<adversary>/<method>/
 [layout<i>/]seed<k>``: per-iteration distance and margin, true and recovered reward
 heatmaps, and an HParams row (the feature set's settings, adversary, method, seed, layout;
-final metrics) so the HParams dashboard compares cells.
+final metrics) so the HParams dashboard compares cells. While the sweep runs, every finished
+cell is appended to ``cells.partial.jsonl`` (one JSON line each, flushed), so a sweep that is
+killed keeps what it finished (in the job's ``.<name>.partial-*`` sibling when it ran from
+the CLI); the file is removed when ``cells.json`` is written.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ from ..features import make_features
 from .build import build_problem, layout_grid, require_own_expert, single_threaded
 from .encoders import ENCODER_CACHE_ENV, cross_layout_encoder
 from .experts import Expert, train_expert
-from .io import atomic_write_text, write_json
+from .io import append_json_line, atomic_write_text, write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method, with_transfer
 from .pool import run_cells
 from .transfer import TRANSFER_KEYS
@@ -55,6 +58,8 @@ __all__ = ["AblateResult", "ablate", "cell_config", "format_ablation_report"]
 METRICS = ("scc", "pcc", "evd", "evd_clean", "feature_gap", "expert_value", "learner_value")
 #: the metrics summarised over seeds and layouts (tables, figures, summary.json)
 SUMMARY_METRICS = ("scc", "pcc", "evd", "evd_clean", *TRANSFER_KEYS)
+#: finished cells of a running sweep, one JSON line each (module docs)
+PARTIAL_CELLS = "cells.partial.jsonl"
 TABLES = {"scc": "SCC of true and recovered rewards", "pcc": "PCC",
           "evd": "EVD under the expert's adversary (normalised; lower is better)",
           "evd_clean": "EVD clean",
@@ -344,8 +349,14 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
     os.environ[ENCODER_CACHE_ENV] = str(out / "encoders")  # for the cells (and Ray's)
     try:
         _pretrain_encoders(cfg, out, workers=workers, backend=backend, progress=progress)
+        partial = out / PARTIAL_CELLS
+
+        def keep(res) -> None:  # a killed sweep keeps what it finished
+            for rec in res.value if res.ok else ():
+                append_json_line(partial, {k: v for k, v in rec.items() if k != "_maps"})
+
         results = run_cells(_cell, jobs, workers=workers, backend=backend, desc="ablate",
-                            progress=progress)
+                            progress=progress, on_done=keep)
     finally:
         if before is None:
             os.environ.pop(ENCODER_CACHE_ENV, None)
@@ -360,6 +371,7 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
     cells = [{k: v for k, v in c.items() if k != "_maps"} for c in cells]
     write_json(out / "summary.json", summary)
     write_json(out / "cells.json", cells)
+    (out / PARTIAL_CELLS).unlink(missing_ok=True)
     if failures:
         write_json(out / "failures.json", failures)
     atomic_write_text(out / "summary.csv", _csv(cfg, summary))

@@ -28,6 +28,15 @@ def _finite(value):
     return value
 
 
+def append_json_line(path: str | os.PathLike, data) -> None:
+    """Append ``data`` as one JSON line to ``path`` (non-finite floats become null) and
+    flush it to disk, so a line survives the process being killed."""
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(_finite(data)) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def write_json(path: str | os.PathLike, data) -> Path:
     """Atomically write ``data`` as indented JSON (non-finite floats become null)."""
     return atomic_write_text(path, json.dumps(_finite(data), indent=2, sort_keys=False) + "\n")

@@ -59,8 +59,8 @@ def _ray():
 
 
 def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None,
-              backend: str = "process", desc: str = "cells", progress: bool = True
-              ) -> list[CellResult]:
+              backend: str = "process", desc: str = "cells", progress: bool = True,
+              on_done: Callable[[CellResult], None] | None = None) -> list[CellResult]:
     """``fn(*args)`` for every ``args`` of ``jobs``; results in the order of ``jobs``.
 
     Args:
@@ -71,6 +71,8 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
         backend: ``process`` or ``ray``.
         desc: the progress bar's label.
         progress: show the progress bar.
+        on_done: called in this process with each cell's result as it finishes (e.g. to
+            keep the finished cells of a long sweep on disk).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
@@ -84,6 +86,8 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
         nonlocal failed
         results[i] = res
         failed += not res.ok
+        if on_done is not None:
+            on_done(res)
         bar.update()
         if failed:
             bar.set_postfix(failed=failed)
