@@ -192,3 +192,108 @@ def test_the_irl_job_runs_the_maxent_methods(tmp_path, seed):
     # the clean soft expert reads the believed mu~_E as if actual; SA-MCE feeds it shown
     # states: on the paper grid under the uniform adversary the second recovers the reward
     assert got["sa_mce"]["scc"] > got["mce"]["scc"] + 0.3
+
+
+# ---------------------------------------------------------------- Deep MaxEnt (visitation gradient)
+
+
+def _paper_problem(adversary: str = "uniform"):
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.features import PaperGridFeatures, feature_table
+    from neural_samm.irl.neural import shown_occupancy
+    from neural_samm.samdp import paper_grid
+
+    grid = paper_grid()
+    m = grid.build()
+    phi = feature_table(PaperGridFeatures(grid), grid)
+    reward = phi @ torch.tensor([0.68, 0.34, 0.34, -0.51, -0.17], dtype=torch.float64)
+    nu = make_adversary(adversary).attack(m)
+    expert = soft_value_iteration(m, reward, nu, reward_on="believed")
+    return grid, m, phi, nu, shown_occupancy(m, expert.policy, nu)
+
+
+@pytest.mark.parametrize("believed", [True, False])
+def test_deep_maxent_with_a_frozen_encoder_is_the_fixed_feature_loop(believed):
+    """With nothing to train in the encoder (the paper's five), Deep MaxEnt's steps on w are
+    SA-MCE's (believed) or MCE's (clean) with Adam: the same weights to 1e-8."""
+    from neural_samm.features import PaperGridFeatures
+    from neural_samm.irl.deep_maxent import deep_mce_irl
+
+    grid, m, phi, nu, b_E = _paper_problem()
+    five = PaperGridFeatures(grid)
+    obs = grid.observe(torch.arange(m.num_states), five.obs_mode)
+    deep, table = deep_mce_irl(m, five, obs, b_E, nu, believed=believed, iterations=60)
+    if believed:
+        ref = sa_mce_irl(m, phi, b_E @ phi, nu, optimizer="adam", iterations=60)
+    else:
+        ref = mce_irl(m, phi, b_E @ phi, optimizer="adam", iterations=60)
+    assert torch.equal(table, phi)
+    assert torch.allclose(deep.w, ref.w, atol=1e-8)
+    assert deep.gaps[-1] == pytest.approx(ref.gaps[-1], abs=1e-8)
+
+
+def test_deep_maxent_moves_the_encoder_down_the_visitation_gradient():
+    """The encoder's first step (Adam: a fixed multiple of -lr * sign of the gradient)
+    against a finite difference of the clean MaxEnt dual
+    D(theta) = P0 . V_soft(r_theta) - b_E . r_theta, whose gradient is the visitation
+    difference times dr/dtheta (Wulfmeier et al. 2015)."""
+    import copy
+
+    from neural_samm.features import make_features
+    from neural_samm.irl.deep_maxent import deep_mce_irl
+
+    grid, m, _, _, b_E = _paper_problem()
+    enc = make_features("learned", grid, encoder="mlp", obs="coords", dim=3, seed=0,
+                        hidden=(8,))
+    obs = grid.observe(torch.arange(m.num_states), enc.obs_mode)
+    start = copy.deepcopy(enc)
+    lr = 1e-5
+    # step 1 moves only w (r = phi . 0 has no gradient in theta); step 2 moves theta at w_1
+    res, _ = deep_mce_irl(m, enc, obs, b_E, believed=False, iterations=2, encoder_lr=lr)
+    w1 = res.ws[1]
+
+    def dual(model) -> float:
+        with torch.no_grad():
+            r = model(obs).to(torch.float64) @ w1
+        return float(m.initial @ soft_value_iteration(m, r, tol=1e-13).values - b_E @ r)
+
+    checked = 0
+    for (name, p0), p1 in zip(start.named_parameters(), enc.parameters(), strict=True):
+        for idx in [tuple(int(i) for i in torch.nonzero(torch.ones_like(p0))[k])
+                    for k in range(min(p0.numel(), 6))]:
+            h = 1e-4
+            plus, minus = copy.deepcopy(start), copy.deepcopy(start)
+            with torch.no_grad():
+                dict(plus.named_parameters())[name][idx] += h
+                dict(minus.named_parameters())[name][idx] -= h
+            slope = (dual(plus) - dual(minus)) / (2 * h)
+            if abs(slope) < 1e-5:
+                continue
+            step = float((p1[idx] - p0[idx]).detach())
+            # Adam's second step after a zero first gradient: lr * sqrt(1 + b2) / (1 + b1)
+            # times the sign of the gradient (bias-corrected moments of a single gradient)
+            factor = math.sqrt(1 + 0.999) / (1 + 0.9)
+            # (float32 parameters: the step is resolved to about 1%)
+            assert step == pytest.approx(-lr * factor * math.copysign(1.0, slope),
+                                         rel=2e-2), name
+            checked += 1
+    assert checked >= 6
+
+
+def test_the_irl_job_trains_the_encoder_with_sa_mce(tmp_path):
+    """``features.joint`` with ``irl.method: sa_mce`` runs Deep MaxEnt: the recovered
+    reward is read through the trained encoder (it differs from the untrained one's)."""
+    import json
+
+    from neural_samm.cli import main
+
+    common = ["irl.method=sa_mce", "features.true_kind=paper_grid", "irl.mce_steps=30",
+              "--quiet"]
+    feats = "{kind: learned, encoder: mlp, obs: coords, dim: 4, pretrain: none, joint: %s}"
+    for joint in ("true", "false"):
+        assert main(["irl", "--out", str(tmp_path / joint), f"features={feats % joint}",
+                     *common]) == 0
+    trained, frozen = (json.loads((tmp_path / j / "metrics.json").read_text())
+                       for j in ("true", "false"))
+    assert trained["method"] == "sa_mce" and trained["iterations"] == 30
+    assert trained["scc"] != frozen["scc"]

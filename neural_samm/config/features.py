@@ -129,9 +129,12 @@ class FeaturesConfig(ConfigModel):
                                                        "of pretraining data")
     pretrain_radius: NonNegInt = Field(
         3, description="learned only: image window (cells) of neighbourhood / presence")
-    joint: Bool = Field(False, description="learned only: train the encoder inside SAMM-IRL "
-                                           "(needs irl.adversary_mode fixed)")
-    joint_steps: PosInt = Field(20, description="learned only: Adam steps after each QP step")
+    joint: Bool = Field(False, description="learned only: train the encoder inside the IRL "
+                                           "run: with SAMM-IRL by the joint objective (needs "
+                                           "irl.adversary_mode fixed), with mce / sa_mce by "
+                                           "the visitation gradient (Deep MaxEnt IRL)")
+    joint_steps: PosInt = Field(20, description="learned only: Adam steps after each QP step "
+                                                "(SAMM-IRL)")
     joint_lr: Float = Field(0.01, gt=0, description="learned only: learning rate of joint "
                                                     "training")
 

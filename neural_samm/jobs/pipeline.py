@@ -21,6 +21,7 @@ from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
 from ..eval.evd import expected_value_difference
 from ..irl import IRLResult, make_inner_solver, max_margin_irl, samm_irl
+from ..irl.deep_maxent import deep_mce_irl
 from ..irl.maxent import mce_irl, sa_mce_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
@@ -153,6 +154,22 @@ def _maxent(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                                          "reward_on": problem.reward_on})
 
 
+def _deep_maxent(problem: Problem, expert: Expert, method: str, irl: IRLConfig,
+                 demos: DemosConfig, *, seed: int):
+    """MCE / SA-MCE IRL with the encoder trained through the visitation gradient
+    (``features.joint``; Deep MaxEnt IRL, irl/deep_maxent.py)."""
+    encoder = copy.deepcopy(problem.feature_map)  # trained here; the problem's stays as built
+    b_E = expert_shown_occupancy(problem, expert, demos, seed=seed)
+    res, table = deep_mce_irl(problem.samdp, encoder, problem.observations, b_E,
+                              expert.kernel, believed=method == "sa_mce",
+                              temperature=irl.temperature, reward_on=problem.reward_on,
+                              encoder_lr=problem.features_config.joint_lr,
+                              iterations=irl.mce_steps, tol=irl.tol)
+    result = res.as_irl_result(b_E @ table, {"temperature": irl.temperature,
+                                             "reward_on": problem.reward_on, "joint": True})
+    return dataclasses.replace(result, features=table), table
+
+
 def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
                irl: IRLConfig, demos: DemosConfig, *, seed: int, progress=None,
                evd: bool = True) -> Outcome:
@@ -161,9 +178,11 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
     ``evd``, also the expected value difference of the recovered reward: two best
     responses and two value iterations more).
 
-    The learner works on ``problem.features``; with ``features.joint`` SAMM-IRL also trains
-    a copy of the encoder (``problem.feature_map``) and the reward is recovered on the
-    trained encoder's table. Max-Margin IRL always uses the table as given.
+    The learner works on ``problem.features``; with ``features.joint`` SAMM-IRL (jointly,
+    irl/neural.py) and MCE / SA-MCE IRL (Deep MaxEnt, through the visitation gradient,
+    irl/deep_maxent.py) also train a copy of the encoder (``problem.feature_map``) and the
+    reward is recovered on the trained encoder's table. Max-Margin IRL always uses the table
+    as given.
     """
     kwargs = dict(qp=irl.qp, select=irl.select, iterations=irl.iterations, tol=irl.tol,
                   seed=seed, reward_on=problem.reward_on, progress=progress,
@@ -186,6 +205,9 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
         solver = make_inner_solver(problem.samdp, "clean", solver=irl.solver, seed=seed)
         result = max_margin_irl(problem.samdp, problem.features, expert_mu, solver=solver,
                                 **kwargs)
+    elif method in ("mce", "sa_mce") and problem.features_config.joint:
+        result, features = _deep_maxent(problem, expert, method, irl, demos, seed=seed)
+        expert_mu = result.expert_mu
     elif method in ("mce", "sa_mce"):
         result = _maxent(problem, expert, expert_mu, method, irl)
     else:
