@@ -341,11 +341,11 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")
-    # seed- and layout-major: a sweep stopped early holds every feature set and adversary of
-    # the (seed, layout) pairs it finished, a comparison on fewer layouts
+    # layout-major, then seed: a sweep stopped early holds every seed, feature set and
+    # adversary of the layouts it finished, a comparison on fewer layouts
     jobs = [(cell_config(cfg, fs), fs.name, adv, seed, layout, str(out))
-            for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)
             for layout in _layouts(cfg)
+            for seed in range(cfg.seed, cfg.seed + cfg.ablate.seeds)
             for fs in cfg.ablate.feature_sets for adv in cfg.ablate.adversaries]
     before = os.environ.get(ENCODER_CACHE_ENV)
     os.environ[ENCODER_CACHE_ENV] = str(out / "encoders")  # for the cells (and Ray's)
