@@ -7,7 +7,6 @@ from torch import Tensor
 
 from ..samdp import TabularSAMDP, expected_next_value
 from ..samdp.operators import (
-    DENSE_MAX_STATES,
     _check_reward,
     _tolerance_reached,
     policy_evaluation_dense,
@@ -15,7 +14,12 @@ from ..samdp.operators import (
 )
 from .result import PolicyResult
 
-__all__ = ["value_iteration"]
+__all__ = ["POLICY_ITERATION_MAX_STATES", "value_iteration"]
+
+#: up to this many states value iteration runs policy iteration with dense solves, which is
+#: faster there (slippery grids, one thread: 25 states 8 vs 24 ms, 100 states 10 vs 30 ms;
+#: at 256 states the sweeps win, 67 vs 50 ms, at 400 280 vs 45 ms)
+POLICY_ITERATION_MAX_STATES = 150
 
 
 def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
@@ -25,7 +29,7 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
     V <- R + gamma * max_a sum_s' P(s'|s,a) V(s') (the Bellman optimality operator; the
     policy is optimal in every state, Eq. 2). Ties go to the lowest action index.
 
-    Problems of up to :data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` states, and
+    Problems of up to :data:`POLICY_ITERATION_MAX_STATES` states, and
     those up to :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` at a
     discount of :data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more (where the sweeps
     cannot converge in floating point; :func:`~neural_samm.samdp.operators.use_dense`), run
@@ -42,7 +46,7 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
         :class:`PolicyResult` with a one-hot ``policy [S, A]``.
     """
     r = _check_reward(samdp, reward)
-    if use_dense(samdp) or samdp.num_states <= DENSE_MAX_STATES:
+    if use_dense(samdp) or samdp.num_states <= POLICY_ITERATION_MAX_STATES:
         v = _policy_iteration(samdp, r, max_iter)
     else:
         v = r.clone()
