@@ -1,5 +1,5 @@
 # Learned vs handcrafted features on object worlds nobody tuned on (issue 10):
-# `neural-samm ablate --config configs/families_objectworld.yaml` (about 60 min on 2 cores).
+# `neural-samm ablate --config configs/families_objectworld.yaml` (69 min on 2 cores).
 # 20 REPORT layouts (2000-2019; 10x10-16x16, 6-12 objects of 2 colours; the true reward is
 # the object rule of neural_samm.samdp.ObjectWorld, outside the span of the paper's five
 # features) x 3 seeds x 4 adversaries x 2 methods (SAMM-IRL, SA-MCE IRL). The learned set is
