@@ -139,7 +139,6 @@ class ObservationObjective:
             S, A = samdp.num_states, samdp.num_actions
             self.N = kernel.dense().to(torch.float64)  # [S, S] nu(o | s)
             self.NT = self.N.T.contiguous()
-            self.P_by_state = self.model.P  # [S, A, S], zero from terminal states
             self.P_next = self.model.P.reshape(S * A, S)  # Q's successor term
             self.r_col = reward_eff.reshape(S, 1)
             self.p0_col = samdp.initial.reshape(S, 1)
@@ -152,7 +151,7 @@ class ObservationObjective:
         pi = torch.softmax(theta, 2)
         pi_eff = torch.matmul(self.N, pi)  # [R, S, A]
         # P_pi[r, s, t] = sum_a pi_eff[r, s, a] P[s, a, t], as a batch over s
-        P_pi = torch.bmm(pi_eff.transpose(0, 1), self.P_by_state).transpose(0, 1)
+        P_pi = torch.bmm(pi_eff.transpose(0, 1), self.model.P).transpose(0, 1)
         lu, pivots = torch.linalg.lu_factor(self.model.eye - g * P_pi)
         v = torch.linalg.lu_solve(lu, pivots, self.r_col.expand(R, S, 1))
         d = torch.linalg.lu_solve(lu, pivots, self.p0_col.expand(R, S, 1), adjoint=True)
