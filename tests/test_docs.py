@@ -53,3 +53,14 @@ def test_howto_code_runs_and_recovers_the_documented_weights():
     w, true = ns_feat["w"], torch.tensor([1.0, -0.5], dtype=torch.float64)
     assert torch.allclose(w / w.norm(), true / true.norm(), atol=1e-3)
     assert "(0.894, -0.447)" in (ROOT / "docs" / "howto.md").read_text(encoding="utf-8")
+
+
+def test_concepts_randomness_example_runs_as_described():
+    (block,) = _python_blocks(ROOT / "docs" / "concepts.md")
+    ns: dict = {}
+    exec(compile(block, "concepts-randomness", "exec"), ns)
+    assert not torch.equal(ns["first"].state, ns["second"].state)  # the generator advanced
+    from neural_samm.data import sample_demonstrations
+
+    again = sample_demonstrations(ns["m"], ns["pi"], episodes=4, max_steps=10, seed=0)
+    assert torch.equal(again.state, ns["first"].state)  # seed=0 == a generator seeded 0

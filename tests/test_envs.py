@@ -657,3 +657,27 @@ def test_torchrl_returns_match_the_tabular_values_under_each_timing(timing):
             break
     se = float(g.std() / B ** 0.5)
     assert abs(float(g.mean()) - expected) <= 4 * se + 1e-6, (float(g.mean()), expected)
+
+
+def test_record_video_records_an_episode(tmp_path):
+    """gymnasium's RecordVideo (moviepy, a dev dependency) on the rgb_array render: walking
+    down then right to the goal ends the episode on arrival and leaves one video whose
+    frames are the start and every step (9 frames on the 5x5 grid from (0, 0))."""
+    from gymnasium.wrappers import RecordVideo
+    from moviepy import VideoFileClip
+
+    env = gymnasium.make("neural_samm/Grid-v0", render_mode="rgb_array",
+                         initial=((0, 0, 1.0),), danger=())
+    env = RecordVideo(env, video_folder=str(tmp_path / "video"), episode_trigger=lambda e: e == 0,
+                      disable_logger=True)
+    env.reset(seed=0)
+    ends = [env.step(a)[2] for a in [1] * 4 + [3] * 4]  # down x4, right x4
+    assert ends == [False] * 7 + [True]  # terminated on arrival at the goal
+    env.close()
+    (video,) = (tmp_path / "video").glob("*.mp4")
+    clip = VideoFileClip(str(video))
+    try:
+        assert clip.size == [5 * 16, 5 * 16]
+        assert round(clip.duration * clip.fps) == 9
+    finally:
+        clip.close()

@@ -17,7 +17,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from .env_attacks import EnvAttack, Perturbation, check_q_network, generator
+from .env_attacks import EnvAttack, Perturbation, attack_generator, check_q_network
 
 __all__ = ["BALL_TOLERANCE", "PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
            "project_ball"]
@@ -103,14 +103,16 @@ class EpsBallAttack(EnvAttack):
         eps: radius >= 0.
         low, high: optional bounds of valid observations (scalars or ``[*obs]``).
         seed: seed of the attack's ``torch.Generator``.
+        generator: that generator itself instead (:mod:`neural_samm.rng`).
     """
 
     name = "eps_ball"
 
-    def __init__(self, eps: float, low=None, high=None, *, seed: int | None = None):
+    def __init__(self, eps: float, low=None, high=None, *, seed: int | None = None,
+                 generator: torch.Generator | None = None):
         self.eps = _check_eps(eps)
         self.low, self.high = low, high
-        self.generator = generator(seed)
+        self.generator = attack_generator(seed, generator)
 
     def perturb(self, observation: Tensor, state: Tensor | None = None) -> Perturbation:
         _check_float(observation, "EpsBallAttack")
@@ -155,13 +157,15 @@ class PGDAttack(EnvAttack):
         low, high: optional bounds of valid observations.
         random_start: start from a uniform point of the ball instead of obs.
         seed: seed of the random start.
+        generator: draw the random start from this generator instead (:mod:`neural_samm.rng`).
     """
 
     name = "pgd"
 
     def __init__(self, q_network: nn.Module, eps: float, steps: int = 10,
                  step_size: float | None = None, targeted: bool = False, *, low=None,
-                 high=None, random_start: bool = False, seed: int | None = None):
+                 high=None, random_start: bool = False, seed: int | None = None,
+                 generator: torch.Generator | None = None):
         self.q_network = check_q_network(q_network)
         self.eps = _check_eps(eps)
         if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
@@ -180,7 +184,7 @@ class PGDAttack(EnvAttack):
         self.objective = PGD_OBJECTIVES[int(self.targeted)]
         self.low, self.high = low, high
         self.random_start = bool(random_start)
-        self.generator = generator(seed)
+        self.generator = attack_generator(seed, generator)
 
     def _loss(self, q: Tensor, target: Tensor) -> Tensor:
         """``[*B]`` the adversary's objective (lower is better for it)."""

@@ -28,9 +28,11 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
 
+import torch
 from torch import Tensor
 
 from ..config.base import ConfigModel
+from ..rng import resolve
 from ..samdp import GridWorld, PerturbationKernel, TabularSAMDP, check_reward_on
 
 if TYPE_CHECKING:  # the environment face imports torchrl; tabular users do not pay for it
@@ -136,7 +138,8 @@ class Adversary(ABC):
     # ------------------------------------------------------------------ environment face
     def env_attack(self, *, grid: GridWorld | None = None, obs_mode: str | None = None,
                    q_network: nn.Module | None = None, kernel: PerturbationKernel | None = None,
-                   low=None, high=None, seed: int | None = None) -> EnvAttack:
+                   low=None, high=None, seed: int | None = None,
+                   generator: torch.Generator | None = None) -> EnvAttack:
         """The strategy that perturbs an environment's observations.
 
         Args:
@@ -148,6 +151,8 @@ class Adversary(ABC):
                 policy).
             low, high: bounds of valid continuous observations.
             seed: seed of the attack's own generator.
+            generator: the attack draws from this generator instead (it becomes the
+                attack's ``generator``; :mod:`neural_samm.rng`).
 
         Raises:
             ValueError: the kind has no face for that world, or lacks an input it needs.
@@ -168,9 +173,14 @@ class Adversary(ABC):
             if obs_mode is None:
                 raise ValueError(f"the {self.name} adversary on a grid needs obs_mode, the "
                                  "environment's observation mode")
-            return self._grid_attack(grid, obs_mode, q_network=q_network, kernel=kernel,
-                                     seed=seed)
-        return self._continuous_attack(q_network=q_network, low=low, high=high, seed=seed)
+            attack = self._grid_attack(grid, obs_mode, q_network=q_network, kernel=kernel,
+                                       seed=seed)
+        else:
+            attack = self._continuous_attack(q_network=q_network, low=low, high=high,
+                                             seed=seed)
+        if generator is not None:  # every attack draws from its ``generator`` attribute
+            attack.generator = resolve(None, generator)
+        return attack
 
     def _grid_attack(self, grid: GridWorld, obs_mode: str, *, q_network, kernel,
                      seed) -> EnvAttack:

@@ -42,6 +42,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from ..rng import resolve
 from ..samdp import OBSERVATION_MODES, GridWorld, PerturbationKernel
 from ._select import first_best
 
@@ -54,8 +55,8 @@ __all__ = [
     "NoAttack",
     "Perturbation",
     "UniformSetAttack",
+    "attack_generator",
     "check_q_network",
-    "generator",
 ]
 
 #: relative tie tolerance of the critic's argmin (float32 Q-networks): ties go to B(s)[0] = s
@@ -74,9 +75,13 @@ class Perturbation(NamedTuple):
     shown_state: Tensor | None
 
 
-def generator(seed: int | None) -> torch.Generator:
-    """A CPU generator; without a seed it is drawn from torch's global RNG (so
+def attack_generator(seed: int | None, generator: torch.Generator | None = None
+                     ) -> torch.Generator:
+    """An attack's CPU generator: ``generator`` itself when given, else one seeded with
+    ``seed``; without either, its seed is drawn from torch's global RNG (so
     ``torch.manual_seed`` makes the attack reproducible too)."""
+    if generator is not None:
+        return resolve(None, generator)
     if seed is None:
         seed = int(torch.randint(2**62, (), dtype=torch.long))
     if isinstance(seed, bool) or not isinstance(seed, int):
@@ -137,12 +142,14 @@ class GridAttack(EnvAttack):
         obs_mode: ``"index"``, ``"coords"``, ``"one_hot"`` or ``"image"``; must be the
             environment's observation mode.
         seed: seed of the attack's own ``torch.Generator`` (stochastic attacks).
+        generator: that generator itself instead (shared and advanced; :mod:`neural_samm.rng`).
     """
 
     needs_state = True
     is_grid = True
 
-    def __init__(self, grid: GridWorld, obs_mode: str, *, seed: int | None = None):
+    def __init__(self, grid: GridWorld, obs_mode: str, *, seed: int | None = None,
+                 generator: torch.Generator | None = None):
         if not isinstance(grid, GridWorld):
             raise ValueError(f"grid must be a GridWorld, got {type(grid).__name__}")
         if obs_mode not in OBSERVATION_MODES:
@@ -154,7 +161,7 @@ class GridAttack(EnvAttack):
         self.num_states = samdp.num_states
         self.perturb_set = samdp.perturb_set  # [S, J]
         self.perturb_mask = samdp.perturb_mask  # [S, J]
-        self.generator = generator(seed)
+        self.generator = attack_generator(seed, generator)
         self._cache: dict[tuple[str, torch.device], Tensor] = {}
 
     def _on(self, name: str, device: torch.device) -> Tensor:
@@ -231,7 +238,7 @@ class KernelAttack(GridAttack):
         kernel: a :class:`~neural_samm.samdp.PerturbationKernel` over the grid's states,
             supported on B(s); an :class:`~neural_samm.adversaries.OptimalAdversaryResult`
             (its ``.sparse``) or a dense ``[S, S]`` tensor is converted.
-        grid, obs_mode, seed: see :class:`GridAttack`.
+        grid, obs_mode, seed, generator: see :class:`GridAttack`.
         name: the adversary kind it stands for (metrics and ``repr``).
 
     Raises:
@@ -242,8 +249,9 @@ class KernelAttack(GridAttack):
     name = "kernel"
 
     def __init__(self, kernel: PerturbationKernel | Tensor, grid: GridWorld, obs_mode: str,
-                 *, seed: int | None = None, name: str | None = None):
-        super().__init__(grid, obs_mode, seed=seed)
+                 *, seed: int | None = None, name: str | None = None,
+                 generator: torch.Generator | None = None):
+        super().__init__(grid, obs_mode, seed=seed, generator=generator)
         if hasattr(kernel, "sparse") and isinstance(kernel.sparse, PerturbationKernel):
             kernel = kernel.sparse  # an OptimalAdversaryResult
         if isinstance(kernel, Tensor):
@@ -280,14 +288,15 @@ class UniformSetAttack(KernelAttack):
     :class:`KernelAttack` of the uniform kernel.
 
     Args:
-        grid, obs_mode, seed: see :class:`GridAttack`.
+        grid, obs_mode, seed, generator: see :class:`GridAttack`.
     """
 
-    def __init__(self, grid: GridWorld, obs_mode: str, *, seed: int | None = None):
+    def __init__(self, grid: GridWorld, obs_mode: str, *, seed: int | None = None,
+                 generator: torch.Generator | None = None):
         samdp = grid.build()
         mask = samdp.perturb_mask.to(torch.float64)
         super().__init__(PerturbationKernel(samdp.perturb_set, mask / mask.sum(1, keepdim=True)),
-                         grid, obs_mode, seed=seed, name="uniform")
+                         grid, obs_mode, seed=seed, name="uniform", generator=generator)
 
 
 def check_q_network(q_network) -> Callable[[Tensor], Tensor]:
@@ -324,6 +333,8 @@ class CriticAttack(GridAttack):
         q_network: callable ``[..., *obs] -> [..., A]`` (an ``nn.Module``).
         grid, obs_mode: see :class:`GridAttack`.
         mode: ``"value"`` or ``"q"``.
+        seed, generator: see :class:`GridAttack` (critic ties are broken deterministically;
+            the generator is kept for the interface).
 
     Cost: one forward pass over ``min(S, N * J)`` observations per call (all S states when
     that is smaller than the N * J candidates of a batch of N).
@@ -332,8 +343,9 @@ class CriticAttack(GridAttack):
     name = "critic"
 
     def __init__(self, q_network: nn.Module, grid: GridWorld, obs_mode: str, *,
-                 mode: str = "value", seed: int | None = None):
-        super().__init__(grid, obs_mode, seed=seed)
+                 mode: str = "value", seed: int | None = None,
+                 generator: torch.Generator | None = None):
+        super().__init__(grid, obs_mode, seed=seed, generator=generator)
         if mode not in ("value", "q"):
             raise ValueError(f"CriticAttack mode must be value or q; got {mode!r}")
         self.q_network = check_q_network(q_network)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on
 from ..samdp.kernel import PROB_ATOL
 from .demonstrations import DEMONSTRATION_FIELDS, Demonstrations
@@ -48,7 +49,8 @@ def _check_count(value, name: str) -> int:
 
 def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
                           adversary_kernel: PerturbationKernel | Tensor | None = None, *,
-                          episodes: int, max_steps: int, seed: int,
+                          episodes: int, max_steps: int, seed: int | None = None,
+                          generator: torch.Generator | None = None,
                           reward: Tensor | None = None,
                           reward_on: str = "true_state") -> Demonstrations:
     """Roll out an observation policy under an adversary kernel, all episodes at once.
@@ -68,7 +70,10 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
             ``[S, S]`` nu(o | s); must stay inside B(s).
         episodes: N >= 1.
         max_steps: the horizon, >= 1.
-        seed: seed of the generator.
+        seed: seed of the generator the draws come from (one of ``seed`` and
+            ``generator`` is required).
+        generator: draw from this ``torch.Generator`` (on the SA-MDP's device) instead,
+            advancing it; ``seed`` is then ignored (:mod:`neural_samm.rng`).
         reward: ``[S]`` state reward to record (default: zeros).
         reward_on: ``"true_state"`` or ``"believed"`` (which state earns the recorded reward).
 
@@ -86,8 +91,8 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
     """
     episodes = _check_count(episodes, "episodes")
     max_steps = _check_count(max_steps, "max_steps")
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"seed must be an int, got {seed!r}")
+    if seed is None and generator is None:
+        raise ValueError("sample_demonstrations needs seed= or generator=")
     reward_on = check_reward_on(reward_on)
     device = samdp.device
     S, A = samdp.num_states, samdp.num_actions
@@ -107,7 +112,7 @@ def sample_demonstrations(samdp: TabularSAMDP, policy: Tensor,
             raise ValueError(f"reward must be a state reward [S]=[{S}], "
                              f"got {tuple(reward.shape)}")
 
-    gen = torch.Generator(device=device).manual_seed(seed)
+    gen = resolve(seed, generator, device=device)
     policy_cdf = policy.cumsum(1)  # [S, A]
     kernel_cdf = kernel.weight.to(torch.float64).clamp_min(0.0).cumsum(1)  # [S, J]
     trans_cdf = samdp.prob.cumsum(2)  # [S, A, M]

@@ -28,6 +28,7 @@ import torch
 from torch import Tensor
 
 from ..rl import best_response, evaluate, value_iteration
+from ..rng import child_seed
 from ..samdp import PerturbationKernel, TabularSAMDP
 from .correlation import reward_correlation
 
@@ -68,7 +69,8 @@ def expected_value_difference(samdp: TabularSAMDP, true_reward: Tensor,
                               recovered_reward: Tensor,
                               adversary_kernel: PerturbationKernel | Tensor | None = None, *,
                               reward_on: str = "believed", seed: int = 0, restarts: int = 2,
-                              steps: int = 100) -> EVD:
+                              steps: int = 100, generator: torch.Generator | None = None
+                              ) -> EVD:
     """``evd`` and ``evd_clean`` of ``recovered_reward [S]`` against ``true_reward [S]``.
 
     Args:
@@ -76,7 +78,9 @@ def expected_value_difference(samdp: TabularSAMDP, true_reward: Tensor,
         true_reward, recovered_reward: ``[S]`` state rewards.
         adversary_kernel: the run's adversary (``None``: clean only; ``evd`` = ``evd_clean``).
         reward_on: where both policies collect their reward (``believed`` | ``true_state``).
-        seed, restarts, steps: of the best-response solver under the adversary.
+        seed, restarts, steps: of the best-response solver under the adversary (both
+            best responses start from the same seeded starts).
+        generator: draw that seed from this generator instead (:mod:`neural_samm.rng`).
     """
     true_reward = torch.as_tensor(true_reward, dtype=torch.float64)
     recovered_reward = torch.as_tensor(recovered_reward, dtype=torch.float64)
@@ -88,6 +92,8 @@ def expected_value_difference(samdp: TabularSAMDP, true_reward: Tensor,
         v_opt, v_rec = v_opt_c, v_rec_c
     else:
         kernel = samdp.as_kernel(adversary_kernel)
+        if generator is not None:
+            seed = child_seed(generator)
         kw = dict(reward_on=reward_on, seed=seed, restarts=restarts, steps=steps)
         opt = best_response(samdp, true_reward, kernel, **kw).policy
         rec = best_response(samdp, recovered_reward, kernel, **kw).policy
@@ -117,10 +123,12 @@ class Transfer:
 
 def transfer_metrics(samdp: TabularSAMDP, true_reward: Tensor, features: Tensor, w: Tensor,
                      adversary_kernel: PerturbationKernel | Tensor | None = None, *,
-                     reward_on: str = "believed", seed: int = 0) -> Transfer:
+                     reward_on: str = "believed", seed: int = 0,
+                     generator: torch.Generator | None = None) -> Transfer:
     """The weights ``w [k]`` recovered on one layout, read through ``features [S', k]`` of
     another layout ``samdp`` (its own feature map applied to its observations) and scored
-    against that layout's ``true_reward [S']``."""
+    against that layout's ``true_reward [S']`` (``seed`` / ``generator``: as in
+    :func:`expected_value_difference`)."""
     phi = torch.as_tensor(features, dtype=torch.float64)
     w = torch.as_tensor(w, dtype=torch.float64)
     if phi.dim() != 2 or phi.shape != (samdp.num_states, w.numel()):
@@ -129,6 +137,6 @@ def transfer_metrics(samdp: TabularSAMDP, true_reward: Tensor, features: Tensor,
     recovered = phi @ w
     corr = reward_correlation(true_reward, recovered)
     e = expected_value_difference(samdp, true_reward, recovered, adversary_kernel,
-                                  reward_on=reward_on, seed=seed)
+                                  reward_on=reward_on, seed=seed, generator=generator)
     return Transfer(transfer_scc=corr.scc, transfer_pcc=corr.pcc, transfer_evd=e.evd,
                     transfer_evd_clean=e.evd_clean)

@@ -39,6 +39,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config.features import ACROSS_OBJECTIVES, REWARD_OBJECTIVES
+from ..rng import isolated, resolve
 from .base import FeatureMap
 from .pretrain import NEIGHBOURHOOD_RADIUS, PretrainResult, presence_targets
 
@@ -98,7 +99,8 @@ def shared_span_residual(features: Sequence[Tensor], rewards: Sequence[Tensor], 
 def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], objective: str,
                             *, steps: int = 400, lr: float = 3e-3, seed: int = 0,
                             radius: int = NEIGHBOURHOOD_RADIUS,
-                            layouts_per_step: int | None = None) -> PretrainResult:
+                            layouts_per_step: int | None = None,
+                            generator: torch.Generator | None = None) -> PretrainResult:
     """Train ``encoder`` in place on ``layouts`` (see the module docs); returns the losses.
 
     Args:
@@ -109,6 +111,8 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
             sampling).
         radius: the window radius of ``presence``.
         layouts_per_step: layouts per Adam step (default all).
+        generator: draw the decoder and the layout sampling from this generator instead of
+            ``seed`` (:mod:`neural_samm.rng`).
     """
     if objective not in ACROSS_OBJECTIVES:
         raise ValueError(f"cross-layout pretraining objective must be one of "
@@ -120,13 +124,12 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
     params = [p for p in encoder.parameters() if p.requires_grad]
     if not params:
         raise ValueError("the encoder has no trainable parameters (frozen?)")
-    gen = torch.Generator().manual_seed(int(seed))
+    gen = resolve(seed, generator)
     obs = [d.observations.float() for d in layouts]
     heads = nn.ModuleList()
     if objective == "presence":
         targets = [presence_targets(o, radius) for o in obs]
-        with torch.random.fork_rng():
-            torch.manual_seed(int(seed))
+        with isolated(seed, generator):
             heads.append(nn.Sequential(nn.Linear(encoder.dim, 64), nn.ReLU(),
                                        nn.Linear(64, targets[0].shape[1])))
     opt = torch.optim.Adam([*params, *heads.parameters()], lr=lr)

@@ -33,8 +33,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from ..rng import isolated
 from .base import FeatureMap
-from .learned import _seeded
 
 __all__ = ["CoordEncoder"]
 
@@ -68,13 +68,15 @@ class CoordEncoder(FeatureMap):
         channels: output channels of the 3 x 3 convolutions.
         hidden: widths of the MLP.
         seed: seeds the initialisation (torch's global RNG is left untouched).
+        generator: draw the initialisation from this generator instead of ``seed``
+            (:func:`neural_samm.rng.isolated`).
     """
 
     obs_mode = "image"
 
     def __init__(self, *, in_channels: int = 3, dim: int = 8,
                  channels: Sequence[int] = (32, 32, 32), hidden: Sequence[int] = (64, 64),
-                 seed: int = 0):
+                 seed: int = 0, generator: torch.Generator | None = None):
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
             raise ValueError(f"CoordEncoder: dim must be an int >= 1, got {dim!r}")
         if isinstance(in_channels, bool) or not isinstance(in_channels, int) or in_channels < 2:
@@ -83,7 +85,7 @@ class CoordEncoder(FeatureMap):
         super().__init__(tuple(f"z{i}" for i in range(dim)))
         channels, hidden = _positive_ints(channels, "channels"), _positive_ints(hidden, "hidden")
         self.in_channels, self.seed = in_channels, seed
-        with _seeded(seed):
+        with isolated(seed, generator):
             widths = (in_channels + 3, *channels)
             self.convs = nn.ModuleList(nn.Conv2d(a, b, 3, padding=1)
                                        for a, b in itertools.pairwise(widths))

@@ -29,7 +29,6 @@ come later; a frozen random encoder (:meth:`~_Encoder.frozen`) is already a feat
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -40,6 +39,7 @@ from torch import Tensor, nn
 from torch.nn.utils import parametrize
 from torch.nn.utils.parametrizations import spectral_norm as _spectral_norm
 
+from ..rng import isolated
 from .base import FeatureMap
 
 __all__ = ["SIGMOID_LIPSCHITZ", "CNNEncoder", "LocalCNNEncoder", "MLPEncoder",
@@ -134,16 +134,6 @@ def averaged_activation_bound(block_norm: Callable[[int, int], float], num_layer
     return bound[-1]
 
 
-@contextlib.contextmanager
-def _seeded(seed: int):
-    """Run the block with torch's CPU RNG seeded by ``seed``; the global RNG is restored."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        yield
-
-
 def _check_rows(rows: Sequence[int] | None, dim: int) -> list[int] | None:
     if rows is None:
         return None
@@ -219,6 +209,8 @@ class MLPEncoder(_Encoder):
             length-``obs_dim`` sequence, e.g. ``1 / (grid size - 1)`` so coords lie in
             [0, 1]); default none.
         seed: seeds the initialisation (torch's global RNG is left untouched).
+        generator: draw the initialisation from this generator instead of ``seed``
+            (:func:`neural_samm.rng.isolated`).
 
     Lipschitz bounds (certified, L2 in observation units): every block norm
     ``||W_j ... W_i||_2`` is exact, the largest singular value (``torch.linalg.matrix_norm(.,
@@ -237,7 +229,8 @@ class MLPEncoder(_Encoder):
 
     def __init__(self, obs_dim: int, dim: int, *, hidden: Sequence[int] = (64, 64),
                  obs_mode: str = "coords", spectral_norm: bool = False,
-                 input_scale: float | Sequence[float] | None = None, seed: int = 0):
+                 input_scale: float | Sequence[float] | None = None, seed: int = 0,
+                 generator: torch.Generator | None = None):
         super().__init__(dim)
         if obs_mode not in ("coords", "one_hot"):
             raise ValueError(f"MLPEncoder: obs_mode must be coords or one_hot, got {obs_mode!r}")
@@ -260,7 +253,7 @@ class MLPEncoder(_Encoder):
                 raise ValueError(f"MLPEncoder: input_scale must be a finite number or "
                                  f"{obs_dim} numbers, got {input_scale!r}")
         self.register_buffer("input_scale", scale)
-        with _seeded(seed):
+        with isolated(seed, generator):
             widths = (obs_dim, *hidden, dim)
             layers = [nn.Linear(a, b) for a, b in itertools.pairwise(widths)]
             if self.spectral_norm:
@@ -313,6 +306,8 @@ class CNNEncoder(_Encoder):
             kernel, which bounds the conv operator's norm by 3 (= sqrt(kernel area): each
             output pixel reads 9 shifted copies of the input), not 1.
         seed: seeds the initialisation (torch's global RNG is left untouched).
+        generator: draw the initialisation from this generator instead of ``seed``
+            (:func:`neural_samm.rng.isolated`).
 
     Lipschitz bounds (certified, L2 on the image): block norms are exact (SVD of the
     explicit matrix) for blocks ending in the Linear (its k rows pulled back through the
@@ -325,7 +320,8 @@ class CNNEncoder(_Encoder):
     obs_mode = "image"
 
     def __init__(self, *, in_channels: int = 3, rows: int, cols: int, dim: int,
-                 channels: Sequence[int] = (16, 32), spectral_norm: bool = False, seed: int = 0):
+                 channels: Sequence[int] = (16, 32), spectral_norm: bool = False, seed: int = 0,
+                 generator: torch.Generator | None = None):
         super().__init__(dim)
         for name, v in (("in_channels", in_channels), ("rows", rows), ("cols", cols)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -337,7 +333,7 @@ class CNNEncoder(_Encoder):
         self.in_channels, self.rows, self.cols = in_channels, rows, cols
         self.spectral_norm = bool(spectral_norm)
         self.seed = seed
-        with _seeded(seed):
+        with isolated(seed, generator):
             widths = (in_channels, *channels)
             convs = [nn.Conv2d(a, b, 3, padding=1) for a, b in itertools.pairwise(widths)]
             head = nn.Linear(channels[-1] * rows * cols, dim)
@@ -406,7 +402,8 @@ class LocalCNNEncoder(FeatureMap):
     obs_mode = "image"
 
     def __init__(self, *, in_channels: int = 3, rows: int, cols: int, dim: int,
-                 channels: Sequence[int] = (16,), kernel: int = 7, seed: int = 0):
+                 channels: Sequence[int] = (16,), kernel: int = 7, seed: int = 0,
+                 generator: torch.Generator | None = None):
         if isinstance(dim, bool) or not isinstance(dim, int) or dim < 1:
             raise ValueError(f"LocalCNNEncoder: dim must be an int >= 1, got {dim!r}")
         super().__init__(tuple(f"z{i}" for i in range(dim)))
@@ -422,7 +419,7 @@ class LocalCNNEncoder(FeatureMap):
             raise ValueError(f"LocalCNNEncoder: channels must be ints >= 1, got {channels}")
         self.in_channels, self.rows, self.cols, self.kernel = in_channels, rows, cols, kernel
         self.seed = seed
-        with _seeded(seed):
+        with isolated(seed, generator):
             sizes = (kernel, *([1] * (len(channels) - 1)))
             widths = (in_channels, *channels)
             self.convs = nn.ModuleList(

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from ..rng import isolated, resolve
 from .base import FeatureMap
 
 __all__ = ["PRETRAIN_OBJECTIVES", "PretrainResult", "neighbourhood_targets", "presence_targets",
@@ -102,7 +103,8 @@ def _mlp(n_in: int, n_out: int, hidden: int = 64) -> nn.Module:
 def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tensor | None = None,
              actions: Tensor | None = None, num_actions: int = 4, steps: int = 300,
              lr: float = 3e-3, batch_size: int = 256, seed: int = 0,
-             radius: int = NEIGHBOURHOOD_RADIUS) -> PretrainResult:
+             radius: int = NEIGHBOURHOOD_RADIUS,
+             generator: torch.Generator | None = None) -> PretrainResult:
     """Pretrain ``encoder`` in place on observations.
 
     Args:
@@ -113,8 +115,11 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
         next_obs: ``[N, *obs_shape]`` the observations after ``actions`` (``dynamics``).
         actions: ``[N]`` long (``dynamics``).
         num_actions: size of the action set (``dynamics``).
-        steps, lr, batch_size, seed: Adam steps, learning rate, minibatch, seed.
+        steps, lr, batch_size, seed: Adam steps, learning rate, minibatch, seed (of the
+            heads' initialisation and the minibatches).
         radius: the window radius r of ``neighbourhood`` and ``presence``.
+        generator: draw those from this generator instead of ``seed``
+            (:mod:`neural_samm.rng`).
 
     Returns:
         :class:`PretrainResult` with the loss of every step.
@@ -130,9 +135,8 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
         raise ValueError("pretrain needs at least one observation")
     k = encoder.dim
     obs_flat_dim = int(obs[0].numel())
-    gen = torch.Generator().manual_seed(int(seed))
-    with torch.random.fork_rng():
-        torch.manual_seed(int(seed))
+    gen = resolve(seed, generator)
+    with isolated(seed, generator):
         if objective == "autoencoder":
             heads = nn.ModuleDict({"decoder": _mlp(k, obs_flat_dim)})
         elif objective in ("neighbourhood", "presence"):

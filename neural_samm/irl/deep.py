@@ -36,6 +36,7 @@ from torchrl.envs import EnvBase, Transform
 
 from ..data import empirical_feature_expectations, record_demonstrations
 from ..rl.deep import DQNConfig, train_dqn
+from ..rng import isolated
 from .loop import IRLIteration, IRLResult, Iterate, max_margin_loop
 
 __all__ = ["FeatureReward", "deep_samm_irl", "rollout_feature_expectations"]
@@ -134,10 +135,10 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
             e = e.append_transform(FeatureReward(features, w, feature_key=feature_key))
         return e
 
-    torch.manual_seed(seed)
-    mu0 = rollout_feature_expectations(env(episodes, seed_=seed), None, features,
-                                       max_steps=max_steps, gamma=gamma,
-                                       feature_key=feature_key)
+    with isolated(seed):  # the random policy's actions; the caller's RNG is kept
+        mu0 = rollout_feature_expectations(env(episodes, seed_=seed), None, features,
+                                           max_steps=max_steps, gamma=gamma,
+                                           feature_key=feature_key)
 
     def evaluate(w: Tensor, history) -> Iterate:
         """A DQN for r = w . phi (warm-started), and mu~ from rollouts of its greedy policy."""

@@ -38,6 +38,7 @@ from torch import Tensor
 from ..adversaries import Adversary, OptimalAdversary
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..rl import PolicyResult
+from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on, feature_expectations
 from .loop import (
     QP_KINDS,
@@ -64,14 +65,16 @@ EXPECTATIONS = ("exact", "sampled")
 INITIAL_POLICIES = ("random", "uniform")
 
 
-def initial_policy(samdp: TabularSAMDP, initial: str = "random", *, seed: int = 0) -> Tensor:
+def initial_policy(samdp: TabularSAMDP, initial: str = "random", *, seed: int = 0,
+                   generator: torch.Generator | None = None) -> Tensor:
     """``[S, A]`` pi^(0): ``random`` (softmax of seeded normal logits, Algorithm 3 step 3:
-    "randomly pick an initial policy") or ``uniform``."""
+    "randomly pick an initial policy"; drawn from ``generator`` when given, else from
+    ``seed``) or ``uniform``."""
     check_choice("initial", initial, INITIAL_POLICIES)
     S, A = samdp.num_states, samdp.num_actions
     if initial == "uniform":
         return torch.full((S, A), 1.0 / A, dtype=torch.float64, device=samdp.device)
-    gen = torch.Generator().manual_seed(int(seed))
+    gen = resolve(seed, generator)
     policy = torch.softmax(torch.randn(S, A, generator=gen, dtype=torch.float64), 1)
     return policy.to(samdp.device)
 
@@ -111,7 +114,8 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
              qp: str = "max_margin", qp_solver: str = "nnls", select: str = "closest",
              reward_on: str = "believed", iterations: int = 30, tol: float = 1e-6,
              eps: float = 1e-4, seed: int = 0, method: str = "samm", initial: str = "random",
-             progress: Callable[[IRLIteration], None] | None = None) -> IRLResult:
+             progress: Callable[[IRLIteration], None] | None = None,
+             generator: torch.Generator | None = None) -> IRLResult:
     """State-Adversarial Max-Margin IRL, Algorithm 3.
 
     Args:
@@ -140,6 +144,8 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
             or ``uniform``.
         method: the name recorded in the result (``samm`` or ``max_margin``).
         progress: called with every new :class:`IRLIteration` (logging, progress bars).
+        generator: draw pi^(0), the restarts and the samples from this generator instead
+            of ``seed`` (advancing it; :mod:`neural_samm.rng`).
 
     Returns:
         :class:`IRLResult`.
@@ -155,7 +161,8 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
     reward_on = check_reward_on(reward_on)
     phi, mu_E = checked_features_and_mu(samdp, features, expert_mu)
     fixed_kernel = samdp.as_kernel(adversary_kernel)
-    solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed)
+    solve = solver or make_inner_solver(samdp, inner, reward_on=reward_on, seed=seed,
+                                        generator=generator)
     sample_round = [0]
     current_kernel = [fixed_kernel]  # the adversary the next inner solve meets
 
@@ -166,7 +173,8 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
             return fe.believed, fe.actual
         sample_round[0] += 1
         demos = sample_demonstrations(samdp, policy, kernel, episodes=episodes,
-                                      max_steps=max_steps, seed=seed * 100_003 + sample_round[0])
+                                      max_steps=max_steps, seed=seed * 100_003 + sample_round[0],
+                                      generator=generator)
         actual, believed = empirical_feature_expectations(demos, phi)
         return believed, actual
 
@@ -189,7 +197,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
         believed, actual = measure(result.policy, kernel)
         return Iterate(result.policy, believed, actual, value=float(result.value))
 
-    policy = initial_policy(samdp, initial, seed=seed)
+    policy = initial_policy(samdp, initial, seed=seed, generator=generator)
     believed, actual = measure(policy, fixed_kernel)
     return max_margin_loop(
         mu_E, evaluate, initial=Iterate(policy, believed, actual), weight_step=qp,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import torch
 from torch import Tensor
 
 from ..rl import PolicyResult, best_response, rso_optimize, sarsa, value_iteration
@@ -20,7 +21,8 @@ InnerSolver = Callable[[Tensor, PerturbationKernel | None, Tensor | None], Polic
 
 def make_inner_solver(samdp: TabularSAMDP, inner: str, *, solver: str = "exact",
                       reward_on: str = "believed", restarts: int = 2, steps: int = 100,
-                      seed: int = 0) -> InnerSolver:
+                      seed: int = 0, generator: torch.Generator | None = None
+                      ) -> InnerSolver:
     """The policy optimiser of each IRL iteration, as an :data:`InnerSolver`.
 
     Args:
@@ -32,7 +34,9 @@ def make_inner_solver(samdp: TabularSAMDP, inner: str, *, solver: str = "exact",
             ``sarsa`` (Eq. 65) / ``modified_sarsa`` (Eq. 66) with Table 3's defaults.
         reward_on: ``believed`` or ``true``.
         restarts, steps: of the exact policy-gradient solvers.
-        seed: seeds restarts / SARSA's exploration.
+        seed: seeds restarts / SARSA's exploration (the same starts at every call).
+        generator: draw them from this generator instead (new draws at every call;
+            :mod:`neural_samm.rng`).
     """
     if inner not in INNER_SOLVERS:
         raise ValueError(f"inner must be one of {', '.join(INNER_SOLVERS)}; got {inner!r}")
@@ -48,7 +52,8 @@ def make_inner_solver(samdp: TabularSAMDP, inner: str, *, solver: str = "exact",
             calls[0] += 1
             kernel = None if inner == "clean" else kernel
             learned = sarsa(samdp, reward, kernel, reward_on=reward_on,
-                            modified=solver == "modified_sarsa", seed=seed * 1000 + calls[0])
+                            modified=solver == "modified_sarsa", seed=seed * 1000 + calls[0],
+                            generator=generator)
             return learned.to_policy_result(samdp, reward, kernel, reward_on)
 
         return solve_sarsa
@@ -58,8 +63,8 @@ def make_inner_solver(samdp: TabularSAMDP, inner: str, *, solver: str = "exact",
             return value_iteration(samdp, reward)
         if inner == "robust":
             return rso_optimize(samdp, reward, reward_on=reward_on, restarts=restarts,
-                                steps=steps, seed=seed, init=init)
+                                steps=steps, seed=seed, init=init, generator=generator)
         return best_response(samdp, reward, kernel, reward_on=reward_on, restarts=restarts,
-                             steps=steps, seed=seed, init=init)
+                             steps=steps, seed=seed, init=init, generator=generator)
 
     return solve

@@ -47,6 +47,7 @@ from torch import Tensor, nn
 from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
 from ..data import Demonstrations, record_demonstrations, save_demonstrations
+from ..rng import isolated
 from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
 from .model_dir import (
@@ -211,12 +212,12 @@ def _record(cfg, problem, kind: str, q_network, episodes: int, max_steps: int,
     """``episodes`` episodes of the epsilon-greedy expert under the env attack ``kind``."""
     from torchrl.envs import ExplorationType, set_exploration_type
 
-    torch.manual_seed(seed)
-    batch = 1 if problem is None else episodes
-    env = _attacked_env(cfg, problem, kind, q_network, batch, seed)
-    policy = _policy(q_network, env.action_spec_unbatched, cfg.dqn.demo_epsilon)
-    gamma = _dqn_config(cfg).gamma if problem is None else problem.samdp.gamma
-    with set_exploration_type(ExplorationType.RANDOM):
+    # the epsilon-greedy module draws from torch's RNG: seeded in a fork (neural_samm.rng)
+    with isolated(seed), set_exploration_type(ExplorationType.RANDOM):
+        batch = 1 if problem is None else episodes
+        env = _attacked_env(cfg, problem, kind, q_network, batch, seed)
+        policy = _policy(q_network, env.action_spec_unbatched, cfg.dqn.demo_epsilon)
+        gamma = _dqn_config(cfg).gamma if problem is None else problem.samdp.gamma
         if problem is not None:
             return record_demonstrations(env, policy, max_steps=max_steps, gamma=gamma)
         return _record_serial(env, policy, episodes, max_steps, gamma)

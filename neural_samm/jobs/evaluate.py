@@ -26,9 +26,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
+from ..rng import isolated
 from .build import build_problem
 from .deep_expert import attack_kinds
 from .io import write_json
@@ -148,10 +147,12 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         for e in ([None] if grid else radii):
             run = cfg if e is None else cfg.replace(adversary=cfg.adversary.replace(
                 eps=e, **pgd))
-            torch.manual_seed(seed)
-            env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1, seed)
-            actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
-            res = evaluate_policy(env, actor, episodes, seed=seed)
+            with isolated(seed):  # every attack and radius from the same seed
+                env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1,
+                                    seed)
+                actor = QValueActor(q, in_keys=["observation"],
+                                    spec=env.action_spec_unbatched)
+                res = evaluate_policy(env, actor, episodes, seed=seed)
             table[name][GRID_KEY if e is None else f"{e:g}"] = {
                 "mean_return": res.mean_return, "std_return": res.std_return,
                 "success_rate": res.success_rate if grid else None, "episodes": episodes}

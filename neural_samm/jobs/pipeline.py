@@ -25,6 +25,7 @@ from ..irl.deep_maxent import deep_mce_irl
 from ..irl.maxent import mce_irl, sa_mce_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
+from ..rng import isolated
 from ..samdp import feature_expectations
 from .build import Problem, single_threaded
 from .experts import Expert, train_expert
@@ -311,8 +312,7 @@ def run_experiment(problem: Problem, adversary: str, method: str, irl: IRLConfig
                    progress=None) -> Outcome:
     """Train the expert of ``adversary``, record its mu~_E and run one IRL method (on one
     torch thread: :func:`~neural_samm.jobs.build.single_threaded`)."""
-    with single_threaded():
-        torch.manual_seed(seed)
+    with single_threaded(), isolated(seed):
         expert = train_expert(problem, adversary, seed=seed, solver=expert_solver)
         mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
         return run_method(problem, expert, mu_E, method, irl, demos, seed=seed,

@@ -20,6 +20,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
 from .linear import ObservationObjective, ascent_direction
 from .result import PolicyResult
@@ -120,19 +121,22 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
     return theta, J, values, history
 
 
-def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int, *,
-                   init: Tensor | None = None, jitter: float = 0.0) -> list[Tensor]:
+def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int = 0, *,
+                   init: Tensor | None = None, jitter: float = 0.0,
+                   generator: torch.Generator | None = None) -> list[Tensor]:
     """Starting logits: the clean-MDP greedy policy, near-uniform, then random normal ones.
 
     The second start is uniform up to logits of scale 0.01: at the exact uniform policy
     every shown state looks alike, every adversary is tied (a kink of the RSO objective)
     and an ascent from there can stall. A warm-start policy ``init`` replaces the last
-    start, its logits jittered by ``jitter`` (to break such ties).
+    start, its logits jittered by ``jitter`` (to break such ties). The random logits come
+    from ``generator`` when given, else from ``seed`` (the jitter from ``seed + 1``;
+    :mod:`neural_samm.rng`).
     """
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
     S, A = samdp.num_states, samdp.num_actions
-    gen = torch.Generator().manual_seed(int(seed))
+    gen = resolve(seed, generator)
     starts = [3.0 * value_iteration(samdp, reward).policy]
     if restarts > 1:
         starts.append(0.01 * torch.randn(S, A, generator=gen, dtype=torch.float64))
@@ -142,7 +146,7 @@ def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
     if init is not None:
         logits = torch.log(torch.as_tensor(init, dtype=torch.float64).cpu().clamp_min(1e-12))
         if jitter:
-            noise = torch.Generator().manual_seed(int(seed) + 1)
+            noise = gen if generator is not None else resolve(int(seed) + 1)
             logits = logits + jitter * torch.randn(S, A, generator=noise, dtype=torch.float64)
         starts[-1] = logits
     return [s.to(samdp.device) for s in starts]
@@ -160,8 +164,8 @@ def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, to
 
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
                   reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
-                  tol: float = 1e-10, seed: int = 0, init: Tensor | None = None
-                  ) -> PolicyResult:
+                  tol: float = 1e-10, seed: int = 0, init: Tensor | None = None,
+                  generator: torch.Generator | None = None) -> PolicyResult:
     """The best observation policy against a fixed adversary: max_pi E_P0 V_{pi o nu}.
 
     This is the observer's inner problem of SAMM-IRL with the expert's adversary held
@@ -179,6 +183,8 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         seed: seed of the random starts.
         init: optional ``[S, A]`` policy to warm-start from (replaces the random starts'
             first slot; used across IRL iterations).
+        generator: draw the random starts from this generator instead of ``seed``
+            (:mod:`neural_samm.rng`).
 
     Returns:
         :class:`PolicyResult` of the best start.
@@ -186,7 +192,7 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
     kernel: PerturbationKernel = samdp.as_kernel(adversary_kernel)
     r = effective_reward(samdp, reward, kernel, reward_on)
     objective = ObservationObjective(samdp, kernel, r)
-    starts = initial_logits(samdp, r, restarts, seed, init=init)
+    starts = initial_logits(samdp, r, restarts, seed, init=init, generator=generator)
     theta, J, v, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
     return PolicyResult(policy=torch.softmax(theta, 1), value=J, values=v,
                         method="best_response", history=tuple(hist), restarts=tuple(finals))

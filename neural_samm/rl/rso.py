@@ -41,7 +41,8 @@ RSO_METHODS = ("danskin", "alternating")
 def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin",
                  reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                  rounds: int = 20, tol: float = 1e-10, seed: int = 0,
-                 init: Tensor | None = None) -> PolicyResult:
+                 init: Tensor | None = None,
+                 generator: torch.Generator | None = None) -> PolicyResult:
     """Maximise E_P0 V_{pi o nu*(pi)} (Eq. 8).
 
     Args:
@@ -50,7 +51,7 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         method: ``"danskin"`` (gradient ascent at the active optimal adversary) or
             ``"alternating"`` (Algorithm 2).
         reward_on: ``"true_state"`` or ``"believed"``.
-        restarts, steps, tol, seed: as in :func:`~neural_samm.rl.best_response`.
+        restarts, steps, tol, seed, generator: as in :func:`~neural_samm.rl.best_response`.
         rounds: best-response rounds of the alternating method.
         init: optional ``[S, A]`` warm-start policy.
 
@@ -62,7 +63,7 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         raise ValueError(f"method must be one of {', '.join(RSO_METHODS)}; got {method!r}")
     if method == "alternating":
         return _alternating(samdp, reward, reward_on=reward_on, restarts=restarts, steps=steps,
-                            rounds=rounds, tol=tol, seed=seed, init=init)
+                            rounds=rounds, tol=tol, seed=seed, init=init, generator=generator)
     model = LinearModel(samdp)
 
     def objective(theta: Tensor):
@@ -75,7 +76,8 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         return adv.value, ascent_direction(pi, grad, d_obs), adv.values
 
     # a small jitter of the warm start breaks exact ties between adversaries (kinks of J)
-    starts = initial_logits(samdp, reward, restarts, seed, init=init, jitter=0.01)
+    starts = initial_logits(samdp, reward, restarts, seed, init=init, jitter=0.01,
+                            generator=generator)
     theta, _, _, hist, finals = best_of_starts(per_start(objective), starts, steps=steps,
                                                tol=tol)
     policy = torch.softmax(theta, 1)
@@ -85,8 +87,8 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
                         adversary=adv)
 
 
-def _alternating(samdp, reward, *, reward_on, restarts, steps, rounds, tol, seed, init
-                 ) -> PolicyResult:
+def _alternating(samdp, reward, *, reward_on, restarts, steps, rounds, tol, seed, init,
+                 generator) -> PolicyResult:
     """Algorithm 2: alternate best responses and optimal adversaries; keep the best."""
     S, A = samdp.num_states, samdp.num_actions
     policy = (torch.full((S, A), 1.0 / A, dtype=torch.float64, device=samdp.device)
@@ -96,7 +98,8 @@ def _alternating(samdp, reward, *, reward_on, restarts, steps, rounds, tol, seed
     history = [adv.value]
     for i in range(rounds):
         br = best_response(samdp, reward, adv.sparse, reward_on=reward_on, restarts=restarts,
-                           steps=steps, tol=tol, seed=seed + i, init=policy)
+                           steps=steps, tol=tol, seed=seed + i, init=policy,
+                           generator=generator)
         policy = br.policy
         new_adv = solve_optimal_adversary(samdp, policy, reward, reward_on=reward_on)
         history.append(new_adv.value)

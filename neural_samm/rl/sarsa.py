@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..rng import numpy_rng
 from ..samdp import TabularSAMDP, policy_evaluation
 from ..samdp.operators import _check_reward, check_reward_on
 from .result import PolicyResult
@@ -154,7 +155,8 @@ def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
           episodes: int = SARSA_DEFAULTS["episodes"],
           max_steps: int = SARSA_DEFAULTS["max_steps"],
           alpha: float = SARSA_DEFAULTS["alpha"], epsilon: float = SARSA_DEFAULTS["epsilon"],
-          seed: int = 0, q_init: Tensor | None = None) -> SarsaResult:
+          seed: int = 0, q_init: Tensor | None = None,
+          generator: torch.Generator | None = None) -> SarsaResult:
     """Tabular SARSA (Eq. 65) or modified SARSA (Eq. 66) on the shown states.
 
     Each episode draws s_0 ~ P0 and o_0 ~ nu(. | s_0), picks a_0 epsilon-greedily on
@@ -192,6 +194,8 @@ def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         alpha: step size in (0, 1] (Table 3: 0.1).
         epsilon: exploration rate in [0, 1] (Table 3: 0.1); epsilon = 1 is the uniform policy.
         seed: seed of the ``numpy`` generator; the same seed gives the same result.
+        generator: a ``torch.Generator`` to draw the numpy generator's seed from instead
+            (advancing it; :func:`neural_samm.rng.numpy_rng`).
         q_init: optional ``[S, A]`` initial table (default zeros).
 
     Returns:
@@ -252,7 +256,7 @@ def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
     Q = q0.tolist()
     visits = [[0] * A for _ in range(S)]
     returns = [0.0] * episodes
-    rng = np.random.default_rng(int(seed))
+    rng = numpy_rng(seed, generator)
     n_u = 4 * (max_steps + 1)  # uniforms per episode: 4 per decision (s, o, explore, action)
 
     def choose(row: list, u_explore: float, u_action: float) -> int:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from ..rng import resolve
 from .tabular import TabularSAMDP
 
 __all__ = ["ACTION_NAMES", "MOVES", "OBSERVATION_MODES", "GridWorld", "paper_grid",
@@ -256,19 +257,23 @@ def paper_grid(**overrides) -> GridWorld:
     return GridWorld(**spec)
 
 
-def random_grid(rows: int, cols: int, n_danger: int, seed: int, *, n_initial: int = 4,
+def random_grid(rows: int, cols: int, n_danger: int, seed: int | None = None, *,
+                n_initial: int = 4, generator: torch.Generator | None = None,
                 **overrides) -> GridWorld:
     """A random grid for held-out and scaling work.
 
     The goal, ``n_danger`` danger cells and ``n_initial`` initial cells (random weights) are
-    drawn without overlap from a ``torch.Generator`` seeded with ``seed``. Other fields take
-    the :class:`GridWorld` defaults unless overridden.
+    drawn without overlap from ``generator``, or from a ``torch.Generator`` seeded with
+    ``seed`` (one of the two is required; :mod:`neural_samm.rng`). Other fields take the
+    :class:`GridWorld` defaults unless overridden.
     """
     S = rows * cols
     if n_danger < 0 or n_initial < 1 or 1 + n_danger + n_initial > S:
         raise ValueError(f"random_grid: cannot place 1 goal, {n_danger} danger and "
                          f"{n_initial} initial cells on a {rows}x{cols} grid")
-    gen = torch.Generator().manual_seed(int(seed))
+    if seed is None and generator is None:
+        raise ValueError("random_grid needs seed= or generator=")
+    gen = resolve(seed, generator)
     if S <= 1_000_000:
         cells = torch.randperm(S, generator=gen)[: 1 + n_danger + n_initial].tolist()
     else:  # avoid an O(S) permutation for huge grids

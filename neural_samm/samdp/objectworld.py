@@ -44,6 +44,7 @@ from dataclasses import dataclass, fields
 import torch
 from torch import Tensor
 
+from ..rng import resolve
 from .grid import GridWorld
 from .tabular import TabularSAMDP
 
@@ -245,9 +246,12 @@ class ObjectWorld(GridWorld):
 
 
 def random_objectworld(rows: int, cols: int, n_objects: int, n_colours: int = 2, *,
-                       seed: int, n_danger: int = 0, n_initial: int = 4,
+                       seed: int | None = None, n_danger: int = 0, n_initial: int = 4,
+                       generator: torch.Generator | None = None,
                        **overrides) -> ObjectWorld:
-    """A random :class:`ObjectWorld`, reproducible from ``seed`` (a ``torch.Generator``).
+    """A random :class:`ObjectWorld`, reproducible from ``seed`` (a ``torch.Generator``
+    seeded with it), or drawn from ``generator`` (one of the two is required;
+    :mod:`neural_samm.rng`).
 
     The goal, ``n_danger`` danger cells, ``n_objects`` objects and ``n_initial`` initial
     cells (random weights in [0.5, 1.5), normalised) are drawn on distinct cells, so no object
@@ -271,7 +275,9 @@ def random_objectworld(rows: int, cols: int, n_objects: int, n_colours: int = 2,
         raise ValueError(f"random_objectworld: cannot place 1 goal, {n_danger} danger, "
                          f"{n_objects} object and {n_initial} initial cells on a {rows}x{cols} "
                          "grid")
-    gen = torch.Generator().manual_seed(int(seed))
+    if seed is None and generator is None:
+        raise ValueError("random_objectworld needs seed= or generator=")
+    gen = resolve(seed, generator)
     cells = torch.randperm(S, generator=gen)[:needed].tolist()
     rc = [(s // cols, s % cols) for s in cells]
     goal, rest = rc[0], rc[1:]

@@ -68,9 +68,9 @@ class Learner:
 def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                   adversary: Callable[[nn.Module], Transform] | None, obs_kind: str,
                   device: torch.device, init_q_network: nn.Module | None) -> Learner:
-    """Seed torch's RNG with ``cfg.seed``, then build the :class:`Learner` (every random
-    draw below, from ``env_fn`` to the network's initial weights, comes from that seed)."""
-    torch.manual_seed(cfg.seed)
+    """Build the :class:`Learner`. Every random draw here, from ``env_fn`` to the network's
+    initial weights, comes from torch's RNG, which :func:`~neural_samm.rl.deep.train_dqn`
+    has seeded with ``cfg.seed`` in a fork (:func:`neural_samm.rng.isolated`)."""
     env = _checked_env(env_fn(), cfg)
     n_envs = max(1, env.batch_size.numel())
     action_spec = env.action_spec_unbatched

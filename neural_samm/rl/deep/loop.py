@@ -16,6 +16,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, Transform
 from torchrl.modules import QValueActor
 
+from ...rng import isolated
 from .checkpoint import (
     CHECKPOINT_NAME,
     read_for_resume,
@@ -52,8 +53,9 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
 
     Args:
         env_fn: builds the environment (a TorchRL ``EnvBase``, batched or not) with an
-            ``"observation"`` key and a discrete action spec. It is called once, after
-            ``torch.manual_seed(config.seed)``; the loop then seeds it with
+            ``"observation"`` key and a discrete action spec. It is called once, with
+            torch's RNG seeded by ``config.seed`` (in a fork of the caller's RNG,
+            :func:`neural_samm.rng.isolated`); the loop then seeds it with
             ``env.set_seed(config.seed + frames)`` at the start and at every checkpoint
             boundary (a seed passed to the env itself is overridden).
         config: hyper-parameters (default ``DQNConfig()``).
@@ -89,33 +91,37 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
     device = torch.device(device)
     ckpt_path = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT_NAME
     saved = read_for_resume(ckpt_path, cfg, device) if resume else None
-    learner = build_learner(env_fn, cfg, adversary=adversary, obs_kind=obs_kind,
-                            device=device, init_q_network=init_q_network)
-    history = History() if saved is None else restore_learner(learner, saved, cfg)
-    history.selection = Selection.from_state_dict(None if saved is None
-                                                  else saved.get("selection"))
-    judge = _judge(cfg, env_fn, adversary, learner)
-    resumed_from = history.frames
-    logger = None
-    if log_dir is not None:
-        from torchrl.record.loggers.tensorboard import TensorboardLogger
-        logger = TensorboardLogger(exp_name="dqn", log_dir=str(log_dir))
-    t0 = time.perf_counter()
-    if history.frames < cfg.total_frames:
-        _collect_and_learn(learner, history, cfg, saved=saved, ckpt_path=ckpt_path,
-                           logger=logger, progress=progress,
-                           stop_after_frames=stop_after_frames, judge=judge)
-    sel = history.selection
-    if judge is not None and history.frames >= cfg.total_frames and (
-            not sel.frames or sel.frames[-1] != history.frames):
-        judge(history, logger)  # the last network is a candidate too
-    if (ckpt_path is not None and history.frames >= cfg.total_frames
-            and history.frames > resumed_from):
-        save_checkpoint(ckpt_path, cfg, learner, history)
-    wall = time.perf_counter() - t0
-    if logger is not None:
-        logger.experiment.flush()
-    return _result(learner, history, resumed_from, wall, ckpt_path, cfg.total_frames)
+    # every draw of the run (the env, the initial weights, exploration, the replay
+    # buffer's sampler) comes from torch's RNG seeded with cfg.seed, in a fork: the
+    # caller's global RNG is left as it was (neural_samm.rng)
+    with isolated(cfg.seed, cuda=device.type == "cuda"):
+        learner = build_learner(env_fn, cfg, adversary=adversary, obs_kind=obs_kind,
+                                device=device, init_q_network=init_q_network)
+        history = History() if saved is None else restore_learner(learner, saved, cfg)
+        history.selection = Selection.from_state_dict(None if saved is None
+                                                      else saved.get("selection"))
+        judge = _judge(cfg, env_fn, adversary, learner)
+        resumed_from = history.frames
+        logger = None
+        if log_dir is not None:
+            from torchrl.record.loggers.tensorboard import TensorboardLogger
+            logger = TensorboardLogger(exp_name="dqn", log_dir=str(log_dir))
+        t0 = time.perf_counter()
+        if history.frames < cfg.total_frames:
+            _collect_and_learn(learner, history, cfg, saved=saved, ckpt_path=ckpt_path,
+                               logger=logger, progress=progress,
+                               stop_after_frames=stop_after_frames, judge=judge)
+        sel = history.selection
+        if judge is not None and history.frames >= cfg.total_frames and (
+                not sel.frames or sel.frames[-1] != history.frames):
+            judge(history, logger)  # the last network is a candidate too
+        if (ckpt_path is not None and history.frames >= cfg.total_frames
+                and history.frames > resumed_from):
+            save_checkpoint(ckpt_path, cfg, learner, history)
+        wall = time.perf_counter() - t0
+        if logger is not None:
+            logger.experiment.flush()
+        return _result(learner, history, resumed_from, wall, ckpt_path, cfg.total_frames)
 
 
 def _checked_config(config: DQNConfig | None, resume: bool, checkpoint_dir,

@@ -15,9 +15,10 @@ made exact and resumable:
   same start states and adversary draws;
 - the snapshot with the highest mean return is kept (ties: the later one, which has had
   more training) and is what the run returns;
-- the evaluation runs inside :func:`torch.random.fork_rng`, in an env of its own, so the
-  training run draws the same numbers with and without it, and the checkpoint holds the
-  evaluations and the kept weights, so a resumed run returns the same network.
+- the evaluation runs inside :func:`neural_samm.rng.isolated` (a fork of torch's RNG), in
+  an env of its own, so the training run draws the same numbers with and without it, and
+  the checkpoint holds the evaluations and the kept weights, so a resumed run returns the
+  same network.
 
 The episodes judged here are not the ones a report uses: ``neural-samm evaluate`` and the
 benchmarks play other seeds.
@@ -30,10 +31,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import torch
 from torch import nn
 from torchrl.envs import EnvBase, Transform
 
+from ...rng import isolated
 from .evaluate import evaluate_policy
 
 __all__ = ["EVAL_SEED_OFFSET", "Selection"]
@@ -67,8 +68,7 @@ class Selection:
         """Play ``episodes`` greedy episodes with ``actor`` (over ``q_network``), record the
         mean return at ``frames`` and keep a copy of ``q_network`` when it is the best so
         far; returns the mean return."""
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+        with isolated(seed):
             env = env_fn()
             if adversary is not None:
                 env = env.append_transform(adversary(q_network))
