@@ -65,6 +65,16 @@ def test_cartpole_attacks_of_radius_zero_change_nothing(tmp_path):
     assert none["0"]["success_rate"] is None
 
 
+def test_a_clean_model_is_attacked_at_the_radii_asked(tmp_path):
+    """A model trained without an adversary (no eps of its own) is attacked with the attack
+    kind's defaults at each radius (it used to be refused: "adversary.eps: unknown key")."""
+    ev = evaluate_model("models/cartpole_dqn", tmp_path / "ev", episodes=1,
+                        attacks=["none", "pgd"], eps=[0.0, 0.3])
+    none, pgd = ev.table["none"], ev.table["pgd"]
+    assert none["0"]["mean_return"] == pgd["0"]["mean_return"] == none["0.3"]["mean_return"]
+    assert pgd["0.3"]["mean_return"] != pgd["0"]["mean_return"]  # the attack acts
+
+
 def test_a_model_directory_that_does_not_match_its_card_is_refused(tmp_path):
     bad = tmp_path / "m"
     shutil.copytree(GRID, bad)

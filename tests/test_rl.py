@@ -95,12 +95,12 @@ def _grid_kernels(g: GridWorld, m: TabularSAMDP, R: np.ndarray):
             for kind in ("uniform", "rs", "critic")}
 
 
-def _check_best_response(m, R, K, reward_on, *, restarts=4):
+def _check_best_response(m, R, K, reward_on, *, restarts=4, method="auto"):
     P, p0, gamma, _, term = _np(m)
     V_all, _ = O.deterministic_policy_values(P, K, R, gamma, term, reward_on)
     best_det = float((V_all @ p0).max())
     br = best_response(m, torch.from_numpy(R), torch.from_numpy(K), reward_on=reward_on,
-                       restarts=restarts, seed=0)
+                       restarts=restarts, seed=0, method=method)
     pol = br.policy.numpy()
     np.testing.assert_allclose(pol.sum(1), 1.0, atol=1e-12)
     V = O.evaluate(P, pol, K, R, gamma, term, reward_on)
@@ -108,6 +108,12 @@ def _check_best_response(m, R, K, reward_on, *, restarts=4):
     np.testing.assert_allclose(br.values.numpy(), V, atol=1e-8, rtol=0)
     assert br.value >= best_det - 1e-6, (br.value, best_det)
     assert br.value == pytest.approx(max(br.restarts), abs=1e-12)
+    # the bound: the clean optimum of the reward each true state earns under the kernel
+    R_eff = R if reward_on == "true_state" else K @ R
+    V_clean, _ = O.deterministic_policy_values(P, np.eye(m.num_states), R_eff, gamma, term,
+                                               "true_state")
+    assert br.bound == pytest.approx(float((V_clean @ p0).max()), abs=1e-8)
+    assert br.value <= br.bound + 1e-9
     return br, best_det
 
 
@@ -153,6 +159,64 @@ def test_best_response_beats_deterministic_on_random_samdps(seed):
     for K in (stochastic, deterministic):
         for reward_on in ("true_state", "believed"):
             _check_best_response(m, R, K, reward_on)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_frank_wolfe_best_response_beats_deterministic_on_random_samdps(seed):
+    """Frank-Wolfe (the solver above DENSE_MAX_STATES states), forced on small problems:
+    against the brute force over every deterministic observation policy, and its iterates
+    only ever improve J."""
+    rng = np.random.default_rng(900 + seed)
+    S, A = int(rng.integers(4, 7)), int(rng.integers(2, 4))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, max_b=3,
+                                             terminal=bool(seed % 2))
+    m = _build(P, p0, gamma, B, term)
+    R = rng.normal(size=S)
+    for K in (O.random_kernel(rng, B), O.deterministic_kernel([rng.choice(b) for b in B], S)):
+        for reward_on in ("true_state", "believed"):
+            br, _ = _check_best_response(m, R, K, reward_on, restarts=2, method="frank_wolfe")
+            assert br.method == "best_response_frank_wolfe"
+            assert all(b > a for a, b in zip(br.history, br.history[1:], strict=False))
+
+
+def test_frank_wolfe_on_the_stochastic_3x3_case():
+    g = _grid(3, 3, danger=((1, 1),), perturb_goal=False)
+    m = g.build()
+    R = _grid_reward(g)
+    kernels = _grid_kernels(g, m, R)
+    br, best_det = _check_best_response(m, R, kernels["uniform"], "true_state",
+                                        method="frank_wolfe")
+    assert br.value > best_det + 1e-3  # it finds the stochastic optimum's neighbourhood
+    ascent = best_response(m, torch.from_numpy(R), torch.from_numpy(kernels["uniform"]),
+                           method="ascent")
+    assert br.value == pytest.approx(ascent.value, rel=1e-4)
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_frank_wolfe_without_adversary_is_policy_iteration(case):
+    """With nu = identity the greedy step with alpha = 1 is policy iteration: the value
+    iteration optimum, to rounding."""
+    m, R = _vi_cases()[case]
+    vi = value_iteration(m, torch.from_numpy(R))
+    br = best_response(m, torch.from_numpy(R), None, restarts=1, method="frank_wolfe")
+    assert br.value == pytest.approx(vi.value, abs=1e-9)
+    assert br.bound == pytest.approx(vi.value, abs=1e-12)
+
+
+def test_best_response_method_auto_and_refusal():
+    from neural_samm.samdp.operators import DENSE_MAX_STATES
+
+    big = _grid(21, 20)  # 420 states > DENSE_MAX_STATES
+    assert big.build().num_states > DENSE_MAX_STATES
+    m = big.build()
+    R = torch.from_numpy(_grid_reward(big))
+    K = make_adversary("uniform").attack(m)
+    br = best_response(m, R, K, steps=20)
+    assert br.method == "best_response_frank_wolfe" and br.value <= br.bound
+    small = _grid(3, 3).build()
+    assert best_response(small, torch.zeros(9), None, steps=5).method == "best_response"
+    with pytest.raises(ValueError, match="method must be one of auto, ascent, frank_wolfe"):
+        best_response(small, torch.zeros(9), None, method="newton")
 
 
 # ---------------------------------------------------------------- 11. no adversary

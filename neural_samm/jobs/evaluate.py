@@ -26,7 +26,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
+from ..config import (
+    AdversaryConfig,
+    ConfigError,
+    ExperimentConfig,
+    config_to_dict,
+    load_config,
+    parse_config,
+)
 from ..rng import isolated
 from .build import build_problem
 from .deep_expert import attack_kinds
@@ -145,8 +152,7 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     for name, kind in _attacks(cfg, attacks):
         table[name] = {}
         for e in ([None] if grid else radii):
-            run = cfg if e is None else cfg.replace(adversary=cfg.adversary.replace(
-                eps=e, **pgd))
+            run = _at_radius(cfg, kind, e, pgd)
             with isolated(seed):  # every attack and radius from the same seed
                 env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1,
                                     seed)
@@ -162,6 +168,19 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     _figure(table, out / "robustness.png", title=f"{Path(model_dir).name}: greedy return "
                                                   f"over {episodes} episodes")
     return Evaluation(table=table, model=Path(model_dir), out=out)
+
+
+def _at_radius(cfg: ExperimentConfig, kind: str, eps: float | None, pgd: dict
+               ) -> ExperimentConfig:
+    """The config whose adversary attacks at radius ``eps``: the model's own adversary keys
+    with ``eps`` (and the PGD flags) replaced, or, for a model trained without a radius
+    (``adversary.kind: none``), the defaults of the attack ``kind`` at ``eps``."""
+    if eps is None:
+        return cfg
+    if "eps" in cfg.adversary.options():
+        return cfg.replace(adversary=cfg.adversary.replace(eps=eps, **pgd))
+    fresh = AdversaryConfig(kind=kind)
+    return cfg.replace(adversary=fresh.replace(eps=eps)) if "eps" in fresh.options() else cfg
 
 
 def _figure(table: dict, path: Path, *, title: str) -> Path:

@@ -84,6 +84,7 @@ class Outcome:
                 "feature_gap": self.feature_gap,
                 "iterations": self.result.iterations, "converged": self.result.converged,
                 "stop_reason": self.result.stop_reason, "expert_value": self.expert_value,
+                "expert_value_bound": self.expert.result.bound,
                 "learner_value": self.learner_value, "w": self.w.tolist(),
                 "expert_mu": self.expert_mu.tolist()}
 

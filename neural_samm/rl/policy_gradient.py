@@ -10,7 +10,9 @@ gradient
 with d the discounted occupancy. The solver parameterises pi = softmax(theta) and ascends
 along the gradient preconditioned by the observation occupancy (a natural-gradient /
 mirror-ascent step, theta(o, a) += eta * (Qbar(o, a) - Vbar(o)), which is an ascent
-direction), with a backtracking line search on J, from several starts.
+direction), with a backtracking line search on J, from several starts. Problems above
+:data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` states are solved by Frank-Wolfe
+instead (:mod:`neural_samm.rl.frank_wolfe`; ``method="auto"``).
 """
 
 from __future__ import annotations
@@ -22,12 +24,18 @@ from torch import Tensor
 
 from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
-from .linear import ObservationObjective, ascent_direction
+from ..samdp.operators import DENSE_MAX_STATES
+from .frank_wolfe import frank_wolfe
+from .linear import LinearModel, ObservationObjective, ascent_direction
 from .result import PolicyResult
 from .value_iteration import value_iteration
 
-__all__ = ["ascent_direction", "best_of_starts", "best_response", "initial_logits",
-           "per_start", "softmax_ascent"]
+__all__ = ["BEST_RESPONSE_METHODS", "ascent_direction", "best_of_starts", "best_response",
+           "initial_logits", "per_start", "softmax_ascent"]
+
+#: ``best_response(method=...)``: ``auto`` is ``ascent`` up to DENSE_MAX_STATES states (the
+#: fused dense objective) and ``frank_wolfe`` above
+BEST_RESPONSE_METHODS = ("auto", "ascent", "frank_wolfe")
 
 #: (theta [R, S, A]) -> (objective J [R], ascent direction [R, S, A], state values [R, S])
 Objective = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
@@ -123,7 +131,8 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
 
 def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int = 0, *,
                    init: Tensor | None = None, jitter: float = 0.0,
-                   generator: torch.Generator | None = None) -> list[Tensor]:
+                   generator: torch.Generator | None = None,
+                   clean_policy: Tensor | None = None) -> list[Tensor]:
     """Starting logits: the clean-MDP greedy policy, near-uniform, then random normal ones.
 
     The second start is uniform up to logits of scale 0.01: at the exact uniform policy
@@ -131,13 +140,16 @@ def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int
     and an ascent from there can stall. A warm-start policy ``init`` replaces the last
     start, its logits jittered by ``jitter`` (to break such ties). The random logits come
     from ``generator`` when given, else from ``seed`` (the jitter from ``seed + 1``;
-    :mod:`neural_samm.rng`).
+    :mod:`neural_samm.rng`). ``clean_policy``: the clean greedy policy when the caller
+    has it (else it is solved here).
     """
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
     S, A = samdp.num_states, samdp.num_actions
     gen = resolve(seed, generator)
-    starts = [3.0 * value_iteration(samdp, reward).policy]
+    if clean_policy is None:
+        clean_policy = value_iteration(samdp, reward).policy
+    starts = [3.0 * clean_policy]
     if restarts > 1:
         starts.append(0.01 * torch.randn(S, A, generator=gen, dtype=torch.float64))
     while len(starts) < restarts:
@@ -165,7 +177,8 @@ def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, to
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
                   reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                   tol: float = 1e-10, seed: int = 0, init: Tensor | None = None,
-                  generator: torch.Generator | None = None) -> PolicyResult:
+                  generator: torch.Generator | None = None, method: str = "auto"
+                  ) -> PolicyResult:
     """The best observation policy against a fixed adversary: max_pi E_P0 V_{pi o nu}.
 
     This is the observer's inner problem of SAMM-IRL with the expert's adversary held
@@ -185,14 +198,52 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
             first slot; used across IRL iterations).
         generator: draw the random starts from this generator instead of ``seed``
             (:mod:`neural_samm.rng`).
+        method: ``ascent`` (the softmax ascent above), ``frank_wolfe``
+            (:func:`~neural_samm.rl.frank_wolfe.frank_wolfe`, for large problems: ``steps``
+            iterations at most, from the deterministic starts only: the clean greedy policy,
+            then the uniform one, the warm start ``init`` replacing the last; it draws no
+            random numbers) or ``auto`` (:data:`BEST_RESPONSE_METHODS`).
 
     Returns:
-        :class:`PolicyResult` of the best start.
+        :class:`PolicyResult` of the best start, with ``bound`` the clean optimum of the
+        effective reward (an upper bound on the value).
     """
+    if method not in BEST_RESPONSE_METHODS:
+        raise ValueError(f"method must be one of {', '.join(BEST_RESPONSE_METHODS)}; "
+                         f"got {method!r}")
+    if method == "auto":
+        method = "ascent" if samdp.num_states <= DENSE_MAX_STATES else "frank_wolfe"
     kernel: PerturbationKernel = samdp.as_kernel(adversary_kernel)
     r = effective_reward(samdp, reward, kernel, reward_on)
+    clean = value_iteration(samdp, r)
+    if method == "frank_wolfe":
+        return _frank_wolfe_starts(samdp, kernel, r, clean, restarts=restarts, steps=steps,
+                                   tol=tol, init=init)
     objective = ObservationObjective(samdp, kernel, r)
-    starts = initial_logits(samdp, r, restarts, seed, init=init, generator=generator)
+    starts = initial_logits(samdp, r, restarts, seed, init=init, generator=generator,
+                            clean_policy=clean.policy)
     theta, J, v, hist, finals = best_of_starts(objective, starts, steps=steps, tol=tol)
     return PolicyResult(policy=torch.softmax(theta, 1), value=J, values=v,
-                        method="best_response", history=tuple(hist), restarts=tuple(finals))
+                        method="best_response", history=tuple(hist), restarts=tuple(finals),
+                        bound=clean.value)
+
+
+def _frank_wolfe_starts(samdp: TabularSAMDP, kernel: PerturbationKernel, r: Tensor,
+                        clean: PolicyResult, *, restarts: int, steps: int, tol: float,
+                        init: Tensor | None) -> PolicyResult:
+    """:func:`best_response` by Frank-Wolfe from its deterministic starts."""
+    if restarts < 1:
+        raise ValueError(f"restarts must be >= 1, got {restarts}")
+    S, A = samdp.num_states, samdp.num_actions
+    uniform = torch.full((S, A), 1.0 / A, dtype=torch.float64, device=samdp.device)
+    starts = [clean.policy, uniform][:restarts]
+    if init is not None:
+        starts[-1] = torch.as_tensor(init, dtype=torch.float64, device=samdp.device)
+    model = LinearModel(samdp)
+    runs = [frank_wolfe(samdp, kernel, r, s, steps=steps, tol=tol, model=model)
+            for s in starts]
+    b = max(range(len(runs)), key=lambda i: (runs[i][1], -i))
+    policy, J, v, hist, _ = runs[b]
+    return PolicyResult(policy=policy, value=J, values=v, method="best_response_frank_wolfe",
+                        history=tuple(hist), restarts=tuple(run[1] for run in runs),
+                        bound=clean.value)

@@ -26,6 +26,10 @@ class PolicyResult:
         history: the objective after each accepted step (or round) of the best restart.
         restarts: the final objective of every restart.
         adversary: for RSO, the optimal adversary nu*(pi) at the returned policy.
+        bound: an upper bound on the best ``value`` any policy reaches, where the solver has
+            one (a best response: the clean optimum of the reward each true state earns
+            under the fixed adversary, since pi o nu is a Markov policy of the true state),
+            else ``None``; ``bound - value`` bounds the optimality gap.
     """
 
     policy: Tensor
@@ -35,3 +39,4 @@ class PolicyResult:
     history: tuple[float, ...] = ()
     restarts: tuple[float, ...] = ()
     adversary: OptimalAdversaryResult | None = None
+    bound: float | None = None

@@ -1,0 +1,112 @@
+"""The whole ``neural-samm irl`` run as the grid grows: wall time of the process, beside the
+cost of its parts (issue 15, item 2).
+
+What it measures, for each grid side n (``--sizes``, default 5, 32, 100) and adversary
+(``--adversaries``, default uniform, critic): one ``neural-samm irl`` process (a fresh
+Python, the CLI's defaults: exact expectations, 30 SAMM-IRL iterations, the paper's five
+features, gamma 0.9) on an n x n grid with the goal in the far corner, three danger cells
+((1, 1), the centre, (n - 3, 2)) and the paper grid's four start cells; n = 5 is the
+default config itself (the paper grid). Per run:
+
+- ``wall_s``: wall seconds of the process (``time.perf_counter`` around it) and
+  ``cpu_s``: its user + system CPU seconds (``resource.getrusage(RUSAGE_CHILDREN)``);
+- ``expert_value`` and ``expert_value_bound`` from its ``metrics.json``: the expert's value
+  under its adversary and the clean optimum of the reward it earns there, an upper bound on
+  any best response (``bound - value`` bounds the inner solver's optimality gap);
+- ``scc``, ``pcc``, ``iterations``, ``stop_reason``.
+
+The inner solver is :func:`~neural_samm.rl.best_response` with its defaults: the softmax
+ascent up to 400 states and Frank-Wolfe above (``method="auto"``). Other processes on the
+machine move the wall times (the load average is recorded); CPU seconds move less.
+
+Run from the repository root (one JSON object on stdout, progress on stderr)::
+
+    .venv/bin/python benchmarks/pipeline_scaling.py                 # a few minutes on 2 cores
+    .venv/bin/python benchmarks/pipeline_scaling.py --sizes 5,32 --adversaries uniform
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def grid_overrides(n: int) -> list[str]:
+    """The CLI overrides of the n x n grid (none for n = 5: the paper grid)."""
+    if n == 5:
+        return []
+    danger = [[1, 1], [n // 2, n // 2], [n - 3, 2]]
+    initial = [[0, 0, 0.4], [0, n - 1, 0.2], [n - 1, 0, 0.2], [n // 2, 0, 0.2]]
+    return [f"env.rows={n}", f"env.cols={n}", f"env.goal=[{n - 1},{n - 1}]",
+            f"env.danger={json.dumps(danger)}", f"env.initial={json.dumps(initial)}"]
+
+
+def run_once(n: int, adversary: str, work: Path, timeout: float) -> dict:
+    out = work / f"n{n}_{adversary}"
+    cmd = [sys.executable, "-m", "neural_samm.cli", "irl", "--quiet", "--out", str(out),
+           f"adversary.kind={adversary}", *grid_overrides(n)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    row = {"side": n, "states": n * n, "adversary": adversary, "wall_s": wall,
+           "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+           "returncode": proc.returncode}
+    if proc.returncode != 0:
+        row["error"] = proc.stderr.strip().splitlines()[-1:] or ["(no stderr)"]
+        return row
+    metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    for key in ("scc", "pcc", "iterations", "stop_reason", "expert_value",
+                "expert_value_bound"):
+        row[key] = metrics.get(key)
+    if row["expert_value_bound"] is not None:
+        row["expert_gap_bound"] = row["expert_value_bound"] - row["expert_value"]
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="5,32,100", help="grid sides, comma separated")
+    ap.add_argument("--adversaries", default="uniform,critic")
+    ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per run")
+    ap.add_argument("--out", default=None, help="also write the JSON here")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    adversaries = args.adversaries.split(",")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="pipeline_scaling_") as tmp:
+        for n in sizes:
+            for adv in adversaries:
+                _log(f"{n}x{n} {adv} ...")
+                try:
+                    row = run_once(n, adv, Path(tmp), args.timeout)
+                except subprocess.TimeoutExpired:
+                    row = {"side": n, "states": n * n, "adversary": adv,
+                           "error": f"did not finish in {args.timeout:g} s"}
+                _log(f"  {json.dumps(row)}")
+                rows.append(row)
+    result = {"benchmark": "pipeline_scaling", "python": platform.python_version(),
+              "cpus": os.cpu_count(), "load_average": os.getloadavg(), "runs": rows}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
