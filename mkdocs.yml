@@ -18,6 +18,7 @@ nav:
   - How-tos: howto.md
   - Config reference: config.md
   - Reliability: reliability.md
+  - Misuse cases: misuse.md
   - Results: results.md
   - API reference: api.md
   - Changes: changes.md
