@@ -9,6 +9,13 @@ iteration on the optimal-adversary Bellman operator of Eq. 6:
                   + gamma * sum_a pi(a | s_hat) sum_s' P(s'|s, a) V(s')
 
 with r(s, s_hat) = R(s) for ``reward_on="true_state"`` and R(s_hat) for ``"believed"``.
+Policy iteration over the adversary's deterministic choices solves the same fixed point
+exactly (each evaluation a linear solve of Eq. 4 for pi o nu); it is the default on small
+problems and at discounts of :data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more, where
+the backups cannot reach their tolerance in floating point (see
+:mod:`neural_samm.samdp.operators`). Its evaluations are dense up to
+:data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` states and sparse LU solves
+beyond.
 """
 
 from __future__ import annotations
@@ -19,7 +26,15 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-from ..samdp.operators import _check_policy, _check_reward, _tolerance_reached, check_reward_on
+from ..samdp.operators import (
+    HIGH_GAMMA,
+    HIGH_GAMMA_DENSE_MAX_STATES,
+    SparseSolve,
+    _check_policy,
+    _check_reward,
+    _tolerance_reached,
+    check_reward_on,
+)
 from ._select import choose, first_best
 from .base import Adversary, require
 
@@ -56,6 +71,10 @@ class OptimalAdversaryResult:
 #: problems up to this many states use policy iteration (dense solves) by default
 POLICY_ITERATION_MAX_STATES = 500
 SOLVERS = ("auto", "value_iteration", "policy_iteration")
+#: backups of T^pi (Eq. 6) before each improvement of the policy iteration with sparse
+#: evaluations (problems above HIGH_GAMMA_DENSE_MAX_STATES states): a multi-step lookahead,
+#: as :data:`neural_samm.rl.value_iteration.IMPROVEMENT_BACKUPS` for the agent
+IMPROVEMENT_BACKUPS = 100
 
 
 def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
@@ -65,10 +84,12 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     """The optimal adversary nu*(pi) via the optimal-adversary Bellman operator (Eq. 6).
 
     ``solver="value_iteration"`` iterates T^pi to ``tol`` (scales to millions of states);
-    ``"policy_iteration"`` alternates exact dense evaluation of the adversary with greedy
-    improvement under T^pi and stops when the adversary no longer changes (exact; small
-    problems); ``"auto"`` picks policy iteration up to
-    ``POLICY_ITERATION_MAX_STATES`` states.
+    ``"policy_iteration"`` alternates exact evaluation of the adversary (dense up to
+    :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` states, sparse LU
+    beyond) with greedy improvement under T^pi and stops when the adversary no longer
+    changes (exact); ``"auto"`` picks policy iteration up to
+    ``POLICY_ITERATION_MAX_STATES`` states and, at a discount of
+    :data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more, at every size (module docs).
 
     Args:
         samdp: the SA-MDP.
@@ -103,8 +124,8 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {', '.join(SOLVERS)}; got {solver!r}")
-    if solver == "policy_iteration" or (
-            solver == "auto" and samdp.num_states <= POLICY_ITERATION_MAX_STATES):
+    if solver == "policy_iteration" or (solver == "auto" and (
+            samdp.num_states <= POLICY_ITERATION_MAX_STATES or gamma >= HIGH_GAMMA)):
         return _policy_iteration(samdp, policy, r, backup, max_iter=max_iter)
     v, it, sweeps = _value_iteration(samdp, pi_shown, r, v, tol=tol, max_iter=max_iter)
     j = first_best(backup(v), samdp.perturb_mask, largest=False, tie_tol=1e-11)
@@ -167,28 +188,78 @@ def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor
 
 def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
                       max_iter: int) -> OptimalAdversaryResult:
-    """Policy iteration for the adversary's MDP (actions = B(s)); exact for small S."""
+    """Policy iteration for the adversary's MDP (actions = B(s)), the fixed point of Eq. 6;
+    exact.
+
+    Up to :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` states each
+    evaluation is a dense solve; beyond, a sparse LU solve
+    (:class:`~neural_samm.samdp.operators.SparseSolve`), and each improvement is taken after
+    :data:`IMPROVEMENT_BACKUPS` backups of T^pi from the evaluated values (a multi-step
+    lookahead, as in :func:`neural_samm.rl.value_iteration._sparse_policy_iteration`: V_nu
+    >= T^pi V_nu, so the backups fall monotonically towards V* and their greedy adversary
+    does at least as well as nu; once they stop lowering V the rounds are one-step). The
+    stopping test is always the one-step test on the evaluated values.
+    """
     S = samdp.num_states
-    P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
-    eye = torch.eye(S, dtype=torch.float64, device=samdp.device)
     rows = torch.arange(S, device=samdp.device)
     j = torch.zeros(S, dtype=torch.long, device=samdp.device)
+    sparse = S > HIGH_GAMMA_DENSE_MAX_STATES
+    if sparse:
+        succ, P_succ = samdp.successors()  # [S, K], [S, A, K], zero from terminal states
+        # W[s, j, k] = sum_a pi(a | B(s)_j) P(succ[s, k] | s, a): T^pi as one batched
+        # product (half the time of ``backup`` at 10^5 states)
+        W = torch.bmm(policy[samdp.perturb_set], P_succ)
+        r_col = r.unsqueeze(2)
+
+        def backup(v: Tensor) -> Tensor:
+            return torch.baddbmm(r_col, W, v[succ].unsqueeze(2), alpha=samdp.gamma).squeeze(2)
+    else:
+        P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
+        eye = torch.eye(S, dtype=torch.float64, device=samdp.device)
+    inf = torch.finfo(torch.float64).max
+    lookahead, previous, sweeps = sparse, None, 0
     for it in range(1, max_iter + 1):
-        shown = samdp.perturb_set[rows, j]
-        P_pi = torch.einsum("sa,sat->st", policy[shown], P)
-        v = torch.linalg.solve(eye - samdp.gamma * P_pi, r[rows, j])
+        if sparse:
+            v = SparseSolve(W[rows, j], succ, samdp.gamma).values(r[rows, j])
+        else:
+            shown = samdp.perturb_set[rows, j]
+            P_pi = torch.einsum("sa,sat->st", policy[shown], P)
+            v = torch.linalg.solve(eye - samdp.gamma * P_pi, r[rows, j])
         totals = backup(v)
-        j_best = first_best(totals, samdp.perturb_mask, largest=False, tie_tol=1e-11)
-        current = totals[rows, j]
-        improves = totals[rows, j_best] < current - 1e-11 * (1 + current.abs())
-        if not improves.any():
+        sweeps += 1
+        j_new = _improve(samdp, totals, j)
+        if torch.equal(j_new, j):
             break
-        j = torch.where(improves, j_best, j)
+        if lookahead and previous is not None and not bool(
+                (v < previous - 1e-11 * (1 + v.abs())).any()):
+            lookahead = False  # no progress from the lookahead: one-step from here
+        if lookahead:
+            previous, w = v, v
+            for _ in range(IMPROVEMENT_BACKUPS):
+                w = backup(w).masked_fill(~samdp.perturb_mask, inf).min(1).values
+            sweeps += IMPROVEMENT_BACKUPS
+            ahead = _improve(samdp, backup(w), j)
+            if torch.equal(ahead, j):
+                lookahead = False
+            else:
+                j_new = ahead
+        j = j_new
     else:
         raise RuntimeError(f"adversary policy iteration did not settle in {max_iter} rounds")
     kernel = choose(samdp, j)
     return OptimalAdversaryResult(sparse=kernel, shown=kernel.index[:, 0], values=v,
-                                  value=float(samdp.initial @ v), iterations=it, sweeps=it)
+                                  value=float(samdp.initial @ v), iterations=it,
+                                  sweeps=sweeps)
+
+
+def _improve(samdp: TabularSAMDP, totals: Tensor, j: Tensor) -> Tensor:
+    """``[S]`` long: the choice ``j``, switched where the first best entry of B(s) under the
+    backed-up ``totals [S, J]`` lowers the total beyond a relative 1e-11 (ties keep j)."""
+    rows = torch.arange(j.shape[0], device=j.device)
+    j_best = first_best(totals, samdp.perturb_mask, largest=False, tie_tol=1e-11)
+    current = totals[rows, j]
+    improves = totals[rows, j_best] < current - 1e-11 * (1 + current.abs())
+    return torch.where(improves, j_best, j)
 
 
 class OptimalAdversary(Adversary):

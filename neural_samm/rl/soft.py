@@ -24,9 +24,14 @@ Two solvers of the same fixed point (``solver``): ``iteration``, the sweeps abov
 gamma-contraction: about log(tol) / log(gamma) sweeps, 250-330 at gamma 0.9 and tol 1e-13);
 ``newton``, Newton's method on V - B(V) = 0, whose Jacobian is I - gamma P_pi with pi the
 current soft policy, so each step is soft policy iteration, V <- (I - gamma P_pi)^{-1}
-(R + T H(pi)): monotone and quadratically convergent, a handful of dense solves. ``auto``
-takes ``newton`` up to :data:`NEWTON_MAX_STATES` states (a dense S x S solve) and
-``iteration`` beyond. Both stop on the same sup-norm bound of the error of V.
+(R + T H(pi)): monotone and quadratically convergent, a handful of linear solves (dense up
+to :data:`NEWTON_MAX_STATES` states, sparse LU beyond,
+:class:`~neural_samm.samdp.operators.SparseSolve`). ``auto`` takes ``newton`` up to
+:data:`NEWTON_MAX_STATES` states and ``iteration`` beyond, except at a discount of
+:data:`~neural_samm.samdp.operators.HIGH_GAMMA` or more, where it takes ``newton`` at every
+size (the sweeps need about log(tol) / log(gamma) backups and cannot certify their
+tolerance there; :mod:`neural_samm.samdp.operators`). Both stop on the same sup-norm bound of
+the error of V.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value, policy_evaluation
 from ..samdp.operators import (
+    HIGH_GAMMA,
+    SparseSolve,
     _flat_dynamics,
     _tolerance_reached,
     check_reward_on,
@@ -48,7 +55,8 @@ from ..samdp.operators import (
 __all__ = ["NEWTON_MAX_STATES", "SOFT_SOLVERS", "SoftResult", "soft_value_iteration"]
 
 SOFT_SOLVERS = ("auto", "iteration", "newton")
-#: largest problem ``solver="auto"`` solves by Newton steps (a dense S x S solve each)
+#: largest problem ``solver="auto"`` solves by Newton steps below HIGH_GAMMA, and the largest
+#: whose Newton steps are dense S x S solves (sparse LU beyond)
 NEWTON_MAX_STATES = 2048
 
 
@@ -112,8 +120,8 @@ def soft_value_iteration(samdp: TabularSAMDP, reward: Tensor,
         if init.shape != r.shape:
             raise ValueError(f"init must have shape {tuple(r.shape)}, got {tuple(init.shape)}")
         v = torch.where(terminal, r, init.to(r))
-    newton = solver == "newton" or (solver == "auto"
-                                    and samdp.num_states <= NEWTON_MAX_STATES)
+    newton = solver == "newton" or (solver == "auto" and (
+        samdp.num_states <= NEWTON_MAX_STATES or gamma >= HIGH_GAMMA))
     v, it = (_newton if newton else _iterate)(samdp, r, v, T, tol, max_iter)
     q = r.unsqueeze(1) + gamma * expected_next_value(samdp, v)
     policy = torch.softmax(q / T, dim=1)
@@ -143,13 +151,16 @@ def _iterate(samdp: TabularSAMDP, r: Tensor, v: Tensor, T: float, tol: float,
 def _newton(samdp: TabularSAMDP, r: Tensor, v: Tensor, T: float, tol: float,
             max_iter: int) -> tuple[Tensor, int]:
     """Newton's method on V - B(V) = 0 (module docs): each step evaluates the current soft
-    policy exactly by a dense solve. Stops when the residual bounds the error of V:
+    policy exactly by a dense solve (a sparse LU solve above :data:`NEWTON_MAX_STATES`
+    states). Stops when the residual bounds the error of V:
     ||V - V*|| <= ||B(V) - V|| / (1 - gamma) <= tol, where the residual bound is floored at
     16 ulps of max |V| (a tol below the rounding of V, e.g. 1e-13 for values of 50, cannot be
     certified by any residual). Should the residual stall within a factor 1e6 of that floor,
     the contraction sweeps finish from where Newton stopped."""
     S, gamma = samdp.num_states, samdp.gamma
-    eye = torch.eye(S, dtype=v.dtype, device=v.device)
+    dense = S <= NEWTON_MAX_STATES
+    if dense:
+        eye = torch.eye(S, dtype=v.dtype, device=v.device)
     eps = torch.finfo(v.dtype).eps
     last = math.inf
     for it in range(1, max_iter + 1):
@@ -164,8 +175,13 @@ def _newton(samdp: TabularSAMDP, r: Tensor, v: Tensor, T: float, tol: float,
         last = residual
         pi = torch.softmax(q / T, dim=1)
         weights, succ = _flat_dynamics(samdp, pi)  # zero rows from terminal states
-        p_pi = torch.zeros(S, S, dtype=v.dtype, device=v.device).scatter_add_(1, succ, weights)
         # B(V) = R + gamma P_pi V + T H(pi) on non-terminal states: solve for pi's soft value
-        v = torch.linalg.solve(eye - gamma * p_pi, bv - gamma * (p_pi @ v))
+        if dense:
+            p_pi = torch.zeros(S, S, dtype=v.dtype, device=v.device).scatter_add_(1, succ,
+                                                                                 weights)
+            v = torch.linalg.solve(eye - gamma * p_pi, bv - gamma * (p_pi @ v))
+        else:
+            rhs = bv - gamma * (weights * v[succ]).sum(1)
+            v = SparseSolve(weights, succ, gamma).values(rhs)
     raise RuntimeError(f"soft_value_iteration (newton) did not reach tol={tol} in "
                        f"{max_iter} steps")

@@ -19,9 +19,22 @@ Every operator has an iterative form (gathers over the padded tables; scales to 
 of states) and the dense direct solves are kept as test oracles for small S. As gamma -> 1
 the sweeps stop working: they need about log(tol) / log(gamma) backups (3 x 10^5 at gamma
 0.9999) and their stopping bound tol * (1 - gamma) falls below the rounding of values of
-order 1 / (1 - gamma). From :data:`HIGH_GAMMA` on, problems of up to
-:data:`HIGH_GAMMA_DENSE_MAX_STATES` states are therefore solved directly (:func:`use_dense`), to
-rounding accuracy; larger ones still sweep.
+order 1 / (1 - gamma). From :data:`HIGH_GAMMA` on the operators therefore solve the linear
+systems (I - gamma P_{pi o nu}) V = R_eff (Eq. 4) and (I - gamma P_{pi o nu})^T d = P0
+directly, to rounding accuracy: densely (:func:`use_dense`, ``torch.linalg.solve``) up to
+:data:`HIGH_GAMMA_DENSE_MAX_STATES` states, and above that by a sparse LU factorisation
+(:func:`use_sparse`, :class:`SparseSolve`: SuperLU through ``scipy.sparse.linalg.splu``; a
+row of the matrix has as many nonzeros as its state has successors, so a slippery grid's
+matrix has at most five per row). One factorisation serves V and the occupancy. Measured on
+one core (slippery n x n grids, gamma 0.9999, a uniform adversary over B(s)): 10^4 states
+factorise in about 0.05 s, 10^5 states in about 0.8 s (policy evaluation 0.04 s and 0.6 s in
+all), and V agrees with a dense solve, and with one more step of iterative refinement, to
+~3e-14 relative; the Krylov solvers were slower on grids (BiCGSTAB to a relative residual of
+1e-12: 0.3 s and 35 s; GMRES(50) did not converge in 10^5 iterations at 10^4 states). The
+solvers that optimise over policies (value iteration, the optimal adversary, soft value
+iteration) become policy iteration / Newton steps over these solves at such discounts (see
+their modules). The direct solves run on the CPU: tensors on another device are copied there
+and back.
 """
 
 from __future__ import annotations
@@ -29,22 +42,34 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 import torch
 from torch import Tensor
 
 from .kernel import PROB_ATOL, PerturbationKernel
 from .tabular import TabularSAMDP
 
-#: discount from which small problems are solved by dense direct solves (module docs)
+#: discount from which the operators solve directly instead of sweeping (module docs)
 HIGH_GAMMA = 0.999
 #: largest problem solved densely at a high discount (dense [S, A, S] tables: 134 MB at 2048
-#: states and 4 actions)
+#: states and 4 actions); larger ones are solved by a sparse LU factorisation
 HIGH_GAMMA_DENSE_MAX_STATES = 2048
 
 
 def use_dense(samdp: TabularSAMDP) -> bool:
-    """Whether the operators solve ``samdp`` directly instead of sweeping (module docs)."""
+    """Whether the operators solve ``samdp`` by dense direct solves instead of sweeping
+    (a discount of :data:`HIGH_GAMMA` or more, at most :data:`HIGH_GAMMA_DENSE_MAX_STATES`
+    states; module docs)."""
     return samdp.gamma >= HIGH_GAMMA and samdp.num_states <= HIGH_GAMMA_DENSE_MAX_STATES
+
+
+def use_sparse(samdp: TabularSAMDP) -> bool:
+    """Whether the operators solve ``samdp`` by sparse LU instead of sweeping (a discount of
+    :data:`HIGH_GAMMA` or more, more than :data:`HIGH_GAMMA_DENSE_MAX_STATES` states; module
+    docs)."""
+    return samdp.gamma >= HIGH_GAMMA and samdp.num_states > HIGH_GAMMA_DENSE_MAX_STATES
 
 __all__ = [
     "DENSE_MAX_STATES",
@@ -54,15 +79,20 @@ __all__ = [
     "REWARD_ON_RENAMED",
     "FeatureExpectations",
     "PolicyValues",
+    "SparseSolve",
     "check_reward_on",
     "effective_reward",
     "expected_next_value",
     "feature_expectations",
     "occupancy",
     "occupancy_dense",
+    "occupancy_sparse",
     "policy_evaluation",
     "policy_evaluation_dense",
+    "policy_evaluation_sparse",
+    "sparse_solve",
     "use_dense",
+    "use_sparse",
 ]
 
 REWARD_ON = ("believed", "true_state")
@@ -80,7 +110,8 @@ class PolicyValues:
         v: ``[S]`` state values V_{pi o nu}(s) (Eq. 4).
         q: ``[S, A]`` action values Q_{pi o nu}(s, a) (Eq. 5).
         value: E_{s ~ P0}[V(s)], the RSO objective of Eq. 8 for this (pi, nu).
-        iterations: backups used by the iterative solve (0 for the dense solve).
+        iterations: backups used by the iterative solve (0 for a direct solve, dense or
+            sparse).
     """
 
     v: Tensor
@@ -139,6 +170,10 @@ def _check_reward(samdp: TabularSAMDP, reward: Tensor) -> Tensor:
                          f"got {tuple(reward.shape)}")
     if not torch.isfinite(reward).all():
         raise ValueError("reward has non-finite entries")
+    largest = float(reward.abs().max())  # values are bounded by max |R| / (1 - gamma)
+    if largest > torch.finfo(torch.float64).max * (1.0 - float(samdp.gamma)):
+        raise ValueError(f"reward reaches {largest:.3g}: at gamma {samdp.gamma} its values "
+                         f"(up to max |R| / (1 - gamma)) overflow float64; rescale it")
     return reward
 
 
@@ -202,6 +237,60 @@ class Sweeper:
         return out.mul_(self.gamma).add_(p0)
 
 
+#: keyword arguments of ``scipy.sparse.linalg.splu`` for I - gamma P (:class:`SparseSolve`):
+#: symmetric minimum-degree ordering, no pivoting off the diagonal
+SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0,
+                "options": {"SymmetricMode": True}}
+
+
+class SparseSolve:
+    """(I - gamma P) factorised once by sparse LU, for successor weights ``w [S, K]`` and
+    indices ``succ [S, K]`` (P[s, succ[s, k]] += w[s, k]; as :class:`Sweeper`).
+
+    ``values(r)`` solves (I - gamma P) V = r (Eq. 4 for P = P_{pi o nu}, r = R_eff);
+    ``occupancy(p0)`` solves (I - gamma P)^T d = p0, the discounted occupancy; both reuse
+    the one factorisation (SuperLU, ``scipy.sparse.linalg.splu``). For gamma < 1 the matrix
+    is strictly diagonally dominant by rows, so Gaussian elimination needs no pivoting (its
+    growth factor is at most 2, Higham, *Accuracy and Stability of Numerical Algorithms*,
+    Thm. 9.9): the factorisation keeps the diagonal (:data:`SPLU_OPTIONS`) and orders by
+    minimum degree on P + P^T, which filled 27-46% less than SuperLU's default (COLAMD) and
+    factorised 22-37% faster on a 316 x 316 grid and a random MDP. Its cost depends on the
+    fill of the transition graph: a grid's stays near-linear (10^5 states: 5.6 x 10^6 factor
+    entries); dynamics that jump to random states fill in nearly densely (3000 states with 4
+    random successors each: 1.6 x 10^6 entries, 0.8 s, where BiCGSTAB took 7 ms). Runs on
+    the CPU; results come back as float64 tensors on ``w``'s device.
+    """
+
+    def __init__(self, w: Tensor, succ: Tensor, gamma: float):
+        S, K = w.shape
+        self.device = w.device
+        rows = np.repeat(np.arange(S, dtype=np.int64), K)
+        P = scipy.sparse.csr_matrix(
+            (w.detach().cpu().numpy().reshape(-1), (rows, succ.cpu().numpy().reshape(-1))),
+            shape=(S, S))  # duplicate (s, succ) entries are summed
+        system = (scipy.sparse.identity(S, format="csr") - gamma * P).tocsc()
+        self.lu = scipy.sparse.linalg.splu(system, **SPLU_OPTIONS)
+
+    def _solve(self, b: Tensor, trans: str) -> Tensor:
+        x = self.lu.solve(b.detach().cpu().numpy().astype(np.float64), trans=trans)
+        return torch.from_numpy(x).to(self.device)
+
+    def values(self, r: Tensor) -> Tensor:
+        """``[S]`` V with V = r + gamma P V."""
+        return self._solve(r, "N")
+
+    def occupancy(self, p0: Tensor) -> Tensor:
+        """``[S]`` d with d = p0 + gamma P^T d."""
+        return self._solve(p0, "T")
+
+
+def sparse_solve(samdp: TabularSAMDP, policy_eff: Tensor) -> SparseSolve:
+    """:class:`SparseSolve` of (I - gamma P_pi) for a true-state policy ``[S, A]`` (for an
+    observation policy under nu, its effective policy pi o nu, Eq. 4-5); rows of terminal
+    states are those of the identity."""
+    return SparseSolve(*_flat_dynamics(samdp, policy_eff), samdp.gamma)
+
+
 def _tolerance_reached(delta: float, gamma: float, tol: float) -> bool:
     # ||V_n - V*|| <= gamma / (1 - gamma) * ||V_n - V_{n-1}|| for a gamma-contraction
     return delta * gamma <= tol * (1.0 - gamma) or gamma == 0.0
@@ -214,8 +303,9 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
     Repeats V <- R_eff + gamma * sum_a (pi o nu)(a|s) sum_m p[s,a,m] V[next[s,a,m]] until the
     sup-norm error bound falls below ``tol``. Cost per backup ``O(S * A * M)``. At a
-    discount of :data:`HIGH_GAMMA` or more on up to :data:`HIGH_GAMMA_DENSE_MAX_STATES` states it is
-    :func:`policy_evaluation_dense` (module docs).
+    discount of :data:`HIGH_GAMMA` or more it is a direct solve instead (module docs):
+    :func:`policy_evaluation_dense` on up to :data:`HIGH_GAMMA_DENSE_MAX_STATES` states,
+    :func:`policy_evaluation_sparse` on more (``tol`` and ``max_iter`` then do not apply).
 
     Args:
         samdp: the problem.
@@ -232,6 +322,9 @@ def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     if use_dense(samdp):
         return policy_evaluation_dense(samdp, policy, reward, adversary_kernel,
                                        reward_on=reward_on)
+    if use_sparse(samdp):
+        return policy_evaluation_sparse(samdp, policy, reward, adversary_kernel,
+                                        reward_on=reward_on)
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     r = effective_reward(samdp, reward, kernel, reward_on)
@@ -267,15 +360,32 @@ def policy_evaluation_dense(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     return PolicyValues(v=v, q=q, value=float(samdp.initial @ v))
 
 
+def policy_evaluation_sparse(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
+                             adversary_kernel=None, *, reward_on: str = "true_state"
+                             ) -> PolicyValues:
+    """Direct solve V = (I - gamma P_{pi o nu})^{-1} R_eff (Eq. 4) by sparse LU
+    (:class:`SparseSolve`), and Q from V (Eq. 5); the high-discount path for large S."""
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    r = effective_reward(samdp, reward, kernel, reward_on)
+    v = sparse_solve(samdp, kernel.believe(policy)).values(r)
+    q = r.unsqueeze(1) + samdp.gamma * expected_next_value(samdp, v)
+    return PolicyValues(v=v, q=q, value=float(samdp.initial @ v))
+
+
 def occupancy(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None, *,
               tol: float = 1e-10, max_iter: int = 100_000) -> Tensor:
     """``[S]`` discounted occupancy d = sum_t gamma^t Pr(s_t = s) from P0 under pi o nu.
 
     Iterates d <- P0 + gamma * P_{pi o nu}^T d with a scatter-add (no dense matrix).
-    Without terminal states, ``d.sum() == 1 / (1 - gamma)``.
+    Without terminal states, ``d.sum() == 1 / (1 - gamma)``. At a discount of
+    :data:`HIGH_GAMMA` or more it is a direct solve (:func:`occupancy_dense` up to
+    :data:`HIGH_GAMMA_DENSE_MAX_STATES` states, :func:`occupancy_sparse` beyond; module docs).
     """
     if use_dense(samdp):
         return occupancy_dense(samdp, policy, adversary_kernel)
+    if use_sparse(samdp):
+        return occupancy_sparse(samdp, policy, adversary_kernel)
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     gamma = samdp.gamma
@@ -301,6 +411,14 @@ def occupancy_dense(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None) 
     return torch.linalg.solve(eye - samdp.gamma * P_pi.T, samdp.initial)
 
 
+def occupancy_sparse(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None) -> Tensor:
+    """Direct solve (I - gamma P_{pi o nu})^T d = P0 by sparse LU (:class:`SparseSolve`); the
+    high-discount path for large S."""
+    kernel = samdp.as_kernel(adversary_kernel)
+    policy = _check_policy(samdp, policy)
+    return sparse_solve(samdp, kernel.believe(policy)).occupancy(samdp.initial)
+
+
 def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
                          adversary_kernel=None, *, tol: float = 1e-10,
                          dense: bool | None = None) -> FeatureExpectations:
@@ -314,8 +432,9 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
         policy: ``[S, A]`` observation policy.
         features: ``[S, k]`` phi of every state (the observation of state s is phi[s]).
         adversary_kernel: the adversary nu (``None`` for no attack).
-        dense: direct solve (True) or iteration (False); default: direct up to
-            ``DENSE_MAX_STATES`` states.
+        dense: dense direct solve (True) or :func:`occupancy` (False: iteration, or at a
+            discount of :data:`HIGH_GAMMA` or more a dense or sparse direct solve); default:
+            dense up to ``DENSE_MAX_STATES`` states.
     """
     kernel = samdp.as_kernel(adversary_kernel)
     features = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
