@@ -12,8 +12,10 @@
 Every job takes ``key.sub=value`` overrides (e.g. ``irl.iterations=5``, before or after
 the options) and writes its run directory under ``runs/<name>/`` unless ``--out`` says
 otherwise. A directory holding an earlier run is refused unless ``--overwrite`` (or
-``train-expert --resume``); a run appears there only when it succeeds
-(:mod:`neural_samm.rundir`). Errors are one line (``--debug`` shows the traceback): exit 2
+``train-expert --resume``); a run appears there only when it succeeds, and never in (or
+around) a model directory the job reads, the current directory or the directory of its
+``--config`` (:mod:`neural_samm.rundir`). ``experts`` prints its table and takes no
+``--out``. Errors are one line (``--debug`` shows the traceback): exit 2
 for a refused config or command line, 1 for a failed job, 130 when interrupted.
 """
 
@@ -29,6 +31,7 @@ from pathlib import Path
 import torch
 
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
+from .config.fields import MAX_SEED
 from .rundir import claimed_run_dir
 
 #: the name of the embedded default config: the config dataclasses' defaults are the paper
@@ -54,13 +57,16 @@ def _target(args, cfg: ExperimentConfig) -> Path:
 
 
 def _claim(args, cfg: ExperimentConfig, **kw):
-    return claimed_run_dir(args.out, cfg.name, overwrite=args.overwrite, **kw)
+    return claimed_run_dir(args.out, cfg.name, overwrite=args.overwrite, config=args.config,
+                           **kw)
 
 
 def _reproduce(args) -> int:
+    from .jobs.irl import require_discount
     from .jobs.reproduce import format_report, reproduce
 
     cfg = _config(args)
+    require_discount(cfg)
     out = _target(args, cfg)
     with _claim(args, cfg) as work:
         print(f"neural-samm reproduce: {cfg.name} -> {out}", file=sys.stderr)
@@ -75,7 +81,8 @@ def _irl(args) -> int:
 
     cfg = _config(args)
     out = _target(args, cfg)
-    with _claim(args, cfg) as work:
+    reads = [] if cfg.demos.source is None else [cfg.demos.source]
+    with _claim(args, cfg, reads=reads) as work:
         outcome = run_irl(cfg, work, progress=not args.quiet)
     print(f"{cfg.irl.method} under {outcome.adversary}: SCC {outcome.scc:.3f}, "
           f"PCC {outcome.pcc:.3f}, feature gap {outcome.feature_gap:.4f}, "
@@ -87,9 +94,11 @@ def _irl(args) -> int:
 
 
 def _ablate(args) -> int:
-    from .jobs.ablate import ablate, format_ablation_report
+    from .jobs.ablate import ablate, format_ablation_report, format_failures
+    from .jobs.irl import require_discount
 
     cfg = _config(args)
+    require_discount(cfg)
     out = _target(args, cfg)
     with _claim(args, cfg) as work:
         print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
@@ -97,7 +106,10 @@ def _ablate(args) -> int:
                         progress=not args.quiet)
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
-    return 1 if result.failures else 0
+    if result.failures:  # the reason on stderr too, where every failure is reported
+        print(f"neural-samm ablate: {format_failures(result, out)}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _train_expert(args) -> int:
@@ -139,6 +151,11 @@ def _experts(args) -> int:
 
     cfg = _config(args)
     require_own_expert(cfg, "experts")
+    for flag, given in (("--out", args.out is not None), ("--overwrite", args.overwrite)):
+        if given:  # every parser has them; experts writes no run directory
+            raise ConfigError([f"{flag}: experts prints its table and writes no run "
+                               f"directory; leave {flag} out (redirect the output to keep "
+                               "it)"], "command line")
     problem = build_problem(cfg)
     t0 = time.perf_counter()
     experts = expert_table(problem, seed=cfg.seed, solver=cfg.expert.solver)
@@ -158,11 +175,17 @@ def _evaluate(args) -> int:
     if args.overrides:
         raise ConfigError([f"evaluate takes no config overrides, got {' '.join(args.overrides)}"],
                           "command line")
-    attacks = None if args.attacks is None else [a for a in args.attacks.split(",") if a]
+    attacks = None if args.attacks is None else [a.strip() for a in args.attacks.split(",")
+                                                  if a.strip()]
+    if attacks == []:
+        raise ConfigError([f"--attacks: {args.attacks!r} names no attack; give comma-separated "
+                           "attack kinds (e.g. none,critic), or leave --attacks out for every "
+                           "kind that can attack the model"], "command line")
     eps = None if args.eps is None else _floats(args.eps, "--eps")
     name = Path(args.model).name or "model"
     out = Path(args.out) if args.out is not None else Path("runs") / f"evaluate_{name}"
-    with claimed_run_dir(args.out, f"evaluate_{name}", overwrite=args.overwrite) as work:
+    with claimed_run_dir(args.out, f"evaluate_{name}", overwrite=args.overwrite,
+                         reads=[args.model]) as work:
         ev = evaluate_model(args.model, work, episodes=args.episodes, attacks=attacks,
                             eps=eps, seed=args.seed, pgd_steps=args.pgd_steps,
                             pgd_objective=args.pgd_objective)
@@ -223,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
                            choices=("clean_action_q", "target_cross_entropy"),
                            help="what PGD minimises (default: the model's "
                                 "adversary.pgd_objective)")
-            p.add_argument("--seed", type=int, default=0, help="seed of the rollouts")
+            p.add_argument("--seed", type=_seed, default=0,
+                           help="seed of the rollouts (0 <= seed < 2**63)")
         if name == "ablate":
             p.add_argument("--backend", choices=("process", "ray"), default="process",
                            help="local process pool (default) or a Ray cluster")
@@ -243,6 +267,17 @@ def _positive_int(text: str) -> int:
         value = 0
     if value < 1:
         raise argparse.ArgumentTypeError(f"an int >= 1, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"an int in [0, {MAX_SEED}] (as the config's seed), "
+                                         f"got {text!r}")
     return value
 
 

@@ -2,18 +2,27 @@
 
 :func:`claimed_run_dir` is what every ``neural-samm`` job writes through:
 
-- ``--out`` must name a directory (not a file, not the empty string); without it the
-  directory is ``runs/<name>``, and ``name`` must be a plain name (no ``/``, ``..``).
+- ``--out`` must name a directory (not a file, not under a file, not the empty string);
+  without it the directory is ``runs/<name>``, and ``name`` must be a plain name (no ``/``,
+  ``..``).
+- ``--out`` is never the current directory or one of its parents (a run replaces or removes
+  its directory as a whole), never equal to, inside or around a model directory the job
+  reads (``reads``: ``irl``'s ``demos.source``, ``evaluate``'s ``--model``), and never a
+  directory that holds the job's own ``--config``.
 - A directory that already holds files is refused unless the job resumes it
-  (``train-expert --resume``, which works in place) or ``--overwrite`` is given.
+  (``train-expert --resume``, which works in place) or ``--overwrite`` is given, and
+  ``--overwrite`` replaces only a directory that :func:`looks_like_a_run`: empty, or holding
+  a run's record (``config.yaml`` or ``evaluation.json``) and nothing but what the jobs
+  write (:data:`RUN_ENTRIES`).
 - A lock file beside it (``OUT.lock``, created exclusively) refuses a second run into the
   same directory while one is running.
 - A new run writes into a temporary sibling (``.OUT.partial-XXXX``) that is renamed onto
   ``OUT`` only when the job succeeds; a run that fails or is interrupted leaves neither the
   sibling nor a changed ``OUT`` behind (an overwritten run is replaced only on success).
 
-Why hand-written: the standard library has the pieces (``os.open(O_EXCL)``, ``os.replace``,
-``tempfile.mkdtemp``) but no "commit a directory on success" helper.
+Every refusal happens before anything is created. Why hand-written: the standard library has
+the pieces (``os.open(O_EXCL)``, ``os.replace``, ``tempfile.mkdtemp``) but no "commit a
+directory on success" helper.
 """
 
 from __future__ import annotations
@@ -24,15 +33,29 @@ import re
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from .config import ConfigError
 
-__all__ = ["NAME_PATTERN", "check_name", "claimed_run_dir"]
+__all__ = ["NAME_PATTERN", "RUN_ENTRIES", "RUN_RECORDS", "check_name", "claimed_run_dir",
+           "looks_like_a_run"]
 
 #: what ``name`` (the default run directory ``runs/<name>``) may be
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}")
+#: every file and folder a neural-samm job writes at the top of its run or model directory
+#: (irl, reproduce, ablate, train-expert, evaluate); ``--overwrite`` removes nothing else
+RUN_ENTRIES = frozenset({
+    "config.yaml", "metrics.json", "history.json", "tb", "summary.json",
+    "summary_sampled.json", "summary.csv", "cells.json", "cells.partial.jsonl",
+    "failures.json", "results.md", "figures", "encoders", "card.yaml", "q_network.pt",
+    "demos.pt", "policy.pt", "adversary_kernel.pt", "checkpoints", "evaluation.json",
+    "robustness.png"})
+#: the record one of which every run holds: config.yaml (written first by every job that
+#: takes a config), evaluation.json (evaluate's)
+RUN_RECORDS = ("config.yaml", "evaluation.json")
+#: a temporary file :mod:`neural_samm.atomic` left when its writer was killed
+_ATOMIC_LEFTOVER = re.compile(r"\..+\.tmp")
 
 
 def check_name(name: str, source: str = "config") -> str:
@@ -44,6 +67,20 @@ def check_name(name: str, source: str = "config") -> str:
     return name
 
 
+def looks_like_a_run(path: str | os.PathLike) -> bool:
+    """Whether ``--overwrite`` may replace the directory ``path``: it is empty, or it holds
+    one of :data:`RUN_RECORDS` and nothing but :data:`RUN_ENTRIES` (and the temporary files
+    of an interrupted atomic write)."""
+    names = {p.name for p in Path(path).iterdir()}
+    recorded = any(n == r or (n.startswith(f".{r}.") and _ATOMIC_LEFTOVER.fullmatch(n))
+                   for n in names for r in RUN_RECORDS)  # killed while writing it, too
+    return not names or (recorded and not _foreign(names))
+
+
+def _foreign(names: set[str]) -> list[str]:
+    return sorted(n for n in names if n not in RUN_ENTRIES and not _ATOMIC_LEFTOVER.fullmatch(n))
+
+
 def _target(out: str | None, name: str) -> Path:
     if out is None:
         return Path("runs") / check_name(name)
@@ -53,9 +90,44 @@ def _target(out: str | None, name: str) -> Path:
     return Path(out)
 
 
+def _within(inner: str | os.PathLike, outer: str | os.PathLike) -> bool:
+    """``inner`` is ``outer`` or lies inside it (symbolic links resolved)."""
+    inner, outer = os.path.realpath(inner), os.path.realpath(outer)
+    return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
+
+
+def _refuse(target: Path, why: str) -> ConfigError:
+    return ConfigError([f"--out {target}: {why}"], "command line")
+
+
+def _check_place(target: Path, reads: Sequence[str | os.PathLike],
+                 config: str | os.PathLike | None) -> None:
+    """Refuse an ``--out`` that is not a directory of its own (module docs)."""
+    if target.exists() and not target.is_dir():
+        raise _refuse(target, "is a file, not a directory")
+    above = next((p for p in target.parents if p.exists()), None)
+    if above is not None and not above.is_dir():
+        raise _refuse(target, f"{above} is a file, not a directory")
+    if _within(Path.cwd(), target):
+        where = "is the current directory" if _within(target, Path.cwd()) else \
+            "holds the current directory"
+        raise _refuse(target, f"{where}; a run replaces its directory as a whole: give a "
+                              "directory of its own (e.g. --out run)")
+    for model in reads:
+        if _within(target, model) or _within(model, target):
+            where = ("is" if _within(model, target) else "lies inside") \
+                if _within(target, model) else "holds"
+            raise _refuse(target, f"{where} the model directory {model} this job reads; a "
+                                  "job never writes where it reads: choose another --out")
+    if config is not None and _within(config, target):
+        raise _refuse(target, f"holds this run's --config {config}; choose another --out")
+
+
 @contextlib.contextmanager
 def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
-                    resume: bool | None = None, keep: str | None = None) -> Iterator[Path]:
+                    resume: bool | None = None, keep: str | None = None,
+                    reads: Sequence[str | os.PathLike] = (),
+                    config: str | os.PathLike | None = None) -> Iterator[Path]:
     """Yield the directory the job writes (see the module docs); on success it is ``OUT``.
 
     Args:
@@ -68,43 +140,55 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
         keep: for a resumable job, the file whose presence keeps a failed or interrupted
             new run's directory for ``--resume`` (its checkpoint); without it the
             directory is removed.
+        reads: the model directories the job reads (``OUT`` may not be, lie in or hold one).
+        config: the job's ``--config`` file (``OUT`` may not hold it).
 
     Raises:
-        ConfigError: ``OUT`` is a file, holds an earlier run (without ``overwrite`` or
-            ``resume``), is being written by another run, or cannot be created.
+        ConfigError: ``OUT`` is a file or under one, the current directory or a parent of
+            it, a model directory the job reads (or inside or around one), holds the
+            config, holds an earlier run (without ``overwrite`` or ``resume``) or, with
+            ``overwrite``, something that is not a run; is being written by another run,
+            or cannot be created.
     """
     target = _target(out, name)
-    if target.exists() and not target.is_dir():
-        raise ConfigError([f"--out {target}: is a file, not a directory"], "command line")
+    _check_place(target, reads, config)
     earlier = target.is_dir() and any(target.iterdir())
+    if earlier and not resume and not looks_like_a_run(target):
+        foreign = _foreign({p.name for p in target.iterdir()})
+        what = f"holds {', '.join(foreign[:5])}, which no neural-samm job writes" if foreign \
+            else f"holds no {' or '.join(RUN_RECORDS)}"
+        raise _refuse(target, f"{what}: not an earlier run that --overwrite may replace; "
+                              "choose another --out")
     if earlier and not (overwrite or resume):
         hint = " or --resume to continue it" if resume is not None else ""
-        raise ConfigError([f"--out {target}: holds an earlier run; pass --overwrite to "
-                           f"replace it{hint}"], "command line")
-    parent = target.absolute().parent
-    lock = parent / f"{target.name}.lock"
+        raise _refuse(target, f"holds an earlier run; pass --overwrite to replace it{hint}")
+    where = Path(os.path.abspath(target))  # "a/b/.." named by what it is
+    parent = where.parent
+    lock = parent / f"{where.name}.lock"
     try:
         parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise _refuse(target, f"cannot be created ({e.strerror})") from None
+    try:
         fd = _lock(lock)
     except FileExistsError:
-        raise ConfigError([f"--out {target}: another run is writing it (lock file {lock}; "
-                           "delete it if no run is)"], "command line") from None
+        raise _refuse(target, f"another run is writing it (lock file {lock}; delete it if "
+                              "no run is)") from None
     except OSError as e:
-        raise ConfigError([f"--out {target}: cannot be created ({e.strerror})"],
-                          "command line") from None
+        raise _refuse(target, f"cannot be created ({e.strerror})") from None
     try:
         os.write(fd, f"{os.getpid()}\n".encode())
         os.close(fd)
         if resume is not None:
             yield from _in_place(target, earlier=earlier, resume=resume, keep=keep)
             return
-        work = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=parent))
+        work = Path(tempfile.mkdtemp(prefix=f".{where.name}.partial-", dir=parent))
         try:
             yield work
         except BaseException:
             _remove(work)
             raise
-        _commit(work, target)
+        _commit(work, where)
     finally:
         lock.unlink(missing_ok=True)
 
@@ -147,6 +231,8 @@ def _remove(path: Path) -> None:
         if not path.exists():
             return
         time.sleep(0.1)
+
+
 def _commit(work: Path, target: Path) -> None:
     """Put the finished run ``work`` at ``target``, replacing an earlier run there."""
     if not target.exists():

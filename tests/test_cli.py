@@ -4,7 +4,10 @@ leaves nothing behind, every error is one line with a documented exit code."""
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
+from pathlib import Path
 
 import pytest
 
@@ -107,21 +110,23 @@ def test_a_second_run_into_the_same_directory_is_refused_while_one_runs(tmp_path
 
 
 def test_a_resumable_job_works_in_place_and_keeps_its_checkpoint_when_interrupted(tmp_path):
-    out = tmp_path / "m"
+    out, ckpt = tmp_path / "m", "checkpoints/ckpt.pt"
     with pytest.raises(KeyboardInterrupt):
-        with claimed_run_dir(str(out), "x", resume=False, keep="ckpt") as work:
+        with claimed_run_dir(str(out), "x", resume=False, keep=ckpt) as work:
             assert work == out
-            (work / "ckpt").write_text("frames 256")
+            (work / "config.yaml").write_text("name: x\n")
+            (work / "checkpoints").mkdir()
+            (work / ckpt).write_text("frames 256")
             raise KeyboardInterrupt
-    assert _listing(out) == ["ckpt"]  # kept for --resume
-    with claimed_run_dir(str(out), "x", resume=True, keep="ckpt") as work:
+    assert _listing(out) == ["checkpoints", "config.yaml"]  # kept for --resume
+    with claimed_run_dir(str(out), "x", resume=True, keep=ckpt) as work:
         (work / "card.yaml").write_text("done")
-    assert _listing(out) == ["card.yaml", "ckpt"]
+    assert _listing(out) == ["card.yaml", "checkpoints", "config.yaml"]
     with pytest.raises(ConfigError, match="--overwrite to replace it or --resume"):
-        with claimed_run_dir(str(out), "x", resume=False, keep="ckpt"):
+        with claimed_run_dir(str(out), "x", resume=False, keep=ckpt):
             pass
     with pytest.raises(RuntimeError):  # --overwrite of a resumable job, failing early
-        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep="ckpt"):
+        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep=ckpt):
             raise RuntimeError("no checkpoint yet")
     assert not out.exists()
 
@@ -140,3 +145,157 @@ def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path):
     with pytest.raises(ConfigError, match="another run is writing it"):
         with claimed_run_dir(str(tmp_path / "run2"), "x"):
             pass
+
+
+# directories a run may not take (issue 13) -----------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "grid_critic_dqn"
+G3 = ["env.rows=3", "env.cols=3", "env.goal=[2,2]", "env.danger=[[1,1]]",
+      "env.initial=[[0,0,1.0]]"]
+
+
+def _tree(root) -> dict:
+    """Every path under ``root`` with its bytes' hash (a directory as ``dir``)."""
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else
+            hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))}
+
+
+def _refused(argv, message, capsys, root) -> None:
+    """``argv`` exits 2 with one line holding ``message`` and changes nothing under root."""
+    before = _tree(root)
+    assert main(argv) == 2, argv
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert _tree(root) == before
+
+
+@pytest.mark.parametrize("job, model, out, extra, message", [
+    ("irl", "m", "m", ["--overwrite"], "--out m: is the model directory m this job reads"),
+    ("irl", "m", "m/run", [], "--out m/run: lies inside the model directory m this job reads"),
+    ("irl", "d/m", "d", ["--overwrite"], "--out d: holds the model directory d/m"),
+    ("evaluate", "m", "m", ["--overwrite"], "--out m: is the model directory m"),
+    ("evaluate", "m", "m/eval", [], "--out m/eval: lies inside the model directory m"),
+    ("evaluate", "m", "link", ["--overwrite"], "--out link: is the model directory m"),
+])
+def test_a_job_never_writes_into_the_model_directory_it_reads(tmp_path, monkeypatch, capsys,
+                                                              job, model, out, extra, message):
+    """irl --out m --overwrite used to replace the model it read by its run (the card and
+    every .pt file gone); evaluate's likewise; a run inside or around it mixed it."""
+    monkeypatch.chdir(tmp_path)
+    shutil.copytree(MODEL, tmp_path / model)
+    (tmp_path / "link").symlink_to(model)
+    argv = (["irl", "--quiet", "--config", str(ROOT / "configs" / "irl_grid_critic_dqn.yaml"),
+             f"demos.source={model}", "irl.iterations=2"] if job == "irl" else
+            ["evaluate", "--quiet", "--model", model, "--episodes", "1"])
+    _refused([*argv, "--out", out, *extra], message, capsys, tmp_path)
+
+
+@pytest.mark.parametrize("job", ["irl", "train-expert"])
+@pytest.mark.parametrize("out, message", [(".", "--out .: is the current directory"),
+                                          ("..", "--out ..: holds the current directory")])
+def test_out_is_never_the_current_directory_or_a_parent(tmp_path, monkeypatch, capsys, job,
+                                                        out, message):
+    """--out . --overwrite used to fail renaming '.' and leave ..partial-/..old- siblings
+    (irl) or delete the directory's files (train-expert)."""
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "keep.txt").write_text("mine")
+    monkeypatch.chdir(tmp_path / "w")
+    config = ["--config", str(ROOT / "configs" / "expert_grid_critic.yaml")] \
+        if job == "train-expert" else []
+    _refused([job, "--quiet", *config, "--out", out, "--overwrite"], message, capsys, tmp_path)
+
+
+def test_overwrite_replaces_only_an_earlier_run(tmp_path, monkeypatch, capsys):
+    """--overwrite of a directory that is not a run of this project, or that holds the
+    run's own --config, is refused (it used to delete them); an earlier run is replaced."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "c.yaml").write_text("name: mine\n")
+    _refused(["irl", "--config", "d/c.yaml", *FAST, *G3, "--out", "d", "--overwrite"],
+             "--out d: holds this run's --config d/c.yaml", capsys, tmp_path)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine")
+    _refused(["irl", *FAST, *G3, "--out", "mine", "--overwrite"],
+             "--out mine: holds notes.txt, which no neural-samm job writes", capsys, tmp_path)
+    _refused(["irl", *FAST, *G3, "--out", "mine"], "holds notes.txt", capsys, tmp_path)
+    (tmp_path / "tbonly" / "tb").mkdir(parents=True)
+    _refused(["irl", *FAST, *G3, "--out", "tbonly", "--overwrite"],
+             "--out tbonly: holds no config.yaml or evaluation.json", capsys, tmp_path)
+    assert main(["irl", *FAST, *G3, "--out", "run"]) == 0
+    (tmp_path / "run" / "notes.txt").write_text("added by hand")
+    _refused(["irl", *FAST, *G3, "--out", "run", "--overwrite"], "holds notes.txt", capsys,
+             tmp_path)
+    (tmp_path / "run" / "notes.txt").unlink()
+    assert main(["irl", *FAST, *G3, "--out", "run", "--overwrite"]) == 0
+    (tmp_path / "empty").mkdir()
+    assert main(["irl", *FAST, *G3, "--out", "empty", "--overwrite"]) == 0
+    assert (tmp_path / "empty" / "metrics.json").is_file()
+
+
+@pytest.mark.parametrize("job", ["irl", "train-expert", "evaluate"])
+def test_out_under_a_file_says_the_parent_is_a_file(tmp_path, monkeypatch, capsys, job):
+    """It used to be reported as a lock conflict (mkdir's FileExistsError)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "f").write_text("x")
+    argv = {"irl": ["irl", *G3], "train-expert": [
+        "train-expert", "--config", str(ROOT / "configs" / "expert_grid_critic.yaml")],
+        "evaluate": ["evaluate", "--model", str(MODEL)]}[job]
+    _refused([*argv, "--quiet", "--out", "f/sub"], "--out f/sub: f is a file, not a directory",
+             capsys, tmp_path)
+
+
+# errors of the command line ------------------------------------------------------------------
+def test_a_failed_reproduce_cell_is_reported_with_its_whole_reason(tmp_path, capsys):
+    """The reason used to follow a newline and the CLI kept only the first line."""
+    out = tmp_path / "out"
+    assert main(["reproduce", "--quiet", "--workers", "1", *G3, "irl.iterations=2",
+                 "reproduce.adversaries=[learned]", "reproduce.methods=[samm]",
+                 "reproduce.seeds=1", "--out", str(out)]) == 1
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "->" not in ln]
+    assert len(err) == 1, err
+    assert "1 of 1 reproduction cells failed; the first (learned, seed 0): ValueError: " \
+           "the learned adversary" in err[0] and "reward_on='true_state'" in err[0], err
+    assert "Traceback" not in err[0] and _listing(tmp_path) == []
+
+
+def test_a_failed_ablate_cell_is_reported_on_stderr(tmp_path, capsys):
+    """ablate exited 1 with an empty stderr: the reason was only in the stdout report."""
+    out = tmp_path / "out"
+    assert main(["ablate", "--quiet", "--workers", "1", *G3, "irl.iterations=2",
+                 "ablate.feature_sets=[paper_grid]", "ablate.adversaries=[learned]",
+                 "ablate.methods=[samm]", "ablate.seeds=1", "--out", str(out)]) == 1
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "->" not in ln]
+    assert len(err) == 1, err
+    assert err[0].startswith("neural-samm ablate: 1 cell(s) failed; the first (paper_grid / "
+                             "learned / seed 0): ValueError: the learned adversary"), err
+    assert "reward_on='true_state'" in err[0] and str(out / "failures.json") in err[0]
+    assert (out / "failures.json").is_file()  # the other cells' run is kept
+
+
+@pytest.mark.parametrize("job", ["irl", "reproduce", "ablate"])
+def test_gamma_0_is_refused_by_the_irl_jobs(tmp_path, capsys, job):
+    """At gamma 0 every policy has the initial distribution's feature expectations: SAMM
+    stopped with "mu~_E equals mu~^(0) within tol" (irl), a truncated message (reproduce)
+    or an empty stderr (ablate)."""
+    _refused([job, "--quiet", *G3, "env.gamma=0", "--out", str(tmp_path / "out")],
+             "env.gamma: 0 gives every policy the feature expectations of the initial "
+             "distribution", capsys, tmp_path)
+
+
+@pytest.mark.parametrize("seed", [str(2**70), str(2**63), "-1", "x"])
+def test_evaluate_seed_beyond_int64_is_refused_at_parse_time(tmp_path, capsys, seed):
+    """2**70 used to fail in the rollouts: "Overflow when unpacking long long"."""
+    with pytest.raises(SystemExit) as e:
+        main(["evaluate", "--model", str(MODEL), "--seed", seed, "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    assert "argument --seed: an int in [0, 9223372036854775807]" in capsys.readouterr().err
+    assert _listing(tmp_path) == []
+
+
+def test_empty_attacks_and_experts_out_are_refused(tmp_path, capsys):
+    """evaluate --attacks , wrote an empty evaluation.json; experts ignored --out."""
+    _refused(["evaluate", "--quiet", "--model", str(MODEL), "--attacks", ",", "--out",
+              str(tmp_path / "o")], "--attacks: ',' names no attack", capsys, tmp_path)
+    for flag in (["--out", str(tmp_path / "o")], ["--overwrite"]):
+        _refused(["experts", *G3, *flag], f"{flag[0]}: experts prints its table and writes "
+                                          "no run directory", capsys, tmp_path)

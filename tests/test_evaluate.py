@@ -122,3 +122,131 @@ def test_pgd_steps_strengthen_the_attack_and_grids_refuse_them(tmp_path):
         evaluate_model(GRID, tmp_path / "c", episodes=2, pgd_steps=10)
     with pytest.raises(ConfigError, match="--pgd-objective: a grid's attacks"):
         evaluate_model(GRID, tmp_path / "c", episodes=2, pgd_objective="clean_action_q")
+
+
+# every job that reads a model directory checks it the same way -------------------------
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+IRL_CONFIG = str(ROOT / "configs" / "irl_grid_critic_dqn.yaml")
+
+
+def _tree(root) -> dict:
+    """Every file under ``root`` with its bytes' hash (a directory as ``dir``)."""
+    import hashlib
+
+    return {str(p.relative_to(root)): "dir" if p.is_dir() else
+            hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))}
+
+
+def _edit_pt(name, fn):
+    def edit(m):
+        obj = torch.load(m / name, weights_only=True)
+        obj = fn(obj)
+        torch.save(obj, m / name)
+    return edit
+
+
+def _edit_card(fn):
+    def edit(m):
+        card = yaml.safe_load((m / "card.yaml").read_text())
+        fn(card)
+        (m / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
+    return edit
+
+
+def _first_weight_nan(d):
+    k = next(iter(d))
+    d[k] = torch.full_like(d[k], float("nan"))
+    return d
+
+
+def _demos_fields(fn):
+    def change(d):
+        fn(d)
+        return d
+    return _edit_pt("demos.pt", change)
+
+
+def _nan_reward(d):
+    d["reward"] = d["reward"].clone()
+    d["reward"][0, 0] = float("nan")
+
+
+def _three_episodes(d):
+    for k in ("state", "observed", "action", "reward", "done", "valid"):
+        d[k] = d[k][:3].clone()
+
+
+def _metrics_frames(m):
+    metrics = json.loads((m / "metrics.json").read_text())
+    metrics["frames"] = 12345
+    (m / "metrics.json").write_text(json.dumps(metrics))
+
+
+def _config_seed(m):
+    path = m / "config.yaml"
+    path.write_text(path.read_text().replace("seed: 0", "seed: 5", 1))
+
+
+MODEL_EDITS = [
+    ("q_network_nan", _edit_pt("q_network.pt", _first_weight_nan),
+     "m/q_network.pt: weight net.0.weight has non-finite entries"),
+    ("kernel_10_states", _edit_pt("adversary_kernel.pt",
+                                  lambda k: {n: t[:10].clone() for n, t in k.items()}),
+     "m/adversary_kernel.pt: the adversary kernel covers 10 states, the world of "
+     "config.yaml has 25"),
+    ("kernel_outside_bs", _edit_pt("adversary_kernel.pt",
+                                   lambda k: {**k, "index": torch.full_like(k["index"], 24)}),
+     "m/adversary_kernel.pt: adversary kernel puts mass outside B(0)"),
+    ("demos_nan_reward", _demos_fields(_nan_reward),
+     "m/demos.pt: field reward has non-finite entries"),
+    ("demos_three_episodes", _demos_fields(_three_episodes),
+     "m/demos.pt: holds 3 episodes of"),
+    ("policy_nan", _edit_pt("policy.pt", lambda p: torch.where(torch.eye(*p.shape).bool(),
+                                                               float("nan"), p)),
+     "m/policy.pt: policy has non-finite entries (NaN or inf)"),
+    ("policy_shape", _edit_pt("policy.pt", lambda p: p[:, :3].contiguous()),
+     "m/policy.pt: policy must be [S, A]=[25, 4]"),
+    ("policy_rows_sum_2", _edit_pt("policy.pt", lambda p: p * 2),
+     "m/policy.pt: policy rows must be probability distributions"),
+    ("policy_uniform", _edit_pt("policy.pt", lambda p: torch.full_like(p, 0.25)),
+     "m/policy.pt: not the epsilon-greedy policy of q_network.pt"),
+    ("card_without_config", _edit_card(lambda c: c.pop("config")),
+     "m/card.yaml: has no config section"),
+    ("card_config_adversary",
+     _edit_card(lambda c: c["config"].__setitem__("adversary", {"kind": "uniform"})),
+     "m/card.yaml: its config differs from m/config.yaml at adversary.kind ('uniform' in "
+     "the card, 'critic' in config.yaml); the directory was edited or mixed"),
+    ("card_obs_shape_huge",
+     _edit_card(lambda c: c["q_network"].__setitem__("obs_shape", [100000, 100000])),
+     "m/card.yaml: q_network is not a network this package builds"),
+    ("config_yaml_seed", _config_seed, "m/card.yaml: its config differs from m/config.yaml at "
+                                       "seed (0 in the card, 5 in config.yaml)"),
+    ("metrics_json", _metrics_frames, "m/metrics.json: differs from card.yaml's metrics"),
+]
+
+
+@pytest.mark.parametrize("case, edit, message", MODEL_EDITS, ids=[c[0] for c in MODEL_EDITS])
+def test_irl_and_evaluate_refuse_a_broken_model_directory_naming_the_file(
+        tmp_path, monkeypatch, capsys, case, edit, message):
+    """``irl``'s ``demos.source`` runs evaluate's check (it used to accept NaN weights, an
+    edited config.yaml or metrics.json, NaN rewards; and to name no file for a bad policy
+    or kernel): one line naming the file, exit 2, the model and the directory unchanged."""
+    monkeypatch.chdir(tmp_path)
+    shutil.copytree(ROOT / GRID, tmp_path / "m")
+    edit(tmp_path / "m")
+    before = _tree(tmp_path)
+    with pytest.raises(ConfigError) as err:
+        check_model_dir("m")
+    assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
+    for argv in (["irl", "--quiet", "--config", IRL_CONFIG, "demos.source=m",
+                  "irl.iterations=2", "--out", "out"],
+                 ["evaluate", "--quiet", "--model", "m", "--episodes", "1", "--out", "out"]):
+        assert main(argv) == 2, argv
+        err_lines = capsys.readouterr().err.strip().splitlines()
+        assert len(err_lines) == 1 and message in err_lines[0], (argv[0], err_lines)
+        assert _tree(tmp_path) == before  # nothing written, the model untouched
+
+
+def test_the_shipped_models_pass_the_check():
+    for name in ("grid_critic_dqn", "cartpole_critic_dqn", "cartpole_dqn"):
+        check_model_dir(ROOT / "models" / name)

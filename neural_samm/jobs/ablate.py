@@ -51,9 +51,11 @@ from .experts import Expert, train_expert
 from .io import append_json_line, atomic_write_text, write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method, with_transfer
 from .pool import run_cells
+from .reproduce import cell_reason
 from .transfer import TRANSFER_KEYS
 
-__all__ = ["AblateResult", "ablate", "cell_config", "format_ablation_report"]
+__all__ = ["AblateResult", "ablate", "cell_config", "format_ablation_report",
+           "format_failures"]
 
 METRICS = ("scc", "pcc", "evd", "evd_clean", "feature_gap", "expert_value", "learner_value")
 #: the metrics summarised over seeds and layouts (tables, figures, summary.json)
@@ -403,8 +405,18 @@ def format_ablation_report(cfg: ExperimentConfig, result: AblateResult) -> str:
                  "cells, RBF positions, encoders tied to one layout).")
     parts = [head, *(f"## {TABLES[m]}\n\n{t}" for m, t in result.tables.items())]
     if result.failures:
-        lines = [f"- {f['feature_set']} / {f['adversary']} / seed {f['seed']}"
-                 + ("" if f.get("layout") is None else f" / layout {f['layout']}")
-                 + f": {f['error'].splitlines()[0]}" for f in result.failures]
+        lines = [f"- {_cell_name(f)}: {cell_reason(f['error'])}" for f in result.failures]
         parts.append(f"## Failed cells ({len(lines)})\n\n" + "\n".join(lines))
     return "\n\n".join(parts) + "\n"
+
+
+def _cell_name(failure: dict) -> str:
+    return (f"{failure['feature_set']} / {failure['adversary']} / seed {failure['seed']}"
+            + ("" if failure.get("layout") is None else f" / layout {failure['layout']}"))
+
+
+def format_failures(result: AblateResult, out: str | os.PathLike) -> str:
+    """One line: how many cells failed, the first one's reason, where the rest are."""
+    first = result.failures[0]
+    return (f"{len(result.failures)} cell(s) failed; the first ({_cell_name(first)}): "
+            f"{cell_reason(first['error'])} (all of them: {Path(out) / 'failures.json'})")

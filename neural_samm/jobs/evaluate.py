@@ -14,31 +14,24 @@ that ended with ``terminated`` on grids (the goal) and ``null`` on CartPole (whe
 is failing). ``OUT/robustness.png`` draws mean return against eps per attack (bars on
 grids).
 
-The model directory is checked against its card before anything runs
-(:func:`check_model_dir`): every file the card lists, the Q-network's shapes, and the
-card's config against ``config.yaml``.
+The model directory is checked before anything runs (:func:`~.model_dir.check_model_dir`,
+which ``irl``'s ``demos.source`` runs too): every file the card lists, the Q-network's
+shapes and weights, the card's config and metrics against ``config.yaml`` and
+``metrics.json``, and on grids ``policy.pt`` and ``adversary_kernel.pt`` against the world.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import (
-    AdversaryConfig,
-    ConfigError,
-    ExperimentConfig,
-    config_to_dict,
-    load_config,
-    parse_config,
-)
+from ..config import AdversaryConfig, ConfigError, ExperimentConfig
 from ..rng import isolated
 from .build import build_problem
 from .deep_expert import attack_kinds
 from .io import write_json
-from .model_dir import ModelDirError, load_deep_expert
+from .model_dir import check_model_dir
 
 __all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
            "format_evaluation"]
@@ -56,43 +49,6 @@ class Evaluation:
     table: dict
     model: Path
     out: Path
-
-
-def check_model_dir(model_dir: str | os.PathLike) -> tuple[ExperimentConfig, object]:
-    """``(config, LoadedExpert)`` of a model directory that matches its card, else a
-    :class:`ConfigError` naming the file and what is wrong."""
-    root = Path(model_dir)
-    if not root.is_dir():
-        raise ConfigError([f"--model {root}: not a directory"], "command line")
-    try:
-        loaded = load_deep_expert(root)
-    except FileNotFoundError as e:  # names the missing file of MODEL_FILES
-        raise ConfigError([f"--model {e}"], "command line") from None
-    except ModelDirError as e:  # names the file and what is wrong with it
-        raise ConfigError([str(e)], "command line") from None
-    cfg = load_config(root / "config.yaml")
-    card = loaded.card
-    try:
-        metrics = json.loads((root / "metrics.json").read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, ValueError) as e:
-        raise ConfigError([f"{root / 'metrics.json'}: not JSON text "
-                           f"({type(e).__name__})"], "command line") from None
-    if metrics != card.get("metrics"):
-        raise ConfigError([f"{root / 'metrics.json'}: differs from card.yaml's metrics; the "
-                           "directory was edited or mixed"], "command line")
-    listed = [f for f in card.get("files", []) if not (root / f).is_file()]
-    if listed:
-        raise ConfigError([f"{root / 'card.yaml'}: lists {', '.join(listed)}, which the "
-                           "directory does not hold"], "command line")
-    try:
-        carded = parse_config(card.get("config") or {}, source=str(root / "card.yaml"))
-    except ConfigError:
-        carded = None
-    if carded is None or config_to_dict(carded) != config_to_dict(cfg):
-        raise ConfigError([f"{root / 'card.yaml'}: its config differs from "
-                           f"{root / 'config.yaml'}; the directory was edited or mixed"],
-                          "command line")
-    return cfg, loaded
 
 
 def _attacks(cfg: ExperimentConfig, requested: list[str] | None) -> list[tuple[str, str]]:

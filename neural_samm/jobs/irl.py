@@ -9,6 +9,11 @@ learner_value, method, adversary, ...; on a family layout also ``layout`` and th
 metrics of :mod:`.transfer`), ``history.json`` (per iteration: w, margin, distance, mu~) and
 TensorBoard events (``tb/``). On a family env the run is on ``layouts.index`` (default: the
 first layout of ``layouts.use``).
+
+``demos.source`` is checked as ``neural-samm evaluate --model`` checks it
+(:func:`~.model_dir.check_model_dir`) before anything runs. ``env.gamma: 0`` is refused
+(:func:`require_discount`): every policy then has the feature expectations of the initial
+distribution, so the demonstrations say nothing about the reward.
 """
 
 from __future__ import annotations
@@ -18,18 +23,30 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..config import DemosConfig, ExperimentConfig, dump_config
+from ..config import ConfigError, DemosConfig, ExperimentConfig, dump_config
 from ..dashboards import RunWriter
 from .build import build_problem, single_threaded
 from .io import write_json
+from .model_dir import check_model_dir
 from .pipeline import Outcome, expert_from_model, run_experiment, run_method, with_transfer
 
-__all__ = ["run_irl"]
+__all__ = ["require_discount", "run_irl"]
+
+
+def require_discount(cfg: ExperimentConfig) -> None:
+    """Refuse ``env.gamma: 0`` in the IRL jobs (irl, reproduce, ablate; module docs)."""
+    if cfg.env.gamma == 0:
+        raise ConfigError(["env.gamma: 0 gives every policy the feature expectations of the "
+                           "initial distribution, so IRL has nothing to recover; give "
+                           "0 < gamma < 1"], cfg.name)
 
 
 def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool = True
             ) -> Outcome:
     """Run one IRL experiment and write its run directory (see the module docs)."""
+    require_discount(cfg)
+    if cfg.demos.source is not None:
+        check_model_dir(cfg.demos.source, flag="demos.source")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dump_config(cfg, out / "config.yaml")

@@ -48,7 +48,7 @@ from .pipeline import Outcome, expert_feature_expectations, run_method
 from .pool import run_cells
 from .reproduce_figures import figure_inputs, write_figures
 
-__all__ = ["PAPER_TABLE_1B", "ReproduceResult", "reproduce"]
+__all__ = ["PAPER_TABLE_1B", "ReproduceResult", "cell_reason", "reproduce"]
 
 #: The paper's Table 1b: metric -> adversary -> method -> (mean, std).
 PAPER_TABLE_1B = {
@@ -262,6 +262,13 @@ def _table_diagnostics(cells: list[dict], k: int, gamma: float) -> str:
     return format_markdown(rows, floatfmt=".3f")
 
 
+def cell_reason(error: str) -> str:
+    """The reason a sweep cell failed (:class:`~.pool.CellResult`'s ``error``) as one line:
+    ``ErrorType: message`` without the traceback, the message's lines joined."""
+    head = error.split("\nTraceback (most recent call last):", 1)[0]
+    return " ".join(line.strip() for line in head.splitlines() if line.strip())
+
+
 def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | None = None,
               progress: bool = True) -> ReproduceResult:
     """Run the reproduction grid (see the module docs) and write the run directory.
@@ -285,7 +292,7 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
     if failed:
         _, adv, seed, _ = failed[0].args
         raise RuntimeError(f"{len(failed)} of {len(jobs)} reproduction cells failed; the "
-                           f"first ({adv}, seed {seed}):\n{failed[0].error}")
+                           f"first ({adv}, seed {seed}): {cell_reason(failed[0].error)}")
     cells: list[dict] = [record for r in results for record in r.value]
     summaries = {s: _summary(cells, s) for s in SETTINGS}
     problem = build_problem(cfg)
