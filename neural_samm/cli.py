@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from .adversaries.critic import MAX_PGD_STEPS
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
 from .config.fields import MAX_SEED
 from .rundir import claimed_run_dir
@@ -38,6 +39,9 @@ from .rundir import claimed_run_dir
 #: reproduction, written out key by key in configs/paper_gridworld.yaml
 DEFAULT_NAME = "paper_gridworld"
 
+
+#: most greedy episodes per attack and radius of ``evaluate`` (CartPole: 500 steps each)
+MAX_EVAL_EPISODES = 100_000
 
 def _config(args) -> ExperimentConfig:
     if args.config is not None:
@@ -118,6 +122,9 @@ def _train_expert(args) -> int:
 
     cfg = _config(args)
     out = _target(args, cfg)
+    if args.resume and args.overwrite:
+        raise ConfigError(["--resume and --overwrite: continue the run in the directory or "
+                           "replace it, not both"], "command line")
     if args.resume and not (out / "checkpoints" / CHECKPOINT_NAME).is_file():
         raise ConfigError([f"--resume: {out} has no checkpoint "
                            f"(checkpoints/{CHECKPOINT_NAME}) to continue from"], cfg.name)
@@ -231,17 +238,18 @@ def build_parser() -> argparse.ArgumentParser:
                            help="continue from the run directory's last checkpoint")
         if name == "evaluate":
             p.add_argument("--model", required=True, help="a train-expert model directory")
-            p.add_argument("--episodes", type=_positive_int, default=20,
-                           help="greedy episodes per attack and eps (default 20)")
+            p.add_argument("--episodes", type=_bounded(MAX_EVAL_EPISODES), default=20,
+                           help="greedy episodes per attack and eps (default 20, at most "
+                                f"{MAX_EVAL_EPISODES:,})")
             p.add_argument("--attacks", default=None,
                            help="comma-separated attacks (default: every kind that can "
                                 "attack the model; pgd = the critic on CartPole)")
             p.add_argument("--eps", default=None,
                            help="comma-separated L-inf radii (continuous observations; "
                                 "default: the model's adversary.eps)")
-            p.add_argument("--pgd-steps", type=_positive_int, default=None,
+            p.add_argument("--pgd-steps", type=_bounded(MAX_PGD_STEPS), default=None,
                            help="steps of the PGD attack (continuous observations; default: "
-                                "the model's adversary.pgd_steps)")
+                                f"the model's adversary.pgd_steps; at most {MAX_PGD_STEPS})")
             p.add_argument("--pgd-objective", default=None,
                            choices=("clean_action_q", "target_cross_entropy"),
                            help="what PGD minimises (default: the model's "
@@ -268,6 +276,16 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"an int >= 1, got {text!r}")
     return value
+
+
+def _bounded(most: int):
+    """An argparse type: an int in [1, ``most``]."""
+    def parse(text: str) -> int:
+        value = _positive_int(text)
+        if value > most:
+            raise argparse.ArgumentTypeError(f"an int in [1, {most:,}], got {text!r}")
+        return value
+    return parse
 
 
 def _seed(text: str) -> int:

@@ -76,12 +76,27 @@ def test_unexpected_errors_are_one_line_and_debug_shows_the_traceback(tmp_path, 
     (["irl", "--config", "missing.yaml"], "--config missing.yaml: no such file"),
     (["train-expert", "--resume", "--out", "m", "env.kind=cartpole"], "--resume: m has no "
                                                                       "checkpoint"),
+    (["train-expert", "--resume", "--overwrite", "--out", "m", "env.kind=cartpole"],
+     "--resume and --overwrite: continue the run in the directory or replace it, not both"),
+    (["irl", "adversary.kind=critic", "adversary.pgd_steps=5000"],
+     "adversary.pgd_steps: 5000 is out of range; must be an integer in [1, 1000]"),
 ])
 def test_refusals_name_the_argument_and_exit_2(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
     assert main([*argv, "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
+    assert _listing(tmp_path) == []
+
+
+@pytest.mark.parametrize("flag, value", [("--episodes", "1000000000"),
+                                         ("--pgd-steps", "1000000000")])
+def test_evaluate_sizes_are_bounded_at_parse_time(tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit) as stop:
+        main(["evaluate", "--model", "models/cartpole_dqn", "--out", str(tmp_path / "e"),
+              flag, value])
+    assert stop.value.code == 2
+    assert f"argument {flag}: an int in [1, " in capsys.readouterr().err
     assert _listing(tmp_path) == []
 
 

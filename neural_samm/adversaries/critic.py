@@ -19,6 +19,10 @@ __all__ = ["CRITIC_MODES", "CriticAdversary", "CriticParams"]
 CRITIC_MODES = ("value", "q")
 
 
+#: most PGD steps per observation (each is a forward and a backward pass of the Q-network;
+#: SA-DQN's attack uses 10)
+MAX_PGD_STEPS = 1_000
+
 class CriticParams(EpsParams):
     """Config keys of the critic adversary."""
 
@@ -27,7 +31,7 @@ class CriticParams(EpsParams):
         description="value: argmin over B(s) of V(s_hat) (the paper's); q: argmin of "
                     "sum_a pi(a|s_hat) Q(s, a) (true state in the critic); tabular and grid "
                     "faces only")
-    pgd_steps: PosInt = Field(10, json_schema_extra={"env": "continuous"},
+    pgd_steps: PosInt = Field(10, le=MAX_PGD_STEPS, json_schema_extra={"env": "continuous"},
                            description="signed-gradient steps of the PGD attack on the "
                                        "Q-network (continuous observations only)")
     pgd_objective: Literal["clean_action_q", "target_cross_entropy"] = Field(
