@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-from ..samdp.operators import DENSE_MAX_STATES, SparseSolve, Sweeper
+from ..samdp.operators import DENSE_MAX_STATES, SparsePattern, SparseSolve, Sweeper
 
 #: largest problem whose solves are sparse LU factorisations (above: sweeps, whose memory
 #: stays linear in S; a factorisation's fill grows faster on dynamics that jump far)
@@ -46,12 +46,16 @@ class LinearModel:
             self.P = samdp.dense_transitions() * self.live.view(-1, 1, 1)  # [S, A, S]
             self.eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
         self.flat_next, self.succ_prob = samdp.successors()  # [S, K], [S, A, K]
+        self._pattern: SparsePattern | None = None  # built on the first sparse solve
 
     def _flat_weights(self, policy_eff: Tensor) -> Tensor:
         return torch.bmm(policy_eff.unsqueeze(1), self.succ_prob).squeeze(1)
 
     def _factor(self, policy_eff: Tensor) -> SparseSolve:
-        return SparseSolve(self._flat_weights(policy_eff), self.flat_next, self.gamma)
+        if self._pattern is None:
+            self._pattern = SparsePattern(self.flat_next)
+        return SparseSolve(self._flat_weights(policy_eff), self.flat_next, self.gamma,
+                           pattern=self._pattern)
 
     def values(self, policy_eff: Tensor, reward_eff: Tensor, v0: Tensor | None = None) -> Tensor:
         """``[S]`` V solving V = R + gamma P_pi V."""

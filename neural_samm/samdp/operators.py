@@ -79,6 +79,7 @@ __all__ = [
     "REWARD_ON_RENAMED",
     "FeatureExpectations",
     "PolicyValues",
+    "SparsePattern",
     "SparseSolve",
     "check_reward_on",
     "effective_reward",
@@ -243,6 +244,35 @@ SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0,
                 "options": {"SymmetricMode": True}}
 
 
+class SparsePattern:
+    """Where the entries of I - gamma P go in a CSC matrix, for successor indices
+    ``succ [S, K]`` (P[s, succ[s, k]] += w[s, k]; duplicate successors and the diagonal
+    summed): computed once per successor table, so that a solver factorising I - gamma P_pi
+    for many policies (the best response's line search, policy iteration) only fills in
+    the values (:meth:`system`), which is about half the cost of building the matrix anew
+    through scipy's COO/CSR conversions on a 32 x 32 grid."""
+
+    def __init__(self, succ: Tensor):
+        S, K = succ.shape
+        diag = np.arange(S, dtype=np.int64)
+        rows = np.concatenate([np.repeat(diag, K), diag])
+        cols = np.concatenate([succ.cpu().numpy().reshape(-1).astype(np.int64), diag])
+        keys, self._where = np.unique(cols * S + rows, return_inverse=True)  # column-major
+        self._indices = (keys % S).astype(np.int32)
+        self._indptr = np.searchsorted(keys // S, np.arange(S + 1)).astype(np.int32)
+        self._ones = np.ones(S)
+        self.shape = (S, K)
+
+    def system(self, w: Tensor, gamma: float) -> scipy.sparse.csc_matrix:
+        """I - gamma P for successor weights ``w [S, K]``, in CSC form."""
+        if tuple(w.shape) != self.shape:
+            raise ValueError(f"weights must be {list(self.shape)}, got {list(w.shape)}")
+        values = np.concatenate([-gamma * w.detach().cpu().numpy().reshape(-1), self._ones])
+        data = np.bincount(self._where, weights=values, minlength=self._indices.size)
+        S = self.shape[0]
+        return scipy.sparse.csc_matrix((data, self._indices, self._indptr), shape=(S, S))
+
+
 class SparseSolve:
     """(I - gamma P) factorised once by sparse LU, for successor weights ``w [S, K]`` and
     indices ``succ [S, K]`` (P[s, succ[s, k]] += w[s, k]; as :class:`Sweeper`).
@@ -261,15 +291,11 @@ class SparseSolve:
     the CPU; results come back as float64 tensors on ``w``'s device.
     """
 
-    def __init__(self, w: Tensor, succ: Tensor, gamma: float):
-        S, K = w.shape
+    def __init__(self, w: Tensor, succ: Tensor, gamma: float, *,
+                 pattern: SparsePattern | None = None):
         self.device = w.device
-        rows = np.repeat(np.arange(S, dtype=np.int64), K)
-        P = scipy.sparse.csr_matrix(
-            (w.detach().cpu().numpy().reshape(-1), (rows, succ.cpu().numpy().reshape(-1))),
-            shape=(S, S))  # duplicate (s, succ) entries are summed
-        system = (scipy.sparse.identity(S, format="csr") - gamma * P).tocsc()
-        self.lu = scipy.sparse.linalg.splu(system, **SPLU_OPTIONS)
+        pattern = pattern if pattern is not None else SparsePattern(succ)
+        self.lu = scipy.sparse.linalg.splu(pattern.system(w, gamma), **SPLU_OPTIONS)
 
     def _solve(self, b: Tensor, trans: str) -> Tensor:
         x = self.lu.solve(b.detach().cpu().numpy().astype(np.float64), trans=trans)
