@@ -704,3 +704,64 @@ def test_local_encoder_and_presence_pretraining_in_configs():
                                    "spectral_norm": True}})
     with pytest.raises(ConfigError, match=r"features\.pretrain_radius"):
         parse_config({"features": {"kind": "learned", "pretrain_radius": -1}})
+
+
+_LEARNED = ["features.kind=learned", "features.encoder=mlp", "features.pretrain=autoencoder"]
+
+
+@pytest.mark.parametrize("override, text", [
+    ("features.pretrain_steps=100001", "features.pretrain_steps: 100001 is out of range; must "
+                                       "be an integer in [1, 100000]"),
+    ("features.pretrain_episodes=100001", "features.pretrain_episodes: 100001 is out of range"),
+    ("features.dim=4097", "features.dim: 4097 is out of range; must be an integer in [1, 4096]"),
+    ("features.hidden=[64, 4097]", "features.hidden[1]: 4097 is out of range"),
+    ("features.hidden=[" + ", ".join(["8"] * 17) + "]",
+     "features.hidden: must have at most 16 entries, got 17"),
+    ("features.hidden=[4096, 4096, 4096, 4096]", "features.hidden: [4096, 4096, 4096, 4096] "
+                                                 "and features.dim ask for 50,356,227 "
+                                                 "parameters; at most 50,000,000"),
+    ("features.joint_steps=100001", "features.joint_steps: 100001 is out of range"),
+    ("features.pretrain_radius=2001", "features.pretrain_radius: 2001 is out of range"),
+])
+def test_learned_feature_sizes_have_upper_bounds(override, text):
+    with pytest.raises(ConfigError) as exc:
+        parse_config({}, [*_LEARNED, override])
+    assert text in str(exc.value)
+    assert len(exc.value.errors) == 1
+
+
+def test_learned_feature_sizes_at_their_limits_are_accepted():
+    cfg = parse_config({}, [*_LEARNED, "features.pretrain_steps=100000",
+                            "features.pretrain_episodes=100000", "features.dim=4096",
+                            "features.hidden=[4096, 4096, 2048]", "features.joint_steps=100000",
+                            "features.pretrain_radius=2000"])
+    assert cfg.features.hidden == (4096, 4096, 2048)
+
+
+def test_sampled_demonstrations_are_bounded_in_all():
+    parse_config({"demos": {"episodes": 100_000, "max_steps": 1000}})
+    with pytest.raises(ConfigError, match=r"demos\.episodes: 1,000,000 demonstrations of 1,000 "
+                                          r"steps .* are 1,000,000,000 steps; at most "
+                                          r"100,000,000 in all"):
+        parse_config({"demos": {"episodes": 1_000_000, "max_steps": 1000}})
+
+
+def test_yaml_nested_beyond_the_limit_is_a_config_error_naming_the_file(tmp_path):
+    from neural_samm.config.yaml_io import MAX_NESTING
+
+    path = tmp_path / "deep.yaml"
+    path.write_text("name: " + "[" * 50_000 + "]" * 50_000 + "\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=rf"deep\.yaml: invalid YAML: collections nested more "
+                                          rf"than {MAX_NESTING} deep \(line 1, column \d+\)"):
+        load_config(path)
+    path.write_text("name: " + "{a: " * MAX_NESTING + "1" + "}" * MAX_NESTING + "\n",
+                    encoding="utf-8")  # MAX_NESTING + 1 levels with the document's mapping
+    with pytest.raises(ConfigError, match="nested more than"):
+        load_config(path)
+    path.write_text("name: " + "[" * (MAX_NESTING - 1) + "]" * (MAX_NESTING - 1) + "\n",
+                    encoding="utf-8")  # at the limit: read, then refused as a name
+    with pytest.raises(ConfigError, match=r"^\S*deep\.yaml: name: "):
+        load_config(path)
+    with pytest.raises(ConfigError, match=r"override 'name=\[\[.*: value is not valid YAML "
+                                          r"\(collections nested more than"):
+        parse_config({}, ["name=" + "[" * 200 + "]" * 200])

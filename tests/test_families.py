@@ -193,6 +193,32 @@ def test_a_learned_cell_gives_the_same_numbers_at_one_and_two_threads(tmp_path):
     assert runs[0][0]["_maps"]["recovered"] == runs[1][0]["_maps"]["recovered"]
 
 
+def test_learned_features_and_their_irl_run_are_the_same_at_one_and_two_threads(tmp_path):
+    """build_problem's tables (the encoder's feature table, not only its training) and a
+    whole run_irl are bitwise the same whatever the caller's torch thread count."""
+    from neural_samm.jobs.build import build_problem
+    from neural_samm.jobs.irl import run_irl
+
+    cfg = parse_config({}, [
+        "features.kind=learned", "features.encoder=mlp", "features.dim=4",
+        "features.pretrain=autoencoder", "features.pretrain_steps=30",
+        "features.pretrain_episodes=20", "irl.iterations=3", "env.rows=3", "env.cols=3",
+        "env.goal=[2,2]", "env.danger=[[1,1]]", "env.initial=[[0,0,1.0]]"])
+    problems, ws = [], []
+    before = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            problems.append(build_problem(cfg))
+            ws.append(run_irl(cfg, tmp_path / f"t{threads}", progress=False).w)
+            assert torch.get_num_threads() == threads  # restored afterwards
+    finally:
+        torch.set_num_threads(before)
+    for name in ("features", "observations", "true_features", "true_reward"):
+        assert torch.equal(getattr(problems[0], name), getattr(problems[1], name)), name
+    assert torch.equal(ws[0], ws[1])
+
+
 def test_family_configs_refuse_what_a_family_does_not_use():
     with pytest.raises(ConfigError, match=r"env\.danger: a family's layouts are generated"):
         parse_config({"env": {"kind": "grid_family", "danger": [[0, 1]]}})

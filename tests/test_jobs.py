@@ -123,3 +123,73 @@ def test_short_reproduction(tmp_path):
     assert result.tables["table1b_default"] in report
     tb = list((tmp_path / "tb").rglob("events.out.tfevents*"))
     assert len(tb) >= 16
+
+
+_G3 = ["env.rows=3", "env.cols=3", "env.goal=[2,2]", "env.danger=[[1,1]]",
+       "env.initial=[[0,0,1.0]]"]
+
+
+@pytest.mark.parametrize("overrides, text", [
+    (["env.rows=200", "env.cols=200", "features.kind=learned"],
+     "features.obs: the image observations of the 40,000 states hold 4,800,000,000 numbers; "
+     "at most 1,073,741,824"),
+    (["env.rows=200", "env.cols=200", "features.kind=learned", "features.encoder=mlp",
+      "features.obs=one_hot", "features.pretrain=autoencoder"], "features.obs: the one_hot"),
+    (["env.rows=1000", "env.cols=1000", "features.kind=learned", "features.encoder=mlp",
+      "features.pretrain=autoencoder", "features.dim=2000"],
+     "features.dim: the features of the 1,000,000 states"),
+    (["env.rows=50", "env.cols=50", "features.kind=learned", "features.encoder=cnn",
+      "features.pretrain=autoencoder", "features.pretrain_episodes=100000"],
+     "features.pretrain_episodes: the image observations of 3,000,000 pretraining steps"),
+    (["features.kind=learned", "features.encoder=local", "features.pretrain=presence",
+      "features.pretrain_radius=2000"], "features.pretrain_radius: the presence windows"),
+    (["env.rows=100", "env.cols=100", "features.kind=learned", "features.encoder=cnn",
+      "features.pretrain=autoencoder", "features.dim=4096"],
+     "features.encoder: the cnn encoder on image observations of this grid has 1,310,729,184 "
+     "parameters; at most 50,000,000"),
+])
+def test_learned_features_too_large_for_the_grid_are_refused_before_allocating(
+        overrides, text, tmp_path, capsys):
+    cfg = parse_config({}, overrides)  # each key is within its own bound
+    with pytest.raises(config.ConfigError) as exc:
+        build_problem(cfg)
+    assert text in str(exc.value)
+    assert main(["irl", "--quiet", *overrides, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert text in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_constant_true_reward_is_warned_about_once(tmp_path):
+    cfg = parse_config({}, [*_G3, "true_weights=[0,0,0,0,0]"])
+    with pytest.warns(UserWarning, match=r"the true reward is 0 in every state \(true_weights "
+                                         r"\[0\.0, .*SCC and PCC are undefined"):
+        problem = build_problem(cfg)
+    assert bool((problem.true_reward == 0).all())
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build_problem(parse_config({}, _G3))  # a reward that varies: no warning
+
+
+def test_the_default_experts_table_leaves_out_kinds_the_reward_setting_cannot_run(
+        monkeypatch):
+    from neural_samm.jobs import experts as experts_module
+
+    trained = []
+    monkeypatch.setattr(experts_module, "train_expert",
+                        lambda problem, kind, **kw: trained.append(kind) or kind)
+    believed = build_problem(parse_config({}, _G3))
+    with pytest.warns(UserWarning, match=r"experts: the 'learned' adversary is left out of the "
+                                         r"table: it needs env\.reward_on: true_state \(this "
+                                         r"config: believed\)"):
+        experts_module.expert_table(believed)
+    assert trained == ["none", "uniform", "rs", "critic", "optimal"]
+    trained.clear()
+    experts_module.expert_table(build_problem(parse_config({}, [*_G3,
+                                                                "env.reward_on=true_state"])))
+    assert trained == ["none", "uniform", "rs", "critic", "optimal", "learned"]
+    trained.clear()
+    experts_module.expert_table(believed, ["learned"])  # named: tried (and refused there)
+    assert trained == ["learned"]

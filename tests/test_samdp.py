@@ -465,3 +465,45 @@ def test_the_old_reward_on_spelling_warns_and_means_true_state():
         res = samm_irl(m, phi, phi.mean(0) * 5, adversary_kernel=kernel, iterations=1,
                        reward_on="true")
     assert res.options["reward_on"] == "true_state"
+
+
+def test_kernel_rows_within_the_tolerance_are_renormalised_where_stored():
+    from neural_samm.samdp.kernel import PROB_ATOL
+
+    index = torch.tensor([[0, 1], [1, 0]])
+    given = torch.tensor([[0.5, 0.5 + 0.5 * PROB_ATOL], [1.0, 0.0]], dtype=torch.float64)
+    kernel = PerturbationKernel(index, given)
+    assert (kernel.weight.sum(1) - 1).abs().max() < 1e-15
+    assert torch.equal(kernel.weight[1], given[1])  # an exact row is kept bit for bit
+    assert given[0, 1] == 0.5 + 0.5 * PROB_ATOL  # the caller's tensor is left alone
+    # float32-built rows (1/3 three times) are made exact; float64 ones are kept as given
+    third = torch.full((1, 3), 1 / 3, dtype=torch.float32).to(torch.float64)
+    assert abs(float(PerturbationKernel(torch.tensor([[0, 0, 0]]), third).weight.sum()) - 1) \
+        < 1e-15
+    tenths = torch.full((1, 10), 0.1, dtype=torch.float64)
+    assert torch.equal(PerturbationKernel(torch.zeros(1, 10, dtype=torch.long),
+                                          tenths).weight, tenths)
+    # the value under a renormalised kernel is the exact one (the reward 1 pays 1 / (1 - gamma))
+    m = TabularSAMDP(**_tables())
+    pi = torch.full((2, 2), 0.5, dtype=torch.float64)
+    off = torch.tensor([[1 + 5e-7, 0.0], [1.0, 0.0]], dtype=torch.float64)
+    value = policy_evaluation(m, pi, torch.ones(2, dtype=torch.float64),
+                              PerturbationKernel(torch.tensor([[0, 1], [1, 0]]), off)).value
+    assert value == pytest.approx(10.0, abs=1e-8)  # as given: 10 + ~5e-6
+
+
+def test_a_reward_whose_values_overflow_is_refused():
+    from neural_samm.rl import value_iteration
+
+    m = TabularSAMDP(**_tables())  # gamma 0.9: values up to 10 max |R|
+    pi = torch.full((2, 2), 0.5, dtype=torch.float64)
+    for huge in (1e308, -1e308, 2e307):
+        R = torch.tensor([huge, 0.0], dtype=torch.float64)
+        with pytest.raises(ValueError, match=r"reward reaches .*: at gamma 0\.9 its values "
+                                             r"\(up to max \|R\| / \(1 - gamma\)\) overflow "
+                                             r"float64; rescale it"):
+            policy_evaluation(m, pi, R)
+        with pytest.raises(ValueError, match="overflow float64"):
+            value_iteration(m, R)
+    R = torch.tensor([1e307, 0.0], dtype=torch.float64)  # values up to 1e308: representable
+    assert bool(torch.isfinite(policy_evaluation(m, pi, R).v).all())

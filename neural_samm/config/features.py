@@ -11,7 +11,20 @@ from pydantic_core import PydanticCustomError
 
 from .base import ConfigModel
 from .errors import Issues, describe, shown, suggest
-from .fields import Bool, Float, NonNegInt, PosInt, listed
+from .fields import (
+    MAX_ITERATIONS,
+    MAX_LAYERS,
+    MAX_PARAMETERS,
+    MAX_PRETRAIN_EPISODES,
+    MAX_SIDE,
+    MAX_WIDTH,
+    Bool,
+    Float,
+    NonNegInt,
+    PosInt,
+    listed,
+    parameter_count,
+)
 
 if TYPE_CHECKING:
     from .env import EnvConfig
@@ -42,6 +55,8 @@ PRETRAIN_OBJECTIVES: tuple[str, ...] = get_args(PretrainObjective)
 #: there: ``rewards`` with a readout per layout, ``reward_rule`` with one readout shared by all.
 ACROSS_OBJECTIVES: tuple[str, ...] = ("presence", "rewards", "reward_rule")
 REWARD_OBJECTIVES: tuple[str, ...] = ("rewards", "reward_rule")
+#: Objectives whose targets are the image window of radius ``pretrain_radius`` around the agent.
+NEIGHBOURHOOD_OBJECTIVES: tuple[str, ...] = ("neighbourhood", "presence")
 PretrainOn = Literal["auto", "layout", "family"]
 #: Encoders that read layouts of any size (they can be trained across a family).
 SIZE_AGNOSTIC_ENCODERS: tuple[str, ...] = ("coord",)
@@ -104,10 +119,12 @@ class FeaturesConfig(ConfigModel):
     obs: Literal[("auto", *OBSERVATION_KINDS)] = Field(
         "auto", description="learned only: the observation the encoder reads (auto: the "
                             "encoder's first)")
-    dim: PosInt = Field(3, description="learned only: number of features")
-    hidden: Annotated[tuple[PosInt, ...],
-                      listed("a non-empty list of layer widths", min_length=1)] = Field(
-        (64, 64), description="learned only: MLP layer widths")
+    dim: PosInt = Field(3, le=MAX_WIDTH, description="learned only: number of features")
+    hidden: Annotated[tuple[Annotated[PosInt, Field(le=MAX_WIDTH)], ...],
+                      listed("a non-empty list of layer widths", min_length=1),
+                      Field(max_length=MAX_LAYERS)] = Field(
+        (64, 64), description=f"learned only: MLP layer widths (at most {MAX_LAYERS} layers; "
+                              f"with the output layer at most {MAX_PARAMETERS:,} parameters)")
     spectral_norm: Bool = Field(False, description="learned only: spectral-normalised layers "
                                                    "(a certified Lipschitz bound)")
     pretrain: PretrainObjective = Field(
@@ -124,17 +141,21 @@ class FeaturesConfig(ConfigModel):
         None, description="learned only, pretrain rewards: the pretrain layouts' reward weights "
                           "on the true features (null: true_weights); another rule measures "
                           "the encoder off its training family")
-    pretrain_steps: PosInt = Field(400, description="learned only: Adam steps of pretraining")
-    pretrain_episodes: PosInt = Field(200, description="learned only: exploration episodes "
-                                                       "of pretraining data")
+    pretrain_steps: PosInt = Field(400, le=MAX_ITERATIONS,
+                                   description="learned only: Adam steps of pretraining")
+    pretrain_episodes: PosInt = Field(200, le=MAX_PRETRAIN_EPISODES,
+                                      description="learned only: exploration episodes of "
+                                                  "pretraining data")
     pretrain_radius: NonNegInt = Field(
-        3, description="learned only: image window (cells) of neighbourhood / presence")
+        3, le=MAX_SIDE, description="learned only: image window (cells) of neighbourhood / "
+                                    "presence")
     joint: Bool = Field(False, description="learned only: train the encoder inside the IRL "
                                            "run: with SAMM-IRL by the joint objective (needs "
                                            "irl.adversary_mode fixed), with mce / sa_mce by "
                                            "the visitation gradient (Deep MaxEnt IRL)")
-    joint_steps: PosInt = Field(20, description="learned only: Adam steps after each QP step "
-                                                "(SAMM-IRL)")
+    joint_steps: PosInt = Field(20, le=MAX_ITERATIONS,
+                                description="learned only: Adam steps after each QP step "
+                                            "(SAMM-IRL)")
     joint_lr: Float = Field(0.01, gt=0, description="learned only: learning rate of joint "
                                                     "training")
 
@@ -156,6 +177,17 @@ class FeaturesConfig(ConfigModel):
                 "config_subset", "{kind}: a subset [names] or [-names] applies to handcrafted "
                 "kinds only and must end with ']'", {"kind": shown(kind)})
         return kind.strip()
+
+    @field_validator("hidden")
+    @classmethod
+    def _parameters(cls, hidden: tuple[int, ...], info: ValidationInfo) -> tuple[int, ...]:
+        count = parameter_count((*hidden, info.data.get("dim", 1)))
+        if count > MAX_PARAMETERS:
+            raise PydanticCustomError(
+                "config_size", "{widths} and features.dim ask for {count} parameters; at most "
+                "{most}", {"widths": str(list(hidden)), "count": f"{count:,}",
+                           "most": f"{MAX_PARAMETERS:,}"})
+        return hidden
 
     @field_validator("obs")
     @classmethod

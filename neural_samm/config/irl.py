@@ -8,7 +8,16 @@ from pydantic import Field, model_validator
 
 from .base import ConfigModel
 from .errors import Issues
-from .fields import MAX_EPISODES, MAX_ITERATIONS, MAX_STEPS, Bool, Float, NonEmptyStr, PosInt
+from .fields import (
+    MAX_DEMO_STEPS,
+    MAX_EPISODES,
+    MAX_ITERATIONS,
+    MAX_STEPS,
+    Bool,
+    Float,
+    NonEmptyStr,
+    PosInt,
+)
 
 __all__ = ["EXPERT_SOLVERS", "IRL_ADVERSARY_MODES", "IRL_INNER", "IRL_METHODS", "IRL_QP",
            "IRL_SELECT", "DemosConfig", "ExpertConfig", "IRLConfig"]
@@ -57,7 +66,8 @@ class DemosConfig(ConfigModel):
     exact: Bool = Field(True, description="exact feature expectations (default: false when "
                                           "episodes or max_steps or source is given)")
     episodes: PosInt | None = Field(None, le=MAX_EPISODES,
-                                    description="sampled demonstrations (exact: false)")
+                                    description=f"sampled demonstrations (exact: false); "
+                                                f"times max_steps at most {MAX_DEMO_STEPS:,}")
     max_steps: PosInt | None = Field(None, le=MAX_STEPS,
                                      description="steps per sampled demonstration "
                                                        "(exact: false)")
@@ -90,6 +100,12 @@ class DemosConfig(ConfigModel):
                 elif not self.exact and value is None:
                     issues.add((key,), "required when demos.exact is false; must be an "
                                        "integer >= 1")
+            if self.episodes is not None and self.max_steps is not None and \
+                    self.episodes * self.max_steps > MAX_DEMO_STEPS:
+                issues.add(("episodes",), f"{self.episodes:,} demonstrations of "
+                                          f"{self.max_steps:,} steps (demos.max_steps) are "
+                                          f"{self.episodes * self.max_steps:,} steps; at "
+                                          f"most {MAX_DEMO_STEPS:,} in all")
         issues.raise_any()
         return self
 

@@ -2,8 +2,10 @@
 
 YAML is read with :class:`yaml.SafeLoader` plus three fixes: ``1e-6`` (no dot) reads as a
 float, as in YAML 1.2; a key repeated in one mapping is an error instead of silently
-keeping the last value; and aliases may not expand a document by more than
-:data:`MAX_ALIAS_NODES` nodes (a "billion laughs" file is refused before it is built).
+keeping the last value; aliases may not expand a document by more than
+:data:`MAX_ALIAS_NODES` nodes (a "billion laughs" file is refused before it is built); and
+collections may nest at most :data:`MAX_NESTING` deep (50,000 nested ``[`` would exhaust
+Python's recursion limit).
 """
 
 from __future__ import annotations
@@ -24,15 +26,21 @@ from .errors import ConfigError, describe, explain, lines, shown, suggest
 from .experiment import SECTIONS, ExperimentConfig
 from .migrations import MOVED, migrate
 
-__all__ = ["MAX_ALIAS_NODES", "config_to_dict", "dump_config", "load_config", "load_yaml",
-           "parse_config"]
+__all__ = ["MAX_ALIAS_NODES", "MAX_NESTING", "config_to_dict", "dump_config", "load_config",
+           "load_yaml", "parse_config"]
 
 #: How many nodes aliases may add to a YAML document (a config has a few hundred).
 MAX_ALIAS_NODES = 100_000
+#: How deep YAML collections may nest (a config nests four deep; the composer recurses).
+MAX_NESTING = 100
 
 
 class AliasBombError(yaml.YAMLError):
     """A YAML document whose aliases expand it beyond :data:`MAX_ALIAS_NODES` nodes."""
+
+
+class NestingError(yaml.YAMLError):
+    """A YAML document whose collections nest deeper than :data:`MAX_NESTING`."""
 
 
 def _expanded_size(root: yaml.Node) -> tuple[int, int]:
@@ -73,7 +81,21 @@ def _children(node: yaml.Node) -> list[yaml.Node]:
 
 class _ConfigLoader(yaml.SafeLoader):
     """SafeLoader that reads ``1e-6`` as a float, refuses repeated keys in a mapping and
-    refuses aliases that expand the document by more than :data:`MAX_ALIAS_NODES` nodes."""
+    refuses aliases that expand the document by more than :data:`MAX_ALIAS_NODES` nodes
+    and collections nested deeper than :data:`MAX_NESTING`."""
+
+    _depth = 0
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        self._depth += 1
+        try:
+            if self._depth > MAX_NESTING:
+                mark = self.peek_event().start_mark
+                raise NestingError(f"collections nested more than {MAX_NESTING} deep (line "
+                                   f"{mark.line + 1}, column {mark.column + 1})")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
     def construct_document(self, node: yaml.Node) -> Any:
         distinct, expanded = _expanded_size(node)
@@ -112,13 +134,14 @@ _ConfigLoader.add_implicit_resolver(
 
 def load_yaml(stream: Any) -> Any:
     """YAML text or a file object, read as configs are: safe loading (no Python tags), at
-    most :data:`MAX_ALIAS_NODES` nodes added by aliases (:class:`AliasBombError`), no
-    repeated keys. Raises ``yaml.YAMLError``."""
+    most :data:`MAX_ALIAS_NODES` nodes added by aliases (:class:`AliasBombError`) and
+    :data:`MAX_NESTING` levels of nesting (:class:`NestingError`), no repeated keys. Raises
+    ``yaml.YAMLError``."""
     return yaml.load(stream, Loader=_ConfigLoader)  # a SafeLoader subclass
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> str:
-    if isinstance(exc, AliasBombError):
+    if isinstance(exc, (AliasBombError, NestingError)):
         return str(exc)
     return " ".join(str(exc).split())
 

@@ -12,6 +12,7 @@ layouts (:mod:`.encoders`).
 from __future__ import annotations
 
 import contextlib
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -27,15 +28,17 @@ from ..config import (
     FeaturesConfig,
 )
 from ..config.env import CONTINUOUS_ENV_KINDS
+from ..config.features import NEIGHBOURHOOD_OBJECTIVES
+from ..config.fields import MAX_PARAMETERS, MAX_TABLE_ENTRIES, parameter_count
 from ..data import sample_demonstrations
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
 from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
 from ..samdp.families import GridFamily, LayoutSplit, ObjectWorldFamily
 
-__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "family_of", "grid_from_config",
-           "layout_grid", "layout_split", "learner_features", "require_own_expert",
-           "single_threaded", "true_reward_of"]
+__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "check_learned_sizes", "family_of",
+           "grid_from_config", "layout_grid", "layout_split", "learner_features",
+           "require_own_expert", "single_threaded", "true_reward_of"]
 
 #: Length of each uniform-random exploration episode used for pretraining.
 EXPLORATION_STEPS = 30
@@ -184,6 +187,54 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
     return encoder
 
 
+def check_learned_sizes(cfg: ExperimentConfig, grid: GridWorld) -> None:
+    """Refuse learned features whose tables or encoder would not fit on ``grid``, before any
+    of them is allocated (:class:`ConfigError` naming the key; limits in
+    :mod:`neural_samm.config.fields`).
+
+    The tables are the observations and the features of every state, the pretraining
+    observations (and next observations, or window targets) and the encoder's parameters
+    (sized on PyTorch's ``meta`` device).
+    """
+    f = cfg.features
+    states, mode = grid.num_states, f.observation
+    width = grid.observe(torch.zeros((), dtype=torch.long), mode).numel()
+    if f.pretrained_on == "family":
+        split = layout_split(cfg)
+        samples = sum(family_of(cfg).layout(i).num_states for i in split.indices("pretrain"))
+    else:
+        samples = f.pretrain_episodes * EXPLORATION_STEPS
+    channels = width // states if mode == "image" else 0
+    tables = [("obs", states * width, f"the {mode} observations of the {states:,} states",
+               "a smaller grid or coords observations"),
+              ("dim", states * f.dim, f"the features of the {states:,} states",
+               "fewer features or a smaller grid"),
+              ("pretrain_episodes", 0 if f.pretrained_on != "layout" else 2 * samples * width,
+               f"the {mode} observations of {samples:,} pretraining steps and the next ones",
+               "fewer episodes")]
+    if f.pretrained_on != "none" and f.pretrain in NEIGHBOURHOOD_OBJECTIVES:
+        tables.append(("pretrain_radius", samples * channels * (2 * f.pretrain_radius + 1) ** 2,
+                       f"the {f.pretrain} windows of {samples:,} pretraining observations",
+                       "a smaller radius"))
+    problems = [f"features.{key}: {what} hold {size:,} numbers; at most {MAX_TABLE_ENTRIES:,} "
+                f"({hint})" for key, size, what, hint in tables if size > MAX_TABLE_ENTRIES]
+    if not problems:
+        if f.encoder == "mlp" and mode == "coords":  # two inputs: built, not sized on meta
+            count = parameter_count((width, *f.hidden, f.dim))
+        else:
+            with torch.device("meta"):
+                encoder = make_features("learned", grid, encoder=f.encoder, obs=mode,
+                                        dim=f.dim, spectral_norm=f.spectral_norm,
+                                        hidden=f.hidden)
+            count = sum(p.numel() for p in encoder.parameters())
+        if count > MAX_PARAMETERS:
+            problems.append(f"features.encoder: the {f.encoder} encoder on {mode} observations "
+                            f"of this grid has {count:,} parameters; at most "
+                            f"{MAX_PARAMETERS:,} (smaller features.hidden or features.dim)")
+    if problems:
+        raise ConfigError(problems, cfg.name)
+
+
 def true_reward_of(cfg: ExperimentConfig, grid: GridWorld,
                    weights: tuple[float, ...] | None = None) -> tuple[Tensor, Tensor]:
     """``(phi_true [S, k*], w* [k*])`` of the config's true reward on ``grid``: the object
@@ -209,20 +260,29 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
     default :func:`layout_grid`'s).
 
     ``seed`` (default ``cfg.seed``) seeds a learned encoder and its pretraining data; the
-    handcrafted parts do not depend on it.
+    handcrafted parts do not depend on it. A true reward that is the same in every state
+    is warned about (``UserWarning``): the run is still defined, its reward correlations
+    are not.
     """
     grid = layout_grid(cfg, layout)
     if cfg.env.is_family and layout is None:
         layout = cfg.layouts.run_index()
+    if cfg.features.learned:
+        check_learned_sizes(cfg, grid)
     samdp = grid.build()
-    with single_threaded():
+    with single_threaded():  # every table, not only the encoder's training (thread-free bits)
         feature_map = learner_features(cfg.features, grid, samdp,
                                        seed=cfg.seed if seed is None else seed, experiment=cfg)
-    phi = feature_table(feature_map, grid)
-    true_phi, w = true_reward_of(cfg, grid)
-    obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
+        phi = feature_table(feature_map, grid)
+        true_phi, w = true_reward_of(cfg, grid)
+        obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
+        reward = true_phi @ w
+    if bool((reward == reward[0]).all()):
+        warnings.warn(f"the true reward is {float(reward[0]):g} in every state (true_weights "
+                      f"{list(cfg.true_weights)}): every policy is optimal, and SCC and PCC "
+                      "are undefined (reported as null)", UserWarning, stacklevel=2)
     return Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
-                   true_features=true_phi, true_weights=w, true_reward=true_phi @ w,
+                   true_features=true_phi, true_weights=w, true_reward=reward,
                    reward_on=cfg.env.reward_on, features_config=cfg.features,
                    observations=obs, adversary_config=cfg.adversary, layout=layout)
 

@@ -12,11 +12,14 @@ will use; the kind says which (its ``expert`` attribute,
 - ``robust`` (``optimal``): RSO (Eq. 8) against its own optimal adversary.
 
 Each expert is reported by three values: under its own adversary, without attack, and
-under the optimal adversary for its policy (its worst case).
+under the optimal adversary for its policy (its worst case). The default table leaves out,
+with a warning, the kinds that cannot attack under the config's ``env.reward_on`` (a kind
+lists those it can in ``reward_settings``; ``learned`` needs ``true_state``).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 from ..irl import SOLVER_KINDS
@@ -107,9 +110,17 @@ def train_expert(problem: Problem, adversary: str, *, seed: int = 0, solver: str
 
 def expert_table(problem: Problem, adversaries=None, *, seed: int = 0,
                  solver: str = "exact") -> list[Expert]:
-    """One expert per adversary kind (default: every registered kind with a tabular face)."""
+    """One expert per adversary kind (default: every registered kind with a tabular face
+    that can attack under ``problem.reward_on``; the others are named in a warning)."""
     if adversaries is None:
-        adversaries = [k for k, cls in ADVERSARIES.items() if "tabular" in cls.faces]
+        tabular = {k: cls for k, cls in ADVERSARIES.items() if "tabular" in cls.faces}
+        adversaries = [k for k, cls in tabular.items()
+                       if problem.reward_on in getattr(cls, "reward_settings", {problem.reward_on})]
+        for kind in (k for k in tabular if k not in adversaries):
+            needs = " or ".join(sorted(tabular[kind].reward_settings))
+            warnings.warn(f"experts: the {kind!r} adversary is left out of the table: it "
+                          f"needs env.reward_on: {needs} (this config: {problem.reward_on})",
+                          UserWarning, stacklevel=2)
     return [train_expert(problem, kind, seed=seed, solver=solver) for kind in adversaries]
 
 

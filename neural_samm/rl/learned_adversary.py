@@ -11,7 +11,7 @@ imports the deep learner when it runs.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, ClassVar
 
 from pydantic import Field, Strict
 
@@ -45,12 +45,16 @@ class LearnedAdversary(Adversary):
     faces = frozenset({"tabular"})
     adaptive = True
     summary = "the optimal adversary of the agent's policy learned by DQN in its MDP (ATLA)"
+    #: the ``env.reward_on`` settings it can attack under: its MDP pays -R(true state)
+    #: (:class:`~neural_samm.rl.deep.adversary.AdversaryMDPEnv`), which is the agent's reward
+    #: only when the agent is paid on the true state
+    reward_settings: ClassVar[frozenset[str]] = frozenset({"true_state"})
 
     def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
         from .deep import DQNConfig
         from .deep.adversary import learn_adversary
 
-        if reward_on != "true_state":
+        if reward_on not in self.reward_settings:
             raise ValueError("the learned adversary is paid the agent's reward on the true "
                              "state, negated: it needs reward_on='true_state'")
         frames = self.params.frames  # epsilon decays over 30% of them, as in the preset

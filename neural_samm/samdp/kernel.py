@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["PROB_ATOL", "PerturbationKernel"]
+__all__ = ["PROB_ATOL", "RENORMALISE_ABOVE", "PerturbationKernel"]
 
 _ATOL = 1e-9
 #: How far a probability row (transitions, initial distribution, kernel, policy) may sum
@@ -25,6 +25,9 @@ _ATOL = 1e-9
 #: (~8 float32 ulps of a row of a few entries); rows within it are renormalised where the
 #: package stores them.
 PROB_ATOL = 1e-6
+#: Rows within PROB_ATOL of 1 that deviate more than this are renormalised: rows built in
+#: float32 are made exact, rows built in float64 (deviations ~1e-16) stay bit-identical.
+RENORMALISE_ABOVE = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +36,9 @@ class PerturbationKernel:
 
     Args:
         index: ``[S, J]`` long, the states row ``s`` may show.
-        weight: ``[S, J]`` float64, their probabilities (rows sum to 1, non-negative).
+        weight: ``[S, J]`` float64, their probabilities (rows sum to 1 within
+            :data:`PROB_ATOL`, non-negative); a row off by more than
+            :data:`RENORMALISE_ABOVE` is stored divided by its sum.
 
     Examples:
         >>> import torch
@@ -69,6 +74,10 @@ class PerturbationKernel:
             raise ValueError(
                 f"PerturbationKernel: row {s} sums to {float(sums[s]):.6g}, not 1"
             )
+        off = (sums - 1).abs() > RENORMALISE_ABOVE  # float32-built rows: made exact
+        if off.any():
+            object.__setattr__(self, "weight", torch.where(
+                off.unsqueeze(1), self.weight / sums.unsqueeze(1), self.weight))
 
     # ---------------------------------------------------------------- construction
     @staticmethod
