@@ -507,3 +507,18 @@ def test_a_reward_whose_values_overflow_is_refused():
             value_iteration(m, R)
     R = torch.tensor([1e307, 0.0], dtype=torch.float64)  # values up to 1e308: representable
     assert bool(torch.isfinite(policy_evaluation(m, pi, R).v).all())
+
+
+def test_a_policy_off_by_5e7_is_renormalised_in_the_operators_copy():
+    """A policy whose rows sum to 1 + 5e-7 (within PROB_ATOL, built in float32) is evaluated
+    as its renormalised self (hand-worked: R = 1 everywhere gives V = 1 / (1 - gamma)), and
+    the caller's tensor is left as it was."""
+    from neural_samm.samdp import paper_grid, policy_evaluation
+
+    m = paper_grid().build()
+    pi = torch.full((m.num_states, m.num_actions), (1 + 5e-7) / m.num_actions,
+                    dtype=torch.float64)
+    before = pi.clone()
+    v = policy_evaluation(m, pi, torch.ones(m.num_states, dtype=torch.float64)).v
+    assert torch.allclose(v, torch.full_like(v, 1 / (1 - m.gamma)), rtol=1e-9, atol=0)
+    assert torch.equal(pi, before)

@@ -48,7 +48,7 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor
 
-from .kernel import PROB_ATOL, PerturbationKernel
+from .kernel import PROB_ATOL, RENORMALISE_ABOVE, PerturbationKernel
 from .tabular import TabularSAMDP
 
 #: discount from which the operators solve directly instead of sweeping (module docs)
@@ -161,7 +161,9 @@ def _check_policy(samdp: TabularSAMDP, policy: Tensor) -> Tensor:
         raise ValueError("policy has non-finite entries (NaN or inf)")
     if (policy < -1e-12).any() or ((policy.sum(1) - 1).abs() > PROB_ATOL).any():
         raise ValueError("policy rows must be probability distributions over actions")
-    return policy
+    sums = policy.sum(1, keepdim=True)
+    off = (sums - 1).abs() > RENORMALISE_ABOVE  # rows built in float32: made exact here
+    return torch.where(off, policy / sums, policy) if bool(off.any()) else policy
 
 
 def _check_reward(samdp: TabularSAMDP, reward: Tensor) -> Tensor:

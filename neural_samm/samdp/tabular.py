@@ -21,13 +21,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .kernel import PROB_ATOL, PerturbationKernel
+from .kernel import PROB_ATOL, RENORMALISE_ABOVE, PerturbationKernel
 
 __all__ = ["TabularSAMDP"]
 
-#: rows (within PROB_ATOL of 1) that deviate more than this are renormalised: float32-built
-#: tables are made exact, float64-built ones (deviations ~1e-16) stay bit-identical
-_RENORMALISE_ABOVE = 1e-9
 
 
 def _as_float64(x, name: str) -> Tensor:
@@ -125,7 +122,7 @@ class TabularSAMDP:
                 "of every (state, action) must sum to 1"
             )
         # rows built in float32: make them exact (float64-built ones are left bit-identical)
-        if (sums - 1).abs().max() > _RENORMALISE_ABOVE:
+        if (sums - 1).abs().max() > RENORMALISE_ABOVE:
             object.__setattr__(self, "prob", p / sums.unsqueeze(-1))
         if self.initial.shape != (S,):
             raise ValueError(f"initial must be [S]=[{S}], got {tuple(self.initial.shape)}")
@@ -136,7 +133,7 @@ class TabularSAMDP:
                 f"initial must be a probability distribution (non-negative, sum 1); "
                 f"it sums to {float(self.initial.sum()):.10g}"
             )
-        if abs(float(self.initial.sum()) - 1) > _RENORMALISE_ABOVE:
+        if abs(float(self.initial.sum()) - 1) > RENORMALISE_ABOVE:
             object.__setattr__(self, "initial", self.initial / self.initial.sum())
         try:
             gamma = float(self.gamma)
