@@ -26,6 +26,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -314,10 +315,20 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM cleans up as Ctrl-C does (rundir, checkpoints); restored on return
     previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
     try:
-        return _dispatch(args)
+        with warnings.catch_warnings():  # the caller's warning display is restored after
+            if not args.debug:
+                warnings.showwarning = _one_line_warning
+            return _dispatch(args)
     finally:
         if on_main and previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line on stderr, like every other message of the command line
+    (``--debug`` keeps Python's two-line form with the source location)."""
+    print(f"neural-samm: {category.__name__}: {' '.join(str(message).split())}",
+          file=sys.stderr if file is None else file)
 
 
 def _dispatch(args) -> int:

@@ -314,3 +314,11 @@ def test_empty_attacks_and_experts_out_are_refused(tmp_path, capsys):
     for flag in (["--out", str(tmp_path / "o")], ["--overwrite"]):
         _refused(["experts", *G3, *flag], f"{flag[0]}: experts prints its table and writes "
                                           "no run directory", capsys, tmp_path)
+
+
+def test_warnings_are_one_line_on_stderr(tmp_path, capsys):
+    assert main(["irl", "--quiet", "--out", str(tmp_path / "r"), "true_weights=[0,0,0,0,0]",
+                 "irl.iterations=2"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1, err
+    assert err[0].startswith("neural-samm: UserWarning: the true reward is 0 in every state")
