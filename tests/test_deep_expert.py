@@ -136,6 +136,25 @@ def test_unused_dqn_keys_are_refused(tmp_path):
         train_deep_expert(_grid_cfg(eps=0.3), tmp_path / "g", progress=False)
 
 
+def test_the_network_and_buffer_are_sized_on_the_env_observations(tmp_path):
+    # [7000, 7000] passes the schema's bound on the hidden layers alone (49M parameters);
+    # behind the image torso of a 5x5 grid (800 inputs) it is 54.6M
+    with pytest.raises(ConfigError, match=r"dqn\.hidden: \[7000, 7000\] on \[3, 5, 5\] "
+                                          r"observations makes a Q-network of 54,6\d\d,\d+ "
+                                          r"parameters; at most 50,000,000"):
+        train_deep_expert(_grid_cfg(obs="image", hidden=[7000, 7000]), tmp_path / "h",
+                          progress=False)
+    big = parse_config({"env": {"rows": 20, "cols": 20, "terminal_goal": True,
+                                "reward_on": "true_state", "goal": [19, 19]},
+                        "adversary": {"kind": "critic"},
+                        "dqn": {"obs": "image", "buffer_size": 10**7}})
+    with pytest.raises(ConfigError, match=r"dqn\.buffer_size: 10,000,000 transitions of "
+                                          r"\[3, 20, 20\] observations take ~90\.\d GiB; at "
+                                          r"most 8 GiB"):
+        train_deep_expert(big, tmp_path / "b", progress=False)
+    assert not any(tmp_path.iterdir())
+
+
 def test_bad_adversary_for_a_deep_expert(tmp_path):
     bad = parse_config({"env": {"kind": "cartpole"}, "adversary": {"kind": "rs"}})
     with pytest.raises(ConfigError, match="'rs' cannot attack a deep expert on cartpole"):

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import re
+import shutil
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -13,6 +17,7 @@ from torchrl.envs import EnvBase, GymEnv, RewardSum, TransformedEnv
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 
+from neural_samm.config import ConfigError
 from neural_samm.rl.deep import (
     CHECKPOINT_NAME,
     DQNConfig,
@@ -21,6 +26,7 @@ from neural_samm.rl.deep import (
     make_q_network,
     train_dqn,
 )
+from neural_samm.rl.deep.checkpoint import CheckpointError
 from neural_samm.rl.deep.learner import make_target_update
 from neural_samm.rl.deep.records import History, attack_effect
 from neural_samm.samdp import GridWorld, paper_grid
@@ -48,6 +54,9 @@ def _same_weights(a: nn.Module, b: nn.Module) -> bool:
     ("eps_end", 2.0), ("eps_frames", 0), ("hidden", ()), ("hidden", 64),
     ("hidden", (64, 0)), ("max_grad_norm", 0.0), ("checkpoint_every", 0),
     ("checkpoint_every", 1000), ("seed", -1),
+    # upper bounds (docs/reliability.md, "Resume and checkpoints")
+    ("frames", 10**12), ("buffer_size", 10**12), ("batch_size", 10**9),
+    ("updates_per_batch", 10**9), ("hidden", (100_000, 100_000)), ("hidden", (8,) * 17),
 ])
 def test_config_rejects_bad_field_naming_it(field, value):
     with pytest.raises(ValueError, match=rf"DQNConfig\.{field}"):
@@ -68,6 +77,20 @@ def test_config_presets_and_rounding():
         cp.replace(learning_rate=1e-3)
     with pytest.raises(ValueError, match=r"DQNConfig\.tau"):
         cp.replace(tau=2.0)
+
+
+@pytest.mark.parametrize(("fields", "key", "match"), [
+    (dict(frames=1), "frames", "below one collector batch"),
+    (dict(frames=256, init_random_frames=512), "frames", "ends before learning starts"),
+    (dict(batch_size=60_000, buffer_size=50_000, frames=65_536), "batch_size",
+     "more than the replay buffer holds"),
+    (dict(batch_size=10_000, updates_per_batch=10_000, buffer_size=10**5), "updates_per_batch",
+     "samples per phase"),
+    (dict(frames=10**8, updates_per_batch=10_000), "frames", "minibatch samples"),
+])
+def test_config_refuses_runs_that_never_train_or_take_days(fields, key, match):
+    with pytest.raises(ConfigError, match=rf"^DQNConfig\.{key}: .*{match}"):
+        DQNConfig.grid(**fields)
 
 
 # ----------------------------------------------------------------------------- networks
@@ -334,7 +357,7 @@ def test_resume_rejects_a_different_config(tmp_path):
     cfg = DQNConfig.grid(frames=1024, init_random_frames=256, checkpoint_every=512,
                          updates_per_batch=2)
     train_dqn(_grid_env(), cfg, progress=False, checkpoint_dir=tmp_path, stop_after_frames=1)
-    with pytest.raises(ValueError, match=r"lr=0\.001 \(now 0\.01\)"):
+    with pytest.raises(ConfigError, match=r"^lr: 0\.01, but .*\.pt was trained with 0\.001$"):
         train_dqn(_grid_env(), cfg.replace(lr=1e-2), progress=False, checkpoint_dir=tmp_path,
                   resume=True)
     with pytest.raises(ValueError, match="checkpoint_dir"):
@@ -343,6 +366,107 @@ def test_resume_rejects_a_different_config(tmp_path):
     longer = train_dqn(_grid_env(), cfg.replace(frames=1536), progress=False,
                        checkpoint_dir=tmp_path, resume=True)
     assert longer.resumed_from == 512 and longer.frames == 1536
+
+
+def _small_cfg(**changes):
+    return DQNConfig.grid(frames=1024, init_random_frames=256, checkpoint_every=512,
+                          updates_per_batch=2, **changes)
+
+
+@pytest.fixture(scope="module")
+def stopped(tmp_path_factory):
+    """A checkpoint at 512 of 1024 frames."""
+    out = tmp_path_factory.mktemp("stopped")
+    train_dqn(_grid_env(), _small_cfg(), progress=False, checkpoint_dir=out,
+              stop_after_frames=1)
+    return out / CHECKPOINT_NAME
+
+
+class _Foreign:
+    def __reduce__(self):  # harmless if it ever ran
+        return (os.getcwd, ())
+
+
+def _edited(fn):
+    def edit(path, d):
+        fn(d)
+        torch.save(d, path)
+    return edit
+
+
+def _first_tensor(entry, value):
+    def fn(d):
+        k = next(iter(d[entry]))
+        d[entry][k] = torch.full_like(d[entry][k], value)
+    return fn
+
+
+def _inf_moment(d):
+    d["optimizer"]["state"][0]["exp_avg"][0] = float("inf")
+
+
+@pytest.mark.parametrize(("edit", "match"), [
+    (lambda p, d: p.write_bytes(b""), "an empty file, not a checkpoint written by neural-samm"),
+    (lambda p, d: p.write_bytes(bytes(range(256)) * 16), "not a checkpoint written by "
+                                                         "neural-samm: not a file of tensors"),
+    (lambda p, d: p.write_bytes(p.read_bytes()[:5000]), "truncated, or not a torch file"),
+    (lambda p, d: torch.save({"format": 1, "x": _Foreign()}, p),
+     "asks for the Python object posix.getcwd"),
+    (lambda p, d: torch.save([1, 2], p), "it holds a list, not a mapping"),
+    (_edited(lambda d: d.__setitem__("format", 2)), "format 2 is not supported"),
+    (_edited(lambda d: d.pop("loss")), "it has no loss"),
+    (_edited(lambda d: d.pop("replay_buffer")), "it has no replay_buffer"),
+    (_edited(lambda d: d.__setitem__("history", {"returns": "x"})),
+     "history is a dict; expected a mapping of tensors"),
+    (_edited(lambda d: d["history"].pop("successes")), "history has no successes"),
+    (_edited(lambda d: d.__setitem__("frames", "512")), "frames is a str; expected int"),
+    (_edited(lambda d: d.__setitem__("frames", -256)), "frames is -256; a checkpoint holds "
+                                                       r"a positive multiple"),
+    (_edited(lambda d: d.__setitem__("frames", 100)), "frames is 100"),
+    (_edited(lambda d: d.__setitem__("frames", 10**9)), "beyond the 1024 frames of the run"),
+    (_edited(lambda d: d["config"].__setitem__("lr", -1.0)), "its config is not a DQN config"),
+    (_edited(lambda d: d["selection"].__setitem__("best_frames", "x")),
+     "selection is not an evaluation record"),
+    (_edited(lambda d: d.pop("format")), "it has no format entry"),
+    (_edited(_first_tensor("q_network", float("nan"))), r"q_network\.net\.0\.weight holds NaN"),
+    (_edited(_first_tensor("loss", float("inf"))), r"loss\..* holds NaN or inf"),
+    (_edited(_inf_moment), r"optimizer\.state\.0\.exp_avg holds NaN or inf"),
+])
+def test_a_broken_checkpoint_is_refused_naming_the_file(stopped, tmp_path, edit, match):
+    path = tmp_path / CHECKPOINT_NAME
+    shutil.copy(stopped, path)
+    edit(path, torch.load(path, weights_only=True))
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(path))}: .*{match}"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match=re.escape(str(path))):  # before writing anything
+        train_dqn(_grid_env(), _small_cfg(), progress=False, checkpoint_dir=tmp_path,
+                  resume=True, log_dir=tmp_path / "tb")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT_NAME]
+
+
+@pytest.mark.parametrize(("edit", "match"), [
+    (lambda d: d["rng_adversary"].append(d["rng_torch"]),
+     "holds 1 adversary generator states; this run's adversary has 0"),
+    # another checkpoint boundary: the replay buffer does not hold those frames
+    (lambda d: d.__setitem__("frames", 768), "its replay buffer holds 512 transitions; 768"),
+])
+def test_a_checkpoint_that_does_not_fit_the_run_is_refused_before_writing(stopped, tmp_path,
+                                                                          edit, match):
+    path = tmp_path / CHECKPOINT_NAME
+    shutil.copy(stopped, path)
+    _edited(edit)(path, torch.load(path, weights_only=True))
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(path))}: {match}"):
+        train_dqn(_grid_env(), _small_cfg(), progress=False, checkpoint_dir=tmp_path,
+                  resume=True, log_dir=tmp_path / "tb")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT_NAME]
+
+
+def test_resume_to_fewer_frames_than_the_checkpoint_holds_is_refused(stopped, tmp_path):
+    shutil.copy(stopped, tmp_path / CHECKPOINT_NAME)
+    with pytest.raises(ConfigError, match=r"^frames: 256 is fewer than the 512 frames .*; "
+                                          r"resume with frames >= 512$"):
+        train_dqn(_grid_env(), _small_cfg().replace(frames=256), progress=False,
+                  checkpoint_dir=tmp_path, resume=True)
 
 
 def test_train_dqn_rejects_bad_env_and_batch():

@@ -125,3 +125,140 @@ def test_a_model_whose_demonstrations_leave_the_world_is_refused(tmp_path):
     (model / "card.yaml").write_text(yaml.safe_dump(card, sort_keys=False))
     with pytest.raises(ValueError, match=r"metrics\.adversary 'uniform' differs"):
         expert_from_model(cfg, problem, model)
+
+
+# --- train-expert resume and checkpoints
+# A resume that would continue a checkpoint under another world, adversary or
+# hyper-parameter, to fewer frames, or from a broken checkpoint is refused in one line naming
+# the key or the file (exit 2), and the model directory is left exactly as it was.
+
+def _resume_cfg():
+    return parse_config({"name": "resumed", "env": {"terminal_goal": True,
+                                                    "reward_on": "true_state"},
+                         "true_weights": [1, 0, 0, -1, 0], "adversary": {"kind": "critic"},
+                         "dqn": {"frames": 1536, "checkpoint_every": 512, "max_steps": 20,
+                                 "eval_episodes": 8, "demo_episodes": 8,
+                                 "demo_max_steps": 20}})
+
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """A train-expert run of 1536 frames stopped after its 1024-frame checkpoint, with only
+    what an interrupted run keeps (config.yaml, checkpoints/, tb/)."""
+    from neural_samm.jobs.deep_expert import train_deep_expert
+    from neural_samm.rl import deep as dqn_module
+
+    out = tmp_path_factory.mktemp("interrupted") / "m"
+    real = dqn_module.train_dqn
+    dqn_module.train_dqn = lambda *a, **k: real(*a, **k, stop_after_frames=1024)
+    try:
+        train_deep_expert(_resume_cfg(), out, progress=False)
+    finally:
+        dqn_module.train_dqn = real
+    for p in out.iterdir():
+        if p.is_file() and p.name != "config.yaml":
+            p.unlink()
+    return out
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _refused_resume(interrupted, tmp_path, capsys, overrides, edit=None):
+    import shutil
+
+    from neural_samm.cli import main
+
+    m = tmp_path / "m"
+    shutil.copytree(interrupted, m)
+    if edit is not None:
+        edit(m)
+    before = _tree(m)
+    capsys.readouterr()
+    rc = main(["train-expert", "--quiet", "--config", str(interrupted / "config.yaml"),
+               "--out", str(m), "--resume", *overrides])
+    err = "\n".join(ln for ln in capsys.readouterr().err.strip().splitlines()
+                    if not ln.startswith("neural-samm train-expert: "))  # the job's banner
+    assert rc == 2 and err.startswith("neural-samm: --resume: ")
+    assert _tree(m) == before and sorted(p.name for p in tmp_path.iterdir()) == ["m"]
+    return err
+
+
+@pytest.mark.parametrize(("override", "line"), [
+    ("env.slip=0.2", "env.slip: 0.2, but {m} was trained with 0.0 ({m}/config.yaml)"),
+    ("true_weights=[0,0,0,-1,1]", "true_weights: [0.0, 0.0, 0.0, -1.0, 1.0], but {m} was "
+                                  "trained with [1.0, 0.0, 0.0, -1.0, 0.0]"),
+    ("adversary.mode=q", "adversary.mode: 'q', but {m} was trained with 'value'"),
+    ("seed=3", "seed: 3, but {m} was trained with 0"),
+    ("dqn.obs=image", "dqn.obs: 'image', but {m} was trained with 'coords'"),
+    ("dqn.num_envs=8", "dqn.num_envs: 8, but {m} was trained with 16"),
+    ("dqn.max_steps=30", "dqn.max_steps: 30, but {m} was trained with 20"),
+    ("dqn.lr=0.01", "dqn.lr: 0.01, but {m} was trained with 0.001"),
+    ("dqn.preset=cartpole", "dqn.init_random_frames: 1024, but {m} was trained with 512"),
+    ("dqn.frames=768", "dqn.frames: 768 is fewer than the 1024 frames "
+                       "{m}/checkpoints/dqn_checkpoint.pt holds; resume with dqn.frames >= 1024"),
+])
+def test_a_resume_that_changes_what_the_checkpoint_was_trained_on_is_refused(
+        interrupted, tmp_path, capsys, override, line):
+    err = _refused_resume(interrupted, tmp_path, capsys, [override])
+    assert line.format(m=tmp_path / "m") in err
+
+
+def _checkpoint_edit(fn):
+    def edit(m):
+        path = m / "checkpoints" / "dqn_checkpoint.pt"
+        d = torch.load(path, weights_only=True)
+        fn(d)
+        torch.save(d, path)
+    return edit
+
+
+def _nan_weights(d):
+    k = next(iter(d["q_network"]))
+    d["q_network"][k] = torch.full_like(d["q_network"][k], NAN)
+
+
+@pytest.mark.parametrize(("edit", "what"), [
+    (_checkpoint_edit(lambda d: d.__setitem__("frames", -256)), "frames is -256"),
+    (_checkpoint_edit(lambda d: d.__setitem__("frames", 10**9)), "frames is 1000000000, "
+                                                                "beyond the 1536 frames"),
+    (_checkpoint_edit(_nan_weights), "q_network.net.0.weight holds NaN or inf"),
+    (_checkpoint_edit(lambda d: d["rng_adversary"].append(d["rng_torch"])),
+     "holds 2 adversary generator states; this run's adversary has 1"),
+    (_checkpoint_edit(lambda d: d.pop("replay_buffer")), "not a checkpoint written by "
+                                                         "neural-samm: it has no replay_buffer"),
+    (lambda m: (m / "checkpoints" / "dqn_checkpoint.pt").write_bytes(b"\x80\x02garbage"),
+     "not a checkpoint written by neural-samm"),
+])
+def test_a_broken_checkpoint_is_refused_naming_it_and_nothing_is_written(
+        interrupted, tmp_path, capsys, edit, what):
+    err = _refused_resume(interrupted, tmp_path, capsys, [], edit)
+    path = tmp_path / "m" / "checkpoints" / "dqn_checkpoint.pt"
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"neural-samm: --resume: {path}: ") and what in err
+
+
+def test_a_resume_without_the_model_directory_config_is_refused(interrupted, tmp_path, capsys):
+    err = _refused_resume(interrupted, tmp_path, capsys, [],
+                          lambda m: (m / "config.yaml").unlink())
+    assert f"{tmp_path / 'm'}/config.yaml: missing" in err
+
+
+def test_a_resume_may_change_what_happens_after_training(interrupted, tmp_path):
+    import shutil
+
+    import yaml
+
+    from neural_samm.cli import main
+
+    m = tmp_path / "m"
+    shutil.copytree(interrupted, m)
+    rc = main(["train-expert", "--quiet", "--config", str(interrupted / "config.yaml"),
+               "--out", str(m), "--resume", "dqn.frames=1536", "dqn.demo_episodes=4",
+               "dqn.eval_episodes=4"])
+    assert rc == 0
+    card = yaml.safe_load((m / "card.yaml").read_text())
+    assert card["metrics"]["frames"] == 1536 and card["metrics"]["demos"]["episodes"] == 4
+    assert yaml.safe_load((m / "config.yaml").read_text())["dqn"]["demo_episodes"] == 4

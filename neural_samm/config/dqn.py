@@ -10,17 +10,29 @@ the DQN's seed is the experiment's) and the train-expert job's own keys.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from itertools import pairwise
 from types import MappingProxyType
 from typing import Annotated, Any, ClassVar, Literal, get_args
 
-from pydantic import Field, ValidationInfo, create_model, field_validator
+from pydantic import Field, ValidationInfo, create_model, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from .base import ConfigModel
-from .fields import Bool, Float, NonNegInt, PosInt, listed
+from .errors import Issues
+from .fields import (
+    MAX_EPISODES,
+    MAX_LAYERS,
+    MAX_PARAMETERS,
+    MAX_STEPS,
+    Bool,
+    Float,
+    NonNegInt,
+    PosInt,
+    listed,
+)
 
-__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "PRESETS", "ROBUST_KINDS",
-           "TARGET_UPDATES",
+__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "MAX_BUFFER_BYTES",
+           "MAX_DQN_FRAMES", "MAX_Q_PARAMETERS", "PRESETS", "ROBUST_KINDS", "TARGET_UPDATES",
            "DQNConfig", "DQNSectionConfig"]
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
@@ -36,6 +48,28 @@ DQN_PRESETS: tuple[str, ...] = get_args(DQNPreset)
 DQNGridObs = Literal["coords", "image"]
 DQN_GRID_OBS: tuple[str, ...] = get_args(DQNGridObs)
 Probability = Annotated[Float, Field(ge=0, le=1)]
+
+# Upper bounds of what a deep expert may ask for: about a day of the 2-core, 24 GiB machine
+# the project is measured on (docs/reliability.md, "Resume and checkpoints"). The grid preset
+# collects and learns ~3,000 frames/s on one core (models/grid_critic_dqn: 20,480 frames in
+# 6.3 s), one phase of 32 updates of 128 samples ~57 ms (~7e4 samples/s, rl/deep/learner.py).
+#: the largest Q-network a config or a model card may ask for (200 MB of float32 weights),
+#: and its most hidden layers: the package's network limits (config/fields.py)
+MAX_Q_PARAMETERS = MAX_PARAMETERS
+MAX_Q_LAYERS = MAX_LAYERS
+#: environment frames of one run (~9 h at the grid preset's rate)
+MAX_DQN_FRAMES = 100_000_000
+MAX_BUFFER_SIZE = 10_000_000
+#: the replay buffer's memory on the env's observations (checked by the train-expert job)
+MAX_BUFFER_BYTES = 8 * 2**30
+MAX_BATCH_SIZE = 100_000
+MAX_UPDATES_PER_BATCH = 10_000
+#: samples one training phase draws at once (batch_size * updates_per_batch)
+MAX_PHASE_SAMPLES = 10_000_000
+#: minibatch samples of a whole run (updates * batch_size; ~1.7 days at ~7e4 samples/s)
+MAX_TRAINED_SAMPLES = 10_000_000_000
+#: steps of one evaluation or recording (episodes * steps per episode)
+MAX_RECORDED_STEPS = 10_000_000
 
 
 class DQNConfig(ConfigModel):
@@ -56,18 +90,22 @@ class DQNConfig(ConfigModel):
 
     section: ClassVar[str] = "DQNConfig"
 
-    frames: PosInt = Field(50_000, description="total environment frames; rounded up to a "
-                                               "whole number of batches")
-    frames_per_batch: PosInt = Field(256, description="frames collected between two training "
-                                     "phases (SB3's train_freq); a multiple of the env's "
-                                     "batch size")
-    init_random_frames: NonNegInt = Field(1024, description="frames of uniformly random "
-                                          "actions before learning starts (SB3's "
-                                          "learning_starts); a multiple of frames_per_batch")
-    buffer_size: PosInt = Field(100_000, description="replay-buffer capacity (transitions)")
-    batch_size: PosInt = Field(64, description="minibatch size of one gradient update")
-    updates_per_batch: PosInt = Field(128, description="gradient updates after each batch "
-                                      "(SB3's gradient_steps)")
+    frames: PosInt = Field(50_000, le=MAX_DQN_FRAMES, description="total environment frames; "
+                           "rounded up to a whole number of batches; at least one batch and "
+                           "enough to start learning")
+    frames_per_batch: PosInt = Field(256, le=1_000_000, description="frames collected between "
+                                     "two training phases (SB3's train_freq); a multiple of "
+                                     "the env's batch size")
+    init_random_frames: NonNegInt = Field(1024, le=MAX_DQN_FRAMES, description="frames of "
+                                          "uniformly random actions before learning starts "
+                                          "(SB3's learning_starts); a multiple of "
+                                          "frames_per_batch")
+    buffer_size: PosInt = Field(100_000, le=MAX_BUFFER_SIZE,
+                                description="replay-buffer capacity (transitions)")
+    batch_size: PosInt = Field(64, le=MAX_BATCH_SIZE, description="minibatch size of one "
+                               "gradient update; at most buffer_size")
+    updates_per_batch: PosInt = Field(128, le=MAX_UPDATES_PER_BATCH, description="gradient "
+                                      "updates after each batch (SB3's gradient_steps)")
     lr: Float = Field(2.3e-3, gt=0, description="Adam learning rate")
     gamma: Probability = Field(0.99, description="discount factor")
     double_dqn: Bool = Field(True, description="the double-DQN target (van Hasselt et al. "
@@ -85,8 +123,9 @@ class DQNConfig(ConfigModel):
     eps_frames: PosInt = Field(8_000, description="frames over which epsilon decays linearly")
     hidden: Annotated[tuple[PosInt, ...],
                       listed("a non-empty list of layer widths, e.g. [256, 256]",
-                             min_length=1)] = Field(
-        (256, 256), description="hidden layer widths of the Q-network (MLP, or the CNN's head)")
+                             min_length=1), Field(max_length=MAX_Q_LAYERS)] = Field(
+        (256, 256), description="hidden layer widths of the Q-network (MLP, or the CNN's "
+                                "head); at most 50M parameters")
     max_grad_norm: Annotated[Float, Field(gt=0)] | None = Field(
         10.0, description="clip the gradient norm to this (null: no clipping)")
     checkpoint_every: PosInt | None = Field(
@@ -118,6 +157,49 @@ class DQNConfig(ConfigModel):
                                       "frames_per_batch ({batch})",
                                       {"value": value, "batch": batch})
         return value
+
+    @field_validator("hidden")
+    @classmethod
+    def _network_size(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        # the hidden layers alone (one input, one action): the train-expert job sizes the
+        # whole network on its env's observations too
+        widths = (1, *value, 1)
+        size = sum(a * b + b for a, b in pairwise(widths))
+        if size > MAX_Q_PARAMETERS:
+            raise PydanticCustomError("config_size", "{value} makes a Q-network of more than "
+                                      "{size} parameters; at most {limit}",
+                                      {"value": str(list(value)), "size": f"{size:,}",
+                                       "limit": f"{MAX_Q_PARAMETERS:,}"})
+        return value
+
+    @model_validator(mode="after")
+    def _work(self) -> DQNConfig:
+        issues = Issues(in_field=False)
+        start = max(self.init_random_frames, self.batch_size)  # the first training phase
+        if self.frames < self.frames_per_batch:
+            issues.add(("frames",), f"{self.frames} is below one collector batch "
+                                    f"(frames_per_batch {self.frames_per_batch}); at least "
+                                    f"{self.frames_per_batch}")
+        elif self.total_frames < start:
+            issues.add(("frames",), f"{self.frames} ends before learning starts (after "
+                                    f"init_random_frames {self.init_random_frames} and one "
+                                    f"minibatch of {self.batch_size}): the network would never "
+                                    f"be trained; at least {start}")
+        if self.batch_size > self.buffer_size:
+            issues.add(("batch_size",), f"{self.batch_size} is more than the replay buffer "
+                                        f"holds (buffer_size {self.buffer_size})")
+        phase = self.batch_size * self.updates_per_batch
+        if phase > MAX_PHASE_SAMPLES:
+            issues.add(("updates_per_batch",), f"{self.updates_per_batch} updates of "
+                       f"{self.batch_size} samples draw {phase:,} samples per phase; at most "
+                       f"{MAX_PHASE_SAMPLES:,}")
+        work = self.total_frames // self.frames_per_batch * phase
+        if work > MAX_TRAINED_SAMPLES:
+            issues.add(("frames",), f"{self.frames} frames train on {work:,} minibatch samples "
+                       f"(updates_per_batch x batch_size per batch); at most "
+                       f"{MAX_TRAINED_SAMPLES:,} (about a day)")
+        issues.raise_any()
+        return self
 
     @property
     def total_frames(self) -> int:
@@ -194,14 +276,32 @@ class _DQNSection(ConfigModel):
 
     preset: DQNPreset = Field("auto", description="the DQNConfig preset the hyper-parameters "
                               "start from; auto: cartpole on env.kind cartpole, else grid")
-    num_envs: PosInt = Field(16, description="batched grid sub-environments (grids only)")
+    num_envs: PosInt = Field(16, le=1_000_000, description="batched grid sub-environments "
+                             "(grids only); divides frames_per_batch")
     obs: DQNGridObs = Field("coords", description="what a grid expert observes (grids only)")
-    max_steps: PosInt = Field(100, description="steps per grid episode (grids only)")
-    eval_episodes: PosInt = Field(200, description="evaluation episodes under each attack")
-    demo_episodes: PosInt = Field(256, description="recorded demonstrations")
-    demo_max_steps: PosInt = Field(100, description="steps per recorded demonstration")
+    max_steps: PosInt = Field(100, le=MAX_STEPS, description="steps per grid episode (grids "
+                                                            "only)")
+    eval_episodes: PosInt = Field(200, le=MAX_EPISODES, description="evaluation episodes "
+                                  "under each attack; times max_steps at most 10^7")
+    demo_episodes: PosInt = Field(256, le=MAX_EPISODES, description="recorded "
+                                  "demonstrations; times demo_max_steps at most 10^7")
+    demo_max_steps: PosInt = Field(100, le=MAX_STEPS,
+                                   description="steps per recorded demonstration")
     demo_epsilon: Probability = Field(0.05, description="the recorded expert acts "
                                                         "epsilon-greedily with this epsilon")
+
+    @model_validator(mode="after")
+    def _recorded_steps(self) -> _DQNSection:
+        issues = Issues(in_field=False)
+        for episodes, steps in (("eval_episodes", "max_steps"),
+                                ("demo_episodes", "demo_max_steps")):
+            n = getattr(self, episodes) * getattr(self, steps)
+            if n > MAX_RECORDED_STEPS:
+                issues.add((episodes,), f"{getattr(self, episodes):,} episodes of up to "
+                           f"{getattr(self, steps):,} steps (dqn.{steps}) are {n:,} steps; at "
+                           f"most {MAX_RECORDED_STEPS:,}")
+        issues.raise_any()
+        return self
 
     def resolved_preset(self, env: Any) -> str:
         """``preset`` with ``auto`` resolved by the env kind (an ``EnvConfig``)."""

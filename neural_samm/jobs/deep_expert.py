@@ -33,6 +33,7 @@ shipped in ``models/``).
 from __future__ import annotations
 
 import datetime
+import math
 import os
 import platform
 import shlex
@@ -45,14 +46,15 @@ import yaml
 from torch import Tensor, nn
 
 from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
-from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config
+from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config, load_config
+from ..config.dqn import MAX_BUFFER_BYTES, MAX_Q_PARAMETERS
+from ..config.errors import shown
 from ..data import Demonstrations, record_demonstrations, save_demonstrations
 from ..rng import isolated
 from .build import Problem, build_problem, require_own_expert
 from .io import atomic_write_text, write_json
 from .model_dir import (
     GRID_FILES,
-    MAX_Q_PARAMETERS,
     MODEL_FILES,
     LoadedExpert,
     ModelDirError,
@@ -69,7 +71,6 @@ __all__ = [
     "load_deep_expert",
     "train_deep_expert",
 ]
-
 
 
 def _family(cfg: ExperimentConfig) -> str:
@@ -172,6 +173,74 @@ def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
                           cfg.name)
 
 
+def _check_sizes(cfg: ExperimentConfig, problem: Problem | None, dqn_cfg) -> None:
+    """The Q-network (sized on PyTorch's ``meta`` device) and the replay buffer on this
+    env's observations: at most :data:`MAX_Q_PARAMETERS` and :data:`MAX_BUFFER_BYTES`."""
+    from ..rl.deep import make_q_network
+
+    obs = [4] if problem is None else \
+        list(problem.grid.observe(torch.tensor(0), cfg.dqn.obs).shape)
+    with torch.device("meta"):
+        size = sum(p.numel() for p in make_q_network(obs, 2 if problem is None else 4,
+                                                     dqn_cfg.hidden).parameters())
+    issues = []
+    if size > MAX_Q_PARAMETERS:
+        issues.append(f"dqn.hidden: {list(dqn_cfg.hidden)} on {obs} observations makes a "
+                      f"Q-network of {size:,} parameters; at most {MAX_Q_PARAMETERS:,}")
+    need = dqn_cfg.buffer_size * (8 * math.prod(obs) + 64)  # two float32 observations
+    if need > MAX_BUFFER_BYTES:
+        issues.append(f"dqn.buffer_size: {dqn_cfg.buffer_size:,} transitions of {obs} "
+                      f"observations take ~{need / 2**30:.1f} GiB; at most "
+                      f"{MAX_BUFFER_BYTES // 2**30} GiB")
+    if issues:
+        raise ConfigError(issues, cfg.name)
+
+
+def _trained_on(cfg: ExperimentConfig) -> dict:
+    """The keys that decide what a checkpoint holds, flattened (``env.slip``): ``seed``,
+    ``env``, ``true_weights`` (and the true reward's features), ``adversary``, a family's
+    ``layouts``, ``dqn.num_envs`` / ``obs`` / ``max_steps`` and every resolved DQN
+    hyper-parameter but ``frames``. A resume may change the rest: ``dqn.frames`` upward
+    (:func:`~neural_samm.rl.deep.checkpoint.read_for_resume`), the evaluation and
+    demonstration keys, and the sections train-expert does not read."""
+    d = config_to_dict(cfg)
+    keys = {"seed": cfg.seed, "true_weights": d["true_weights"]}
+    for section in ("env", "adversary") + (("layouts",) if cfg.env.is_family else ()):
+        keys.update({f"{section}.{k}": v for k, v in d[section].items()})
+    if cfg.env.kind != "cartpole":
+        keys["features.true_kind"] = cfg.features.resolved_true_kind(cfg.env)
+    keys.update({f"dqn.{k}": getattr(cfg.dqn, k) for k in ("num_envs", "obs", "max_steps")})
+    keys.update({f"dqn.{k}": list(v) if isinstance(v, tuple) else v
+                 for k, v in _dqn_config(cfg).model_dump().items() if k not in ("frames", "seed")})
+    return keys
+
+
+def _check_resume(cfg: ExperimentConfig, out: Path, dqn_cfg) -> None:
+    """Refuse to resume ``out``'s checkpoint with ``cfg`` unless it was trained with the same
+    :func:`_trained_on` keys (``out/config.yaml``) and the checkpoint itself passes
+    :func:`~neural_samm.rl.deep.checkpoint.read_for_resume`: one line per key or the
+    checkpoint's problem, before anything is written."""
+    from ..rl.deep.checkpoint import CHECKPOINT_NAME, CheckpointError, read_for_resume
+
+    recorded = out / "config.yaml"
+    if not recorded.is_file():
+        raise ConfigError([f"{recorded}: missing, so what the checkpoint was trained with "
+                           "is unknown; start again with --overwrite"], "--resume")
+    before, now = _trained_on(load_config(recorded)), _trained_on(cfg)
+    changed = [f"{k}: {shown(now.get(k))}, but {out} was trained with {shown(before.get(k))} "
+               f"({recorded}); resume with the same value, or start again with --overwrite"
+               for k in {**before, **now} if before.get(k) != now.get(k)]
+    if changed:
+        raise ConfigError(changed, "--resume")
+    try:
+        read_for_resume(out / "checkpoints" / CHECKPOINT_NAME, dqn_cfg, torch.device("cpu"),
+                        keys="dqn.")
+    except CheckpointError as exc:
+        raise ConfigError([str(exc)], "--resume") from None
+    except ConfigError as exc:  # its lines name the keys
+        raise ConfigError(exc.errors, "--resume") from None
+
+
 def _versions() -> dict:
     import gymnasium
     import tensordict
@@ -250,10 +319,17 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         cfg: the config (e.g. ``configs/expert_grid_critic.yaml``).
         out_dir: the model directory (created).
         resume: continue from ``out_dir/checkpoints`` (same result as an uninterrupted run).
+            Refused (:func:`_check_resume`, nothing written) when ``cfg`` differs from
+            ``out_dir/config.yaml`` in what training depends on, or the checkpoint cannot
+            be resumed from; ``config.yaml`` is rewritten once training is done.
         progress: show progress bars.
         command: the command line recorded in ``card.yaml`` (default: this process's).
+
+    Raises:
+        ConfigError: a refused config, or a refused resume (module docs).
     """
     from ..rl.deep import train_dqn
+    from ..rl.deep.checkpoint import CHECKPOINT_NAME, CheckpointError
 
     torch.set_num_threads(1)
     require_own_expert(cfg, "train-expert")
@@ -273,13 +349,24 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
         raise ConfigError([f"dqn.num_envs: {cfg.dqn.num_envs} must divide the preset's "
                            f"frames_per_batch ({dqn_cfg.frames_per_batch})"], cfg.name)
+    _check_sizes(cfg, problem, dqn_cfg)
     out = Path(out_dir)
+    resuming = resume and (out / "checkpoints" / CHECKPOINT_NAME).exists()
+    if resuming:
+        _check_resume(cfg, out, dqn_cfg)
     out.mkdir(parents=True, exist_ok=True)
-    dump_config(cfg, out / "config.yaml")
+    if not resuming:
+        dump_config(cfg, out / "config.yaml")
     batch = cfg.dqn.num_envs
-    result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
-                       adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
-                       checkpoint_dir=out / "checkpoints", resume=resume, progress=progress)
+    try:
+        result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
+                           adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
+                           checkpoint_dir=out / "checkpoints", resume=resume,
+                           progress=progress)
+    except CheckpointError as exc:  # found once the learner is built; nothing written yet
+        raise ConfigError([str(exc)], "--resume") from None
+    if resuming:  # the config of what the directory now holds
+        dump_config(cfg, out / "config.yaml")
     q_network = result.q_network.eval()
     metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
                "frames_per_second": result.frames_per_second,

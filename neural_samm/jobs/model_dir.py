@@ -33,6 +33,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config import ConfigError, ExperimentConfig, config_to_dict, load_config, parse_config
+from ..config.dqn import MAX_Q_LAYERS, MAX_Q_PARAMETERS
 from ..config.errors import shown
 from ..config.yaml_io import load_yaml
 from ..data import Demonstrations, load_demonstrations
@@ -44,8 +45,6 @@ __all__ = ["GRID_FILES", "MAX_Q_PARAMETERS", "MODEL_FILES", "LoadedExpert", "Mod
 
 MODEL_FILES = ("card.yaml", "config.yaml", "metrics.json", "q_network.pt", "demos.pt")
 GRID_FILES = ("policy.pt", "adversary_kernel.pt")
-#: the largest Q-network a model directory may describe (200 MB of float32 weights)
-MAX_Q_PARAMETERS = 50_000_000
 
 
 class ModelDirError(ValueError):
@@ -113,7 +112,7 @@ def _network_spec(card: Any, path: Path) -> dict:
     for key, ok in (("obs_shape", lambda v: isinstance(v, list) and 1 <= len(v) <= 3
                      and all(_count(x) for x in v)),
                     ("num_actions", _count),
-                    ("hidden", lambda v: isinstance(v, list) and len(v) <= 16
+                    ("hidden", lambda v: isinstance(v, list) and len(v) <= MAX_Q_LAYERS
                      and all(_count(x) for x in v))):
         if not ok(spec.get(key)):
             raise ModelDirError(f"{path}: q_network.{key} is {spec.get(key)!r}; expected "

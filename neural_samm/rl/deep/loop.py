@@ -85,7 +85,11 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
 
     Raises:
         ValueError: bad arguments, an env without a discrete action spec or
-            ``"observation"``, or a checkpoint that does not match ``config``.
+            ``"observation"``.
+        CheckpointError: (a ``ValueError``) a checkpoint that cannot be resumed from, naming
+            its file (:mod:`.checkpoint`); nothing is written then.
+        ConfigError: (a ``ValueError``) ``config`` differs from the checkpoint's in more than
+            a growing ``frames``.
     """
     cfg = _checked_config(config, resume, checkpoint_dir, stop_after_frames)
     device = torch.device(device)
@@ -97,12 +101,13 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
     with isolated(cfg.seed, cuda=device.type == "cuda"):
         learner = build_learner(env_fn, cfg, adversary=adversary, obs_kind=obs_kind,
                                 device=device, init_q_network=init_q_network)
-        history = History() if saved is None else restore_learner(learner, saved, cfg)
+        history = (History() if saved is None
+                   else restore_learner(learner, saved, cfg, ckpt_path))
         history.selection = Selection.from_state_dict(None if saved is None
                                                       else saved.get("selection"))
         judge = _judge(cfg, env_fn, adversary, learner)
         resumed_from = history.frames
-        logger = None
+        logger = None  # the first thing written, once the checkpoint is checked
         if log_dir is not None:
             from torchrl.record.loggers.tensorboard import TensorboardLogger
             logger = TensorboardLogger(exp_name="dqn", log_dir=str(log_dir))
