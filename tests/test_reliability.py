@@ -262,3 +262,14 @@ def test_a_resume_may_change_what_happens_after_training(interrupted, tmp_path):
     card = yaml.safe_load((m / "card.yaml").read_text())
     assert card["metrics"]["frames"] == 1536 and card["metrics"]["demos"]["episodes"] == 4
     assert yaml.safe_load((m / "config.yaml").read_text())["dqn"]["demo_episodes"] == 4
+
+
+def test_all_zero_features_are_refused_before_the_loop():
+    """Features that are zero in every state: every w gives the zero reward (used to stop
+    inside the loop with "samm stopped before its first weight step")."""
+    from neural_samm.irl import samm_irl
+
+    model = paper_grid().build()
+    phi = torch.zeros(model.num_states, 3, dtype=torch.float64)
+    with pytest.raises(ValueError, match="features are zero in every state"):
+        samm_irl(model, phi, torch.zeros(3, dtype=torch.float64))

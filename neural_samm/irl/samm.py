@@ -93,6 +93,9 @@ def checked_features_and_mu(samdp: TabularSAMDP, features: Tensor, expert_mu: Te
     gamma = samdp.gamma
     if not bool(torch.isfinite(phi).all()) or not bool(torch.isfinite(mu_E).all()):
         raise ValueError("features and expert_mu must be finite (NaN or inf found)")
+    if not bool(phi.any()):
+        raise ValueError("features are zero in every state: every reward w . phi is 0, so "
+                         "there is no reward to recover")
     slack = 1e-6 * (1.0 + phi.abs().max()) / (1.0 - gamma)
     low = phi.min(0).values.clamp(max=0.0) / (1.0 - gamma)
     high = phi.max(0).values.clamp(min=0.0) / (1.0 - gamma)
