@@ -3,6 +3,8 @@ naming what is wrong, or accepted where the input is meaningful (float32 tables)
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -273,3 +275,22 @@ def test_all_zero_features_are_refused_before_the_loop():
     phi = torch.zeros(model.num_states, 3, dtype=torch.float64)
     with pytest.raises(ValueError, match="features are zero in every state"):
         samm_irl(model, phi, torch.zeros(3, dtype=torch.float64))
+
+
+def test_demonstrations_that_never_reach_the_goal_warn():
+    """demos.max_steps=1 from the paper grid's start cells (none is the goal): no recorded
+    episode reaches it, and the run says so (it used to run silently)."""
+    from neural_samm.config import parse_config
+    from neural_samm.jobs.build import build_problem
+    from neural_samm.jobs.experts import train_expert
+    from neural_samm.jobs.pipeline import expert_feature_expectations
+
+    cfg = parse_config({"demos": {"exact": False, "episodes": 20, "max_steps": 1}})
+    problem = build_problem(cfg)
+    expert = train_expert(problem, "uniform", seed=0)
+    with pytest.warns(UserWarning, match="none of the 20 recorded episodes reaches the goal"):
+        expert_feature_expectations(problem, expert, cfg.demos, seed=0)
+    long = cfg.demos.replace(max_steps=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the expert reaches the goal within 50 steps
+        expert_feature_expectations(problem, expert, long, seed=0)

@@ -38,6 +38,7 @@ import os
 import platform
 import shlex
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -379,6 +380,12 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     demos = _record(cfg, problem, kind, q_network, cfg.dqn.demo_episodes,
                     cfg.dqn.demo_max_steps, cfg.seed + 2)
     metrics["demos"] = {"episodes": demos.num_episodes, "steps": demos.num_steps}
+    if problem is not None and not bool(demos.done.any()) and all(
+            ev["success_rate"] == 0 for ev in metrics["evaluation"].values()):
+        warnings.warn(f"the expert never reaches the goal (success 0 under every attack, no "
+                      f"recorded episode within dqn.demo_max_steps={cfg.dqn.demo_max_steps} "
+                      f"ends there; dqn.max_steps={cfg.dqn.max_steps}): its demonstrations "
+                      "show nothing of the goal's reward", UserWarning, stacklevel=2)
     torch.save(q_network.state_dict(), out / "q_network.pt")
     save_demonstrations(demos, out / "demos.pt")
     files = list(MODEL_FILES)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -103,6 +104,11 @@ def expert_feature_expectations(problem: Problem, expert: Expert, demos: DemosCo
     recorded = sample_demonstrations(problem.samdp, policy, expert.kernel,
                                      episodes=demos.episodes, max_steps=demos.max_steps,
                                      seed=seed)
+    goal = problem.grid.goal_state
+    if not bool((recorded.state[recorded.valid] == goal).any()):
+        warnings.warn(f"none of the {demos.episodes} recorded episodes reaches the goal within "
+                      f"demos.max_steps={demos.max_steps} steps: the demonstrations show "
+                      "nothing of the goal's reward", UserWarning, stacklevel=2)
     return empirical_feature_expectations(recorded, problem.features)[1]
 
 
