@@ -146,17 +146,22 @@ def test_best_response_beats_deterministic_on_3x3_kinds(kind, reward_on):
     _check_best_response(m, R, _grid_kernels(g, m, R)[kind], reward_on)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_best_response_beats_deterministic_on_random_samdps(seed):
+def _random_best_response_case(seed: int):
+    """A random SA-MDP, its reward and a stochastic and a deterministic kernel."""
     rng = np.random.default_rng(900 + seed)
     S, A = int(rng.integers(4, 7)), int(rng.integers(2, 4))
     P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, max_b=3,
                                              terminal=bool(seed % 2))
     m = _build(P, p0, gamma, B, term)
     R = rng.normal(size=S)
-    stochastic = O.random_kernel(rng, B)
-    deterministic = O.deterministic_kernel([rng.choice(b) for b in B], S)
-    for K in (stochastic, deterministic):
+    kernels = (O.random_kernel(rng, B), O.deterministic_kernel([rng.choice(b) for b in B], S))
+    return m, R, kernels
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_best_response_beats_deterministic_on_random_samdps(seed):
+    m, R, kernels = _random_best_response_case(seed)
+    for K in kernels:
         for reward_on in ("true_state", "believed"):
             _check_best_response(m, R, K, reward_on)
 
@@ -166,13 +171,8 @@ def test_frank_wolfe_best_response_beats_deterministic_on_random_samdps(seed):
     """Frank-Wolfe (the solver above DENSE_MAX_STATES states), forced on small problems:
     against the brute force over every deterministic observation policy, and its iterates
     only ever improve J."""
-    rng = np.random.default_rng(900 + seed)
-    S, A = int(rng.integers(4, 7)), int(rng.integers(2, 4))
-    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, max_b=3,
-                                             terminal=bool(seed % 2))
-    m = _build(P, p0, gamma, B, term)
-    R = rng.normal(size=S)
-    for K in (O.random_kernel(rng, B), O.deterministic_kernel([rng.choice(b) for b in B], S)):
+    m, R, kernels = _random_best_response_case(seed)
+    for K in kernels:
         for reward_on in ("true_state", "believed"):
             br, _ = _check_best_response(m, R, K, reward_on, restarts=2, method="frank_wolfe")
             assert br.method == "best_response_frank_wolfe"
