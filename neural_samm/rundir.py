@@ -179,6 +179,7 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
     try:
         os.write(fd, f"{os.getpid()}\n".encode())
         os.close(fd)
+        _clean_leftovers(where)
         if resume is not None:
             yield from _in_place(target, earlier=earlier, resume=resume, keep=keep)
             return
@@ -191,6 +192,17 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
         _commit(work, where)
     finally:
         lock.unlink(missing_ok=True)
+
+
+def _clean_leftovers(where: Path) -> None:
+    """Remove the temporary files of atomic writes that a SIGKILL interrupted inside
+    ``where`` (``.FILE.*.tmp``, :func:`neural_samm.atomic.atomic_write`: a resumable job's
+    checkpoint being replaced); the caller holds the lock, so no writer runs. A killed run's
+    ``.NAME.partial-*`` sibling is kept: it holds what the run finished (an ablation's
+    ``cells.partial.jsonl``), for the user to recover or delete."""
+    if where.is_dir():
+        for leftover in where.rglob(".*.tmp"):
+            leftover.unlink(missing_ok=True)
 
 
 def _lock(lock: Path) -> int:

@@ -322,3 +322,24 @@ def test_warnings_are_one_line_on_stderr(tmp_path, capsys):
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1, err
     assert err[0].startswith("neural-samm: UserWarning: the true reward is 0 in every state")
+
+
+def test_leftovers_of_a_killed_writer_are_removed_by_the_next_run(tmp_path):
+    """A SIGKILL during a checkpoint write leaves its temporary file in the resumable run;
+    the next writer (holding the lock) removes it and nothing else; a killed run's hidden
+    partial sibling is kept (it holds what that run finished)."""
+    target = tmp_path / "run"
+    partial = tmp_path / ".run.partial-abc123"
+    partial.mkdir()
+    (partial / "cells.partial.jsonl").write_text("{}\n")
+    ckpt = target / "checkpoints"
+    ckpt.mkdir(parents=True)
+    (target / "config.yaml").write_text("name: run\n")
+    (ckpt / "dqn_checkpoint.pt").write_bytes(b"whole")
+    tmp = ckpt / ".dqn_checkpoint.pt.q1w2e3.tmp"
+    tmp.write_bytes(b"half")
+    with claimed_run_dir(str(target), "run", resume=True,
+                         keep="checkpoints/dqn_checkpoint.pt") as work:
+        assert work == target
+    assert not tmp.exists() and (ckpt / "dqn_checkpoint.pt").read_bytes() == b"whole"
+    assert (partial / "cells.partial.jsonl").is_file()
