@@ -24,6 +24,10 @@ demonstrations, in one run (issue 12; prints JSON).
 imitation runs in its own virtualenv (``bash peers/make_venv.sh imitation``;
 ``peers/imitation_mce.py``), the project's side here; the tables travel as ``.npz`` files.
 
+4. **Speed.** One MCE iteration (soft policy + occupancy) on a 50 x 50 grid, best of 3,
+   the project's infinite-horizon solve against imitation's dense finite-horizon one
+   (``--speed-side``; ``--speed-only`` runs just this).
+
 Run from the repository root::
 
     bash peers/make_venv.sh imitation
@@ -135,6 +139,36 @@ def _realizable(python: str, horizon: int, mce_iter: int, work: Path) -> dict:
             "pcc_ours_vs_imitation": reward_correlation(theirs, phi @ ours.w).pcc}
 
 
+def _iteration_speed(side: int, python: str, repeats: int, work: Path) -> dict:
+    """One MCE iteration (the soft policy of a reward and its discounted occupancy) on a
+    ``side x side`` grid, the project's against imitation's, best of ``repeats`` each.
+    imitation plans over a finite horizon: H = log(1e-10) / log(gamma), where gamma^H
+    reaches the tolerance (1e-10) of the project's infinite-horizon solve."""
+    import math
+    import time
+
+    from neural_samm.rl import soft_value_iteration
+    from neural_samm.samdp import occupancy, random_grid
+    from neural_samm.samdp.torch_env import default_reward
+
+    g = random_grid(side, side, n_danger=max(1, side // 5), seed=0)
+    m, r = g.build(), default_reward(g).double()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        occupancy(m, soft_value_iteration(m, r).policy)
+        best = min(best, time.perf_counter() - t0)
+    horizon = math.ceil(math.log(1e-10) / math.log(m.gamma))
+    eye = np.eye(m.num_states, dtype=np.float32)
+    tables = {"P": m.dense_transitions().numpy(), "R": r.numpy(), "P0": m.initial.numpy(),
+              "gamma": m.gamma, "horizon": horizon, "phi": eye,
+              "occupancy": np.zeros(m.num_states), "mce_iter": 1, "timing": repeats}
+    peer = _peer(python, tables, work, f"speed_{side}")
+    theirs = float(peer["seconds"])
+    return {"side": side, "states": m.num_states, "imitation_horizon": horizon,
+            "neural_samm_s": best, "imitation_s": theirs, "ratio": theirs / best}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--peer", default=str(ROOT / "peers" / ".venv-imitation" / "bin" / "python"))
@@ -142,6 +176,9 @@ def main() -> None:
     p.add_argument("--mce-iter", type=int, default=1000, help="imitation MCEIRL's max_iter")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--adversaries", nargs="+", default=["uniform", "rs", "critic", "optimal"])
+    p.add_argument("--speed-side", type=int, default=50,
+                   help="grid side of the MCE-iteration timing (0: skip it)")
+    p.add_argument("--speed-only", action="store_true", help="only the timing")
     args = p.parse_args()
     if not Path(args.peer).exists():
         sys.exit(f"--peer {args.peer}: not found; run `bash peers/make_venv.sh imitation` first")
@@ -152,6 +189,12 @@ def main() -> None:
     out: dict = {"horizon": args.horizon, "primitives": [], "irl": []}
     with tempfile.TemporaryDirectory(prefix="peers-") as tmp:
         work = Path(tmp)
+        if args.speed_side:
+            out["mce_iteration_speed"] = _iteration_speed(args.speed_side, args.peer, 3, work)
+            print(json.dumps(out["mce_iteration_speed"]), file=sys.stderr, flush=True)
+        if args.speed_only:
+            print(json.dumps(out, indent=2))
+            return
         g = paper_grid()
         out["primitives"].append(_primitives("paper_grid", g.build(),
                                              default_reward(g).double(), args.peer,

@@ -5,8 +5,10 @@ peer side of ``benchmarks/peers_maxent.py``. Runs in the peers' virtualenv
 Usage: ``peers/.venv-imitation/bin/python peers/imitation_mce.py IN.npz OUT.npz``. ``IN``
 holds the dense transitions ``P [S, A, S]``, the state reward ``R [S]``, ``P0 [S]``, ``gamma``,
 ``horizon``, the features ``phi [S, k]`` and the demonstrations' discounted state
-occupancy ``occupancy [S]``. ``OUT`` gets imitation's soft values, policy and occupancy at
-t = 0 (``mce_partition_fh`` / ``mce_occupancy_measures`` with the same discount) and the
+occupancy ``occupancy [S]``. With ``timing = N`` it only times one MCE iteration
+(``mce_partition_fh`` + ``mce_occupancy_measures``), best of N, and writes ``seconds``.
+Otherwise ``OUT`` gets imitation's soft values, policy and occupancy at t = 0
+(``mce_partition_fh`` / ``mce_occupancy_measures`` with the same discount) and the
 per-state reward its ``MCEIRL`` recovers from ``occupancy`` with a linear reward net on phi,
 as released and with its soft policy planned with the same discount (see ``main``).
 """
@@ -31,6 +33,17 @@ def main() -> None:
     env = base_envs.TabularModelPOMDP(
         transition_matrix=d["P"], observation_matrix=d["phi"].astype(np.float32),
         reward_matrix=d["R"], horizon=horizon, initial_state_dist=d["P0"])
+    if int(d.get("timing", 0)):  # one MCE iteration (soft VI + occupancy), best of N
+        import time
+
+        best = float("inf")
+        for _ in range(int(d["timing"])):
+            t0 = time.perf_counter()
+            _, _, pi = mce_irl.mce_partition_fh(env, discount=gamma)
+            mce_irl.mce_occupancy_measures(env, pi=pi, discount=gamma)
+            best = min(best, time.perf_counter() - t0)
+        np.savez(dst, seconds=best)
+        return
     V, _, pi = mce_irl.mce_partition_fh(env, discount=gamma)
     _, Dcum = mce_irl.mce_occupancy_measures(env, pi=pi, discount=gamma)
     rewards = {}
