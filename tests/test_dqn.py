@@ -556,3 +556,13 @@ def test_cartpole_policy_beats_random_by_a_wide_margin():
     assert rand.mean_return < 40  # a random CartPole policy lasts ~22 steps
     assert learned.mean_return >= 4 * rand.mean_return
     assert learned.mean_return >= 100
+
+
+def test_q_network_size_counts_without_allocating():
+    """An MLP's weights and biases, counted by hand: 4 -> 256 -> 256 -> 2."""
+    from neural_samm.rl.deep import make_q_network, q_network_size
+
+    hand = (4 * 256 + 256) + (256 * 256 + 256) + (256 * 2 + 2)
+    assert q_network_size([4], 2, (256, 256)) == hand
+    assert hand == sum(p.numel() for p in make_q_network([4], 2, (256, 256)).parameters())
+    assert q_network_size([100_000], 4, (100_000, 100_000)) > 10**10  # never allocated

@@ -29,6 +29,7 @@ from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
 from ..samdp.operators import (
     HIGH_GAMMA,
     HIGH_GAMMA_DENSE_MAX_STATES,
+    IMPROVEMENT_BACKUPS,
     SparseSolve,
     _check_policy,
     _check_reward,
@@ -71,10 +72,6 @@ class OptimalAdversaryResult:
 #: problems up to this many states use policy iteration (dense solves) by default
 POLICY_ITERATION_MAX_STATES = 500
 SOLVERS = ("auto", "value_iteration", "policy_iteration")
-#: backups of T^pi (Eq. 6) before each improvement of the policy iteration with sparse
-#: evaluations (problems above HIGH_GAMMA_DENSE_MAX_STATES states): a multi-step lookahead,
-#: as :data:`neural_samm.rl.value_iteration.IMPROVEMENT_BACKUPS` for the agent
-IMPROVEMENT_BACKUPS = 100
 
 
 def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
@@ -191,14 +188,14 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
     """Policy iteration for the adversary's MDP (actions = B(s)), the fixed point of Eq. 6;
     exact.
 
-    Up to :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` states each
-    evaluation is a dense solve; beyond, a sparse LU solve
-    (:class:`~neural_samm.samdp.operators.SparseSolve`), and each improvement is taken after
-    :data:`IMPROVEMENT_BACKUPS` backups of T^pi from the evaluated values (a multi-step
-    lookahead, as in :func:`neural_samm.rl.value_iteration._sparse_policy_iteration`: V_nu
-    >= T^pi V_nu, so the backups fall monotonically towards V* and their greedy adversary
-    does at least as well as nu; once they stop lowering V the rounds are one-step). The
-    stopping test is always the one-step test on the evaluated values.
+    Up to :data:`~neural_samm.samdp.operators.HIGH_GAMMA_DENSE_MAX_STATES` states each evaluation is
+    a dense solve; beyond, a sparse LU solve (:class:`~neural_samm.samdp.operators.SparseSolve`),
+    and each improvement is taken after :data:`~neural_samm.samdp.operators.IMPROVEMENT_BACKUPS`
+    backups of T^pi from the evaluated values (a multi-step lookahead, as in
+    :func:`neural_samm.rl.value_iteration._sparse_policy_iteration`: V_nu >= T^pi V_nu, so the
+    backups fall monotonically towards V* and their greedy adversary does at least as well as nu;
+    once they stop lowering V the rounds are one-step). The stopping test is always the one-step
+    test on the evaluated values.
     """
     S = samdp.num_states
     rows = torch.arange(S, device=samdp.device)

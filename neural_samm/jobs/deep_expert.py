@@ -177,13 +177,11 @@ def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
 def _check_sizes(cfg: ExperimentConfig, problem: Problem | None, dqn_cfg) -> None:
     """The Q-network (sized on PyTorch's ``meta`` device) and the replay buffer on this
     env's observations: at most :data:`MAX_Q_PARAMETERS` and :data:`MAX_BUFFER_BYTES`."""
-    from ..rl.deep import make_q_network
+    from ..rl.deep import q_network_size
 
     obs = [4] if problem is None else \
         list(problem.grid.observe(torch.tensor(0), cfg.dqn.obs).shape)
-    with torch.device("meta"):
-        size = sum(p.numel() for p in make_q_network(obs, 2 if problem is None else 4,
-                                                     dqn_cfg.hidden).parameters())
+    size = q_network_size(obs, 2 if problem is None else 4, dqn_cfg.hidden)
     issues = []
     if size > MAX_Q_PARAMETERS:
         issues.append(f"dqn.hidden: {list(dqn_cfg.hidden)} on {obs} observations makes a "

@@ -128,7 +128,7 @@ def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
         FileNotFoundError: a file of :data:`MODEL_FILES` is missing (named).
         ModelDirError: a file cannot be used (named, with the reason; module docs).
     """
-    from ..rl.deep import make_q_network
+    from ..rl.deep import make_q_network, q_network_size
 
     root = Path(model_dir)
     for name in MODEL_FILES:
@@ -138,10 +138,8 @@ def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
     card = _read(card_path, "not a readable YAML model card", _yaml_file)
     spec = _network_spec(card, card_path)
     try:
-        with torch.device("meta"):  # sized before anything is allocated (an edited card)
-            size = sum(p.numel() for p in make_q_network(spec["obs_shape"],
-                                                         spec["num_actions"],
-                                                         spec["hidden"]).parameters())
+        # sized before anything is allocated (an edited card)
+        size = q_network_size(spec["obs_shape"], spec["num_actions"], spec["hidden"])
     except (ValueError, TypeError, RuntimeError) as exc:
         raise ModelDirError(f"{card_path}: q_network is not a network this package builds "
                             f"({_first_line(exc)})") from None

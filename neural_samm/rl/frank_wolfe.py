@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP
-from .linear import LinearModel, observation_gradient
+from .linear import ObservationObjective
 
 __all__ = ["MIN_STEP", "PROGRESS_WINDOW", "frank_wolfe"]
 
@@ -47,7 +47,7 @@ MIN_STEP = 2.0**-20
 
 def frank_wolfe(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
                 start: Tensor, *, steps: int = 500, tol: float = 1e-10,
-                progress_tol: float = 1e-7, model: LinearModel | None = None
+                progress_tol: float = 1e-7, objective: ObservationObjective | None = None
                 ) -> tuple[Tensor, float, Tensor, list[float], float]:
     """Frank-Wolfe ascent of J from the observation policy ``start [S, A]`` (module docs).
 
@@ -61,19 +61,19 @@ def frank_wolfe(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Ten
         tol: stop when the Frank-Wolfe gap is at most ``tol * |J|``.
         progress_tol: stop when the last :data:`PROGRESS_WINDOW` iterations raised J by at
             most ``progress_tol * |J|`` in all.
-        model: the :class:`LinearModel` to evaluate with (built when ``None``).
+        objective: the :class:`~neural_samm.rl.linear.ObservationObjective` of (samdp,
+            kernel, reward_eff) to evaluate with (built when ``None``; share one across
+            starts).
 
     Returns:
         ``(policy [S, A], J, V [S], history, gap)``: the last iterate, its objective and
         values, J after every accepted iteration (the start first) and the last gap.
     """
-    model = model or LinearModel(samdp)
-    p0 = samdp.initial
+    objective = objective or ObservationObjective(samdp, kernel, reward_eff)
 
     def evaluate(pi: Tensor):
-        v, d = model.values_and_occupancy(kernel.believe(pi), reward_eff)
-        grad, d_obs = observation_gradient(kernel, d, model.q_values(v, reward_eff))
-        return float(p0 @ v), grad, d_obs, v
+        J, grad, d_obs, v = objective.gradient(pi)
+        return float(J), grad, d_obs, v
 
     pi = start.to(torch.float64)
     J, grad, d_obs, v = evaluate(pi)

@@ -188,13 +188,20 @@ class ObservationObjective:
         v = v[..., 0]
         return v @ self.samdp.initial, ascent_direction(pi, grad, d_obs), v
 
+    def gradient(self, pi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(J, dJ/dpi [S, A], d_obs [S], V [S])`` of one observation policy ``pi [S, A]``
+        by :class:`LinearModel`'s solves (:func:`observation_gradient`); the per-start step
+        of the loop path and of :func:`~neural_samm.rl.frank_wolfe.frank_wolfe`."""
+        v, d = self.model.values_and_occupancy(self.kernel.believe(pi), self.r)
+        grad, d_obs = observation_gradient(self.kernel, d, self.model.q_values(v, self.r))
+        return self.samdp.initial @ v, grad, d_obs, v
+
     def _loop(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         Js, dirs, vs = [], [], []
         for th in theta:
             pi = torch.softmax(th, 1)
-            v, d = self.model.values_and_occupancy(self.kernel.believe(pi), self.r)
-            grad, d_obs = observation_gradient(self.kernel, d, self.model.q_values(v, self.r))
-            Js.append(self.samdp.initial @ v)
+            J, grad, d_obs, v = self.gradient(pi)
+            Js.append(J)
             dirs.append(ascent_direction(pi, grad, d_obs))
             vs.append(v)
         return torch.stack(Js), torch.stack(dirs), torch.stack(vs)

@@ -26,7 +26,7 @@ from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
 from ..samdp.operators import DENSE_MAX_STATES
 from .frank_wolfe import frank_wolfe
-from .linear import LinearModel, ObservationObjective, ascent_direction
+from .linear import ObservationObjective, ascent_direction
 from .result import PolicyResult
 from .value_iteration import value_iteration
 
@@ -239,8 +239,8 @@ def _frank_wolfe_starts(samdp: TabularSAMDP, kernel: PerturbationKernel, r: Tens
     starts = [clean.policy, uniform][:restarts]
     if init is not None:
         starts[-1] = torch.as_tensor(init, dtype=torch.float64, device=samdp.device)
-    model = LinearModel(samdp)
-    runs = [frank_wolfe(samdp, kernel, r, s, steps=steps, tol=tol, model=model)
+    objective = ObservationObjective(samdp, kernel, r)
+    runs = [frank_wolfe(samdp, kernel, r, s, steps=steps, tol=tol, objective=objective)
             for s in starts]
     b = max(range(len(runs)), key=lambda i: (runs[i][1], -i))
     policy, J, v, hist, _ = runs[b]

@@ -7,6 +7,7 @@ from torch import Tensor
 
 from ..samdp import TabularSAMDP, expected_next_value
 from ..samdp.operators import (
+    IMPROVEMENT_BACKUPS,
     _check_reward,
     _tolerance_reached,
     policy_evaluation_dense,
@@ -22,12 +23,6 @@ __all__ = ["POLICY_ITERATION_MAX_STATES", "value_iteration"]
 #: faster there (slippery grids, one thread: 25 states 8 vs 24 ms, 100 states 10 vs 30 ms;
 #: at 256 states the sweeps win, 67 vs 50 ms, at 400 280 vs 45 ms)
 POLICY_ITERATION_MAX_STATES = 150
-#: Bellman optimality backups before each improvement of the sparse policy iteration (large
-#: problems at a high discount, :func:`_sparse_policy_iteration`). Evaluations taken with 0 /
-#: 30 / 100 / 300 of them at gamma 0.9999 (slip 0 | slip 0.1): 100 x 100 grid 198 / 8 / 3 / 2
-#: | 17 / 8 / 4 / 3; 316 x 316 - / 22 / 8 / 4 | - / 14 / 7 / 5 (at 10^5 states 100 backups
-#: cost about one evaluation, 0.7 s)
-IMPROVEMENT_BACKUPS = 100
 
 
 def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
@@ -124,15 +119,14 @@ def _sparse_policy_iteration(samdp: TabularSAMDP, r: Tensor, max_iter: int) -> T
       each other; Howard's step towards the lowest tied index there kept changing the
       policy for 30+ more evaluations on a 316 x 316 grid, at values equal to a relative
       10^-11.
-    - The improvement is greedy after :data:`IMPROVEMENT_BACKUPS` Bellman optimality
-      backups of the evaluated values (h-greedy policy iteration with h = k + 1, Efroni,
-      Dalal, Scherrer and Mannor 2018, "Beyond the one-step greedy approach in
-      reinforcement learning"): V_pi <= T V_pi, so the backups rise monotonically towards
-      V* and their greedy policy pi' has V_pi' >= T^(k+1) V_pi >= V_pi. Without it a
-      deterministic grid needs about one evaluation per cell of its diameter (198 on
-      100 x 100), since a policy's values carry no information beyond the states from which
-      it reaches the reward. Once the lookahead stops raising V (or changes nothing), the
-      remaining rounds are one-step.
+    - The improvement is greedy after :data:`~neural_samm.samdp.operators.IMPROVEMENT_BACKUPS`
+      Bellman optimality backups of the evaluated values (h-greedy policy iteration with h = k + 1,
+      Efroni, Dalal, Scherrer and Mannor 2018, "Beyond the one-step greedy approach in reinforcement
+      learning"): V_pi <= T V_pi, so the backups rise monotonically towards V* and their greedy
+      policy pi' has V_pi' >= T^(k+1) V_pi >= V_pi. Without it a deterministic grid needs about one
+      evaluation per cell of its diameter (198 on 100 x 100), since a policy's values carry no
+      information beyond the states from which it reaches the reward. Once the lookahead stops
+      raising V (or changes nothing), the remaining rounds are one-step.
 
     The stopping test is the one-step test on V_pi itself (no action better beyond the
     tolerance), so the values returned are those of an optimal policy.

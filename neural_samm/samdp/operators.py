@@ -53,6 +53,13 @@ from .tabular import TabularSAMDP
 
 #: discount from which the operators solve directly instead of sweeping (module docs)
 HIGH_GAMMA = 0.999
+#: backups before each improvement of a policy iteration with sparse evaluations (large
+#: problems at a high discount: the agent's value iteration, Eq. 2, and the optimal
+#: adversary, Eq. 6): a multi-step lookahead. Evaluations taken by value iteration with
+#: 0 / 30 / 100 / 300 of them at gamma 0.9999 (slip 0 | slip 0.1): 100 x 100 grid
+#: 198 / 8 / 3 / 2 | 17 / 8 / 4 / 3; 316 x 316 - / 22 / 8 / 4 | - / 14 / 7 / 5 (at 10^5
+#: states 100 backups cost about one evaluation, 0.7 s)
+IMPROVEMENT_BACKUPS = 100
 #: largest problem solved densely at a high discount (dense [S, A, S] tables: 134 MB at 2048
 #: states and 4 actions); larger ones are solved by a sparse LU factorisation
 HIGH_GAMMA_DENSE_MAX_STATES = 2048
@@ -75,6 +82,7 @@ __all__ = [
     "DENSE_MAX_STATES",
     "HIGH_GAMMA",
     "HIGH_GAMMA_DENSE_MAX_STATES",
+    "IMPROVEMENT_BACKUPS",
     "REWARD_ON",
     "REWARD_ON_RENAMED",
     "FeatureExpectations",

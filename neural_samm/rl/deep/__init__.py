@@ -68,7 +68,7 @@ Examples:
 
 from ..._lazy import lazy_exports
 from .config import LOSS_FUNCTIONS, TARGET_UPDATES, DQNConfig, config_dict
-from .networks import OBS_KINDS, make_q_network
+from .networks import OBS_KINDS, make_q_network, q_network_size
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -82,6 +82,7 @@ __all__ = [
     "evaluate_policy",
     "load_checkpoint",
     "make_q_network",
+    "q_network_size",
     "train_dqn",
 ]
 

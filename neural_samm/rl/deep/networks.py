@@ -10,7 +10,7 @@ from torch import Tensor, nn
 
 from .config import is_int
 
-__all__ = ["OBS_KINDS", "action_count", "make_q_network"]
+__all__ = ["OBS_KINDS", "action_count", "make_q_network", "q_network_size"]
 
 OBS_KINDS = ("auto", "vector", "image")
 
@@ -102,3 +102,13 @@ def action_count(spec) -> int:
         raise ValueError(f"DQN needs a discrete action spec (OneHot or Categorical); got "
                          f"{type(spec).__name__}")
     return int(n)
+
+
+def q_network_size(obs_shape: Sequence[int], num_actions: int,
+                   hidden: Sequence[int] = (256, 256)) -> int:
+    """The parameter count of ``make_q_network(obs_shape, num_actions, hidden)``, built on
+    PyTorch's ``meta`` device so nothing is allocated (a config or a model card can ask for
+    a network far too large to build); raises as :func:`make_q_network` does."""
+    with torch.device("meta"):
+        return sum(p.numel() for p in make_q_network(obs_shape, num_actions,
+                                                     hidden).parameters())
