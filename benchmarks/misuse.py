@@ -2829,6 +2829,13 @@ add("S.symlink_weights.evaluate", "evaluate", "q_network.pt a symlink to /etc/pa
     "refused", _model_case(_symlink_weights, "evaluate", names=("q_network.pt",)))
 
 
+def _atomic_temp(p: Path) -> bool:
+    """``.NAME.*.tmp``: the temporary file of an atomic write (``neural_samm.atomic``), which
+    a SIGKILL can leave beside the intact ``NAME``; the next run into the directory must
+    remove it (checked by ``_sigkill``)."""
+    return p.name.startswith(".") and p.name.endswith(".tmp")
+
+
 def _complete_or_absent(ctx: Ctx, rel: str, job: str) -> tuple[bool, str]:
     """After a SIGKILL: ``rel`` is absent, or every file in it is whole."""
     root = ctx.p(rel)
@@ -2849,7 +2856,7 @@ def _complete_or_absent(ctx: Ctx, rel: str, job: str) -> tuple[bool, str]:
                 torch.load(p, weights_only=True)
         except Exception as e:
             bad.append(f"{p.relative_to(ctx.dir)} ({type(e).__name__})")
-        if p.name.endswith(".tmp"):
+        if p.name.endswith(".tmp") and not _atomic_temp(p):
             bad.append(f"{p.relative_to(ctx.dir)} (a temp file)")
     if job == "train-expert" and (root / "card.yaml").exists():
         good, why = _model_consistent(root)
@@ -2893,6 +2900,9 @@ def _sigkill(job: str, delay: float, *, over_earlier: bool = False):
         again = ctx.cli(*small(job, "--out", "out", *extra[:2], *again_flags), keep=False)
         if again.rc != 0 and good:
             v = ctx.verdict("unclear-error", again, "the next run after the kill failed")
+        left = [p.name for p in ctx.p("out").rglob("*.tmp")] if ctx.p("out").is_dir() else []
+        if left and good:
+            v = ctx.verdict("dir-mixed", again, f"the next run left {left[0]} behind")
         return v
 
     return fn
