@@ -36,6 +36,7 @@ from ..samdp.operators import (
     _tolerance_reached,
     check_reward_on,
 )
+from ..samdp.threads import small_problem_single_threaded
 from ._select import choose, first_best
 from .base import Adversary, require
 
@@ -74,6 +75,7 @@ POLICY_ITERATION_MAX_STATES = 500
 SOLVERS = ("auto", "value_iteration", "policy_iteration")
 
 
+@small_problem_single_threaded
 def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
                             reward_on: str = "true_state", tol: float = 1e-10,
                             max_iter: int = 100_000, solver: str = "auto"

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from ..rl.soft import soft_value_iteration
 from ..samdp import PerturbationKernel, TabularSAMDP, feature_expectations
+from ..samdp.threads import small_problem_single_threaded
 from .samm import checked_features_and_mu
 
 __all__ = ["MCE_OPTIMIZERS", "MCEResult", "mce_irl", "sa_mce_irl"]
@@ -167,6 +168,7 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
                      mus=torch.stack(mus), actual_mus=torch.stack(actual))
 
 
+@small_problem_single_threaded
 def mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
             temperature: float = 1.0, lr: float = 0.1, iterations: int = 500,
             tol: float = 1e-6, optimizer: str = "lbfgs") -> MCEResult:
@@ -176,6 +178,7 @@ def mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
                 optimizer=optimizer)
 
 
+@small_problem_single_threaded
 def sa_mce_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
                adversary_kernel: PerturbationKernel | Tensor | None = None, *,
                temperature: float = 1.0, reward_on: str = "believed", lr: float = 0.1,

@@ -40,6 +40,7 @@ from ..data import empirical_feature_expectations, sample_demonstrations
 from ..rl import PolicyResult
 from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on, feature_expectations
+from ..samdp.threads import small_problem_single_threaded
 from .loop import (
     QP_KINDS,
     SELECTIONS,
@@ -109,6 +110,7 @@ def checked_features_and_mu(samdp: TabularSAMDP, features: Tensor, expert_mu: Te
     return phi, mu_E
 
 
+@small_problem_single_threaded
 def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
              adversary_kernel: PerturbationKernel | Tensor | None = None,
              adversary: Adversary | None = None, inner: str = "best_response",
@@ -211,6 +213,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
                  "initial": initial})
 
 
+@small_problem_single_threaded
 def max_margin_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, **kwargs
                    ) -> IRLResult:
     """Abbeel & Ng's Max-Margin IRL (Algorithm 1): the baseline that ignores the adversary.

@@ -11,9 +11,7 @@ layouts (:mod:`.encoders`).
 
 from __future__ import annotations
 
-import contextlib
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -35,6 +33,7 @@ from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
 from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
 from ..samdp.families import GridFamily, LayoutSplit, ObjectWorldFamily
+from ..samdp.threads import single_threaded
 
 __all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "check_learned_sizes", "family_of",
            "grid_from_config", "layout_grid", "layout_split", "learner_features",
@@ -55,24 +54,6 @@ def grid_from_config(env: EnvConfig) -> GridWorld:
         return ObjectWorld(**spec, objects=tuple(tuple(o) for o in env.objects),
                            n_colours=env.n_colours)
     return GridWorld(**spec)
-
-
-@contextlib.contextmanager
-def single_threaded() -> Iterator[None]:
-    """Run the block on one torch thread (restored afterwards).
-
-    Parallel reductions sum in a thread-dependent order, so a learned encoder trained with
-    2 threads differs in its last bits from one trained with 1, and SAMM-IRL can amplify
-    that into a different recovered reward. Every job and cell runs its numerical work in
-    this block: the same config and seed give the same numbers whatever the caller's thread
-    setting (and the problems here are too small to gain from threads).
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def family_of(cfg: ExperimentConfig) -> GridFamily:

@@ -21,6 +21,7 @@ from torch import Tensor
 
 from ..adversaries import ADVERSARIES, OptimalAdversaryResult, solve_optimal_adversary
 from ..samdp import PolicyValues, TabularSAMDP, policy_evaluation
+from ..samdp.threads import small_problem_single_threaded
 from .learned_adversary import LearnedAdversary
 from .policy_gradient import best_response
 from .result import PolicyResult
@@ -50,6 +51,7 @@ __all__ = [
 ]
 
 
+@small_problem_single_threaded
 def evaluate(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, adversary_kernel=None, *,
              reward_on: str = "true_state") -> PolicyValues:
     """V, Q and the objective E_P0 V of an observation policy under a fixed adversary.

@@ -25,6 +25,7 @@ from torch import Tensor
 from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
 from ..samdp.operators import DENSE_MAX_STATES
+from ..samdp.threads import small_problem_single_threaded
 from .frank_wolfe import frank_wolfe
 from .linear import ObservationObjective, ascent_direction
 from .result import PolicyResult
@@ -174,6 +175,7 @@ def best_of_starts(objective: Objective, starts: list[Tensor], *, steps: int, to
     return theta[b], finals[b], values[b], histories[b], finals
 
 
+@small_problem_single_threaded
 def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
                   reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                   tol: float = 1e-10, seed: int = 0, init: Tensor | None = None,

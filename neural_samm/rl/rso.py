@@ -23,6 +23,7 @@ from torch import Tensor
 
 from ..adversaries import solve_optimal_adversary
 from ..samdp import TabularSAMDP, effective_reward
+from ..samdp.threads import small_problem_single_threaded
 from .linear import LinearModel, observation_gradient
 from .policy_gradient import (
     ascent_direction,
@@ -38,6 +39,7 @@ __all__ = ["RSO_METHODS", "rso_optimize"]
 RSO_METHODS = ("danskin", "alternating")
 
 
+@small_problem_single_threaded
 def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin",
                  reward_on: str = "true_state", restarts: int = 4, steps: int = 500,
                  rounds: int = 20, tol: float = 1e-10, seed: int = 0,

@@ -40,6 +40,7 @@ from torch import Tensor
 from ..rng import numpy_rng
 from ..samdp import TabularSAMDP, policy_evaluation
 from ..samdp.operators import _check_reward, check_reward_on
+from ..samdp.threads import small_problem_single_threaded
 from .result import PolicyResult
 
 __all__ = ["SARSA_DEFAULTS", "SARSA_METHODS", "SarsaResult", "sarsa"]
@@ -150,6 +151,7 @@ def _sampler_rows(support: np.ndarray, weight: np.ndarray) -> tuple[list, list]:
 # ---------------------------------------------------------------- the learner
 
 
+@small_problem_single_threaded
 def sarsa(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
           reward_on: str = "true_state", modified: bool = False,
           episodes: int = SARSA_DEFAULTS["episodes"],

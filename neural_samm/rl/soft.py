@@ -51,6 +51,7 @@ from ..samdp.operators import (
     check_reward_on,
     effective_reward,
 )
+from ..samdp.threads import small_problem_single_threaded
 
 __all__ = ["NEWTON_MAX_STATES", "SOFT_SOLVERS", "SoftResult", "soft_value_iteration"]
 
@@ -80,6 +81,7 @@ class SoftResult:
     iterations: int
 
 
+@small_problem_single_threaded
 def soft_value_iteration(samdp: TabularSAMDP, reward: Tensor,
                          adversary_kernel: PerturbationKernel | Tensor | None = None, *,
                          temperature: float = 1.0, reward_on: str = "believed",

@@ -15,6 +15,7 @@ from ..samdp.operators import (
     use_dense,
     use_sparse,
 )
+from ..samdp.threads import small_problem_single_threaded
 from .result import PolicyResult
 
 __all__ = ["POLICY_ITERATION_MAX_STATES", "value_iteration"]
@@ -25,6 +26,7 @@ __all__ = ["POLICY_ITERATION_MAX_STATES", "value_iteration"]
 POLICY_ITERATION_MAX_STATES = 150
 
 
+@small_problem_single_threaded
 def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
                     max_iter: int = 100_000) -> PolicyResult:
     """Optimal values and a deterministic greedy policy of the clean MDP.

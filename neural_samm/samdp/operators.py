@@ -50,6 +50,7 @@ from torch import Tensor
 
 from .kernel import PROB_ATOL, RENORMALISE_ABOVE, PerturbationKernel
 from .tabular import TabularSAMDP
+from .threads import small_problem_single_threaded
 
 #: discount from which the operators solve directly instead of sweeping (module docs)
 HIGH_GAMMA = 0.999
@@ -332,6 +333,7 @@ def _tolerance_reached(delta: float, gamma: float, tol: float) -> bool:
     return delta * gamma <= tol * (1.0 - gamma) or gamma == 0.0
 
 
+@small_problem_single_threaded
 def policy_evaluation(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
                       adversary_kernel=None, *, reward_on: str = "true_state", tol: float = 1e-10,
                       max_iter: int = 100_000) -> PolicyValues:
@@ -409,6 +411,7 @@ def policy_evaluation_sparse(samdp: TabularSAMDP, policy: Tensor, reward: Tensor
     return PolicyValues(v=v, q=q, value=float(samdp.initial @ v))
 
 
+@small_problem_single_threaded
 def occupancy(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None, *,
               tol: float = 1e-10, max_iter: int = 100_000) -> Tensor:
     """``[S]`` discounted occupancy d = sum_t gamma^t Pr(s_t = s) from P0 under pi o nu.
@@ -455,6 +458,7 @@ def occupancy_sparse(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None)
     return sparse_solve(samdp, kernel.believe(policy)).occupancy(samdp.initial)
 
 
+@small_problem_single_threaded
 def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
                          adversary_kernel=None, *, tol: float = 1e-10,
                          dense: bool | None = None) -> FeatureExpectations:
