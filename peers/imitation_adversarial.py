@@ -24,7 +24,9 @@ Usage: ``peers/.venv-imitation/bin/python peers/imitation_adversarial.py IN.npz 
 reward, ``policy_<...> [S, A]`` the generator's action probabilities at each state's
 observation, ``wall_<...>`` the seconds of that run (building the trainer and training;
 imports and data loading excluded), ``rounds_<...>``; for GAIL also ``reward_max_<...>``;
-and the peers' versions (``versions``, a JSON string).
+and the peers' versions (``versions``, a JSON string). With ``roundtrip = 1`` nothing is
+trained: ``OUT`` gets the tables and trajectories as imitation and seals read them back
+(``_roundtrip``; the export's slow test).
 
 The reward read back:
 
@@ -129,6 +131,27 @@ def _run(d, algo: str, variant: str, work: str) -> dict:
     return out
 
 
+def _roundtrip(d) -> dict:
+    """The export as imitation and seals read it: the environment's tables, and each
+    variant's trajectories flattened into the transitions imitation's trainers consume
+    (``rollout.flatten_trajectories``), for ``tests/test_peers_export.py``."""
+    from imitation.data import rollout
+
+    env = _env(d)
+    out = {"P": np.asarray(env.transition_matrix), "obs": np.asarray(env.observation_matrix),
+           "P0": np.asarray(env.initial_state_dist), "horizon": np.asarray(env.horizon)}
+    for variant in [str(x) for x in d["variants"]]:
+        trajectories = _trajectories(d, variant)
+        flat = rollout.flatten_trajectories(trajectories)
+        out[f"traj_obs_{variant}"] = np.stack([t.obs for t in trajectories])
+        out[f"traj_acts_{variant}"] = np.stack([t.acts for t in trajectories])
+        out[f"flat_obs_{variant}"] = np.asarray(flat.obs)
+        out[f"flat_next_obs_{variant}"] = np.asarray(flat.next_obs)
+        out[f"flat_acts_{variant}"] = np.asarray(flat.acts)
+        out[f"flat_dones_{variant}"] = np.asarray(flat.dones)
+    return out
+
+
 def main() -> None:
     src, dst = sys.argv[1], sys.argv[2]
     d = dict(np.load(src))
@@ -139,6 +162,9 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    if int(d.get("roundtrip", 0)):  # what imitation reads from the export, nothing trained
+        np.savez(dst, **_roundtrip(d))
+        return
     result = {"versions": json.dumps({
         "imitation": imitation.__version__, "seals": seals.__version__,
         "stable_baselines3": stable_baselines3.__version__,
