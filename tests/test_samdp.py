@@ -522,3 +522,26 @@ def test_a_policy_off_by_5e7_is_renormalised_in_the_operators_copy():
     v = policy_evaluation(m, pi, torch.ones(m.num_states, dtype=torch.float64)).v
     assert torch.allclose(v, torch.full_like(v, 1 / (1 - m.gamma)), rtol=1e-9, atol=0)
     assert torch.equal(pi, before)
+
+
+def test_a_radius_beyond_the_grid_gives_the_same_perturbation_sets_and_allocates_nothing():
+    # brute force: B(s) = {s + k * move, clamped to the grid : k = 0..r} for each state
+    def brute(rows, cols, radius):
+        sets = []
+        for r in range(rows):
+            for c in range(cols):
+                cells = {(r, c)}
+                for k in range(1, radius + 1):
+                    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                        cells.add((min(max(r + k * dr, 0), rows - 1),
+                                   min(max(c + k * dc, 0), cols - 1)))
+                sets.append({a * cols + b for a, b in cells})
+        return sets
+
+    def built(radius):
+        m = GridWorld(rows=4, cols=6, goal=(3, 5), initial=((0, 0, 1.0),),
+                      perturb_radius=radius, perturb_goal=True).build()
+        return [set(m.perturb_set[s][m.perturb_mask[s]].tolist()) for s in range(m.num_states)]
+
+    assert built(3) == brute(4, 6, 3)
+    assert built(10**12) == brute(4, 6, 5) == brute(4, 6, 9)

@@ -219,7 +219,9 @@ class GridWorld:
         S = rc.shape[0]
         s = torch.arange(S, device=rc.device)
         cands = [s]
-        for k in range(1, self.perturb_radius + 1):
+        # a shift clamps at the border (_shift), so shifts beyond max(rows, cols) - 1 add no
+        # cell: B(s) is the same set, and a huge radius allocates nothing
+        for k in range(1, min(self.perturb_radius, max(self.rows, self.cols) - 1) + 1):
             cands += [self._shift(rc, k * dr, k * dc) for dr, dc in MOVES]
         ps = torch.stack(cands, 1)  # [S, J]
         J = ps.shape[1]
