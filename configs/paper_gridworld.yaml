@@ -77,6 +77,8 @@ irl:
 reproduce:
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm, max_margin]
+  variants: [as_written]    # also SAMM-IRL as Algorithm 3 is written (irl.qp=max_margin,
+                            # irl.select=last), its own column; [] runs none
   seeds: 3
   sampled_episodes: 500     # Table 3: 500 episodes, 100 steps per trajectory
   sampled_max_steps: 100

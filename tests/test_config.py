@@ -584,6 +584,25 @@ def test_reproduce_section_defaults_and_errors():
         parse_config({"reproduce": {"seeds": 0}})
     with pytest.raises(ConfigError, match=r"irl\.adversary_mode: 'adaptiv' is not one of fixed"):
         parse_config({"irl": {"adversary_mode": "adaptiv"}})
+    # the paper's Algorithm 3 as written runs beside the methods unless turned off
+    from neural_samm.config.jobs import REPRODUCE_VARIANTS
+    from neural_samm.jobs.reproduce import method_runs
+
+    assert parse_config({}).reproduce.variants == ("as_written",)
+    assert REPRODUCE_VARIANTS == {"as_written": {"qp": "max_margin", "select": "last"}}
+    runs = method_runs(parse_config({}, ["irl.iterations=7"]))
+    assert [(r.key, r.method, r.irl.qp, r.irl.select, r.irl.iterations) for r in runs] == [
+        ("samm", "samm", "projection", "closest", 7),
+        ("samm_as_written", "samm", "max_margin", "last", 7),
+        ("max_margin", "max_margin", "projection", "closest", 7)]
+    assert runs[1].label == "samm (Alg. 3 as written)" and runs[0].label == "samm"
+    assert [r.key for r in method_runs(parse_config({}, ["reproduce.variants=[]"]))] == [
+        "samm", "max_margin"]
+    assert [r.key for r in method_runs(parse_config({}, ["reproduce.methods=[max_margin]"]))
+            ] == ["max_margin", "samm_as_written"]
+    with pytest.raises(ConfigError, match=r"reproduce\.variants\[0\]: 'as_writen' is not one "
+                                          r"of as_written; did you mean 'as_written'"):
+        parse_config({}, ["reproduce.variants=[as_writen]"])
 
 
 # --------------------------------------------------------------------------- learned features

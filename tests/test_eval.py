@@ -604,3 +604,35 @@ def test_diagnostics_row():
     assert row["contraction_bound_eps0"] == pytest.approx(3 / math.sqrt(9 + 0.25 * 64))
     assert row["believed_gap"] == pytest.approx(1.0)
     assert row["lemma1_holds"] is True
+
+
+def test_vacuity_of_bounds_hand_worked():
+    from neural_samm.eval.theory import (
+        VACUOUS_RATIO,
+        is_vacuous,
+        largest_feature_gap,
+        lemma1_bound,
+        vacuity_ratio,
+    )
+
+    # a 3-state chain, gamma 0.5; phi rows 5 apart in a line: (0, 0), (3, 4), (6, 8)
+    P = torch.eye(3, dtype=torch.float64).unsqueeze(1)                  # [S, A=1, S]: stay
+    m = TabularSAMDP.from_dense(P, torch.tensor([1.0, 0.0, 0.0]), 0.5, [[0, 1], [1, 2], [2]])
+    phi = [[0.0, 0.0], [3.0, 4.0], [6.0, 8.0]]
+    assert largest_feature_gap(m, phi) == pytest.approx(10.0 / 0.5)     # states 0 and 2
+    # the adversary may show the next state: ||phi(s) - phi(o)|| <= 5 on its pairs
+    shift = torch.tensor([[0.5, 0.5, 0.0], [0.0, 0.5, 0.5], [0.0, 0.0, 1.0]],
+                         dtype=torch.float64)
+    assert largest_feature_gap(m, phi, shift) == pytest.approx(5.0 / 0.5)
+    assert largest_feature_gap(m, phi, torch.eye(3, dtype=torch.float64)) == 0.0
+    # Lemma 1 with L = 2, delta = 3: eps0 = 12 > 10, worse than trivial: vacuous
+    eps0 = lemma1_bound(2.0, 3.0, 0.5)
+    assert vacuity_ratio(eps0, largest_feature_gap(m, phi, shift)) == pytest.approx(1.2)
+    assert is_vacuous(eps0, 10.0) and not is_vacuous(eps0, 20.0)       # 12 / 20 = 0.6
+    # Theorem 3's factor against its trivial 1: 0.6 at d = 8, 3 / sqrt(9.09) at d = 0.6
+    assert not is_vacuous(contraction_bound(3, 0.5, 8.0), 1.0)
+    assert is_vacuous(contraction_bound(3, 0.5, 0.6), 1.0)
+    assert VACUOUS_RATIO == 0.95 and is_vacuous(0.95, 1.0) and not is_vacuous(0.9499, 1.0)
+    assert vacuity_ratio(0.0, 0.0) == 1.0 and math.isinf(vacuity_ratio(1.0, 0.0))
+    with pytest.raises(ValueError, match="features must be"):
+        largest_feature_gap(m, [[0.0], [1.0]])

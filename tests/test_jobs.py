@@ -1,6 +1,7 @@
 """Jobs: the irl job's run directory, config errors, and a short reproduction."""
 
 import json
+import re
 
 import pytest
 import torch
@@ -84,7 +85,10 @@ def test_short_reproduction(tmp_path):
     sampled = json.loads((tmp_path / "summary_sampled.json").read_text())
     assert set(summary) == set(sampled) == {"uniform", "rs", "critic", "optimal"}
     cells = json.loads((tmp_path / "cells.json").read_text())
-    assert len(cells) == 4 * 2 * 2
+    assert len(cells) == 4 * 2 * 3  # adversaries x settings x (samm, as written, max_margin)
+    for setting in (summary, sampled):
+        assert all(list(by) == ["samm", "samm_as_written", "max_margin"]
+                   for by in setting.values())
     grid_phi = feature_table(make_features("paper_grid", build_problem(cfg).grid),
                              build_problem(cfg).grid)
     true_reward = grid_phi @ torch.tensor(cfg.true_weights, dtype=torch.float64)
@@ -122,7 +126,73 @@ def test_short_reproduction(tmp_path):
         assert len(c["distance"]) == c["iterations"] + 1  # the initial policy, then each
     assert result.tables["table1b_default"] in report
     tb = list((tmp_path / "tb").rglob("events.out.tfevents*"))
-    assert len(tb) >= 16
+    assert len(tb) >= 24
+    _check_as_written(cfg, cells, result, report)
+    _check_vacuity(result, report)
+
+
+def _check_as_written(cfg, cells, result, report):
+    """The paper's Algorithm 3 as written is its own method: its cells are a direct
+    samm_irl call with qp=max_margin, select=last on the same problem, and its own rows."""
+    from neural_samm.irl import make_inner_solver, samm_irl
+    from neural_samm.jobs.experts import train_expert
+    from neural_samm.samdp import feature_expectations
+
+    header = result.tables["table1b_default"].splitlines()[0]
+    assert [x.strip() for x in header.split("|")[1:-1]] == [
+        "metric", "adversary", "samm", "paper samm", "samm (Alg. 3 as written)", "max_margin",
+        "paper max_margin"]
+    assert "samm (Alg. 3 as written)" in result.tables["table1b_sampled"]
+    assert "samm (Alg. 3 as written): SAMM-IRL with qp=max_margin, select=last" in report
+    problem = build_problem(cfg)
+    for adv in ("uniform", "critic"):
+        expert = train_expert(problem, adv, seed=cfg.seed, solver="exact")
+        mu_E = feature_expectations(problem.samdp, expert.result.policy, problem.features,
+                                    expert.kernel).believed
+        solver = make_inner_solver(problem.samdp, "best_response", solver="exact",
+                                   reward_on=problem.reward_on, restarts=2, steps=30,
+                                   seed=cfg.seed)
+        direct = samm_irl(problem.samdp, problem.features, mu_E, adversary_kernel=expert.kernel,
+                          inner="best_response", solver=solver,
+                          adversary=problem.adversary(adv), qp="max_margin", select="last",
+                          iterations=4, tol=1e-6, seed=cfg.seed, reward_on=problem.reward_on)
+        (cell,) = [c for c in cells if c["setting"] == "default" and c["adversary"] == adv
+                   and c["method"] == "samm_as_written"]
+        (default,) = [c for c in cells if c["setting"] == "default" and c["adversary"] == adv
+                      and c["method"] == "samm"]
+        assert (cell["qp"], cell["select"]) == ("max_margin", "last")
+        assert (default["qp"], default["select"]) == ("projection", "closest")
+        assert torch.allclose(torch.tensor(cell["w"], dtype=torch.float64), direct.w,
+                              atol=1e-9)
+        assert cell["iterations"] == direct.iterations
+        corr = spearmanr(problem.true_reward, problem.features @ direct.w)[0]
+        assert cell["scc"] == pytest.approx(corr)
+        assert not torch.allclose(torch.tensor(default["w"], dtype=torch.float64), direct.w,
+                                  atol=1e-3)
+
+
+def _check_vacuity(result, report):
+    """The bounds against their trivial maxima, by hand on the paper grid (gamma 0.9, the
+    features of docs/paper_grid.md): the largest one-cell change of phi is a danger cell
+    shown as the boundary cell below it (danger 1 -> 0, boundary 0 -> 1, vertical
+    0.75 -> 1), the largest over any two states the goal vs (1, 1)."""
+    rows = [[x.strip() for x in re.split(r"(?<!\\)\|", line)[2:-1]]
+            for line in result.tables["vacuity"].splitlines()[2:]]
+    eps0 = 1.7677669529663689 / 0.1      # L = lipschitz_bound() of the paper features, delta 1
+    reach = (1 + 1 + 0.25 ** 2) ** 0.5 / 0.1
+    pairs = (1 + 0.75 ** 2 + 0.75 ** 2 + 1 + 1) ** 0.5 / 0.1
+    assert [float(x) for x in rows[1][:3]] == pytest.approx([eps0, reach, eps0 / reach],
+                                                            abs=1e-4)
+    assert rows[1][3] == "True"
+    assert [float(x) for x in rows[2][:3]] == pytest.approx([eps0, pairs, eps0 / pairs],
+                                                            abs=1e-4)
+    assert rows[2][3] == "False"
+    assert [float(x) for x in rows[3][:3]] == pytest.approx([2 * eps0, pairs,
+                                                             2 * eps0 / pairs], abs=1e-4)
+    assert rows[3][3] == "True"
+    bound, trivial = float(rows[0][0]), float(rows[0][1])
+    assert trivial == 1.0 and 0.95 <= bound < 1.0 and rows[0][3] == "True"
+    assert "How far the bounds are from vacuous" in report
 
 
 _G3 = ["env.rows=3", "env.cols=3", "env.goal=[2,2]", "env.danger=[[1,1]]",

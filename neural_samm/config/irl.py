@@ -124,8 +124,12 @@ class IRLConfig(ConfigModel):
                             "iteration: best response to the fixed adversary, or robust (RSO)")
     qp: IRLQP = Field("projection", description="weight update: the max-margin QP or Abbeel & "
                                                 "Ng's projection method")
-    select: IRLSelect = Field("closest", description="the returned iterate: the last, the one "
-                              "whose mu~ came closest to mu~_E, or the mixture")
+    select: IRLSelect = Field(
+        "closest", description="the returned w: the last (Algorithm 3 as written), the one "
+        "whose policy's mu~ came closest to mu~_E, or mixture: sum_i lambda_i w^(i), a convex "
+        "mixture of the weights with Abbeel & Ng's lambda (they mix the policies, not the "
+        "rewards; the optimal policy of the mixed reward is in general not the mixture of "
+        "policies whose mu~ the QP mixed)")
     tol: Float = Field(1e-6, gt=0, description="stop when the margin / distance is below this")
     adversary_mode: IRLAdversaryMode = Field(
         "fixed", description="the observer's adversary: the expert's, held fixed, or "

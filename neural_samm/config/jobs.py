@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import ConfigDict, Field, field_validator, model_serializer, model_validator
 from pydantic_core import PydanticCustomError
@@ -14,7 +14,8 @@ from .features import LEARNED_KEYS, FeaturesConfig
 from .fields import MAX_EPISODES, MAX_ITERATIONS, MAX_STEPS, NonEmptyStr, PosInt, distinct, listed
 from .irl import IRLMethod
 
-__all__ = ["DEFAULT_FEATURE_SETS", "AblateConfig", "FeatureSet", "ReproduceConfig"]
+__all__ = ["DEFAULT_FEATURE_SETS", "REPRODUCE_VARIANTS", "AblateConfig", "FeatureSet",
+           "ReproduceConfig"]
 
 AdversaryKinds = Annotated[tuple[AdversaryKind, ...],
                            listed("a list of adversary kinds",
@@ -23,6 +24,14 @@ IRLMethods = Annotated[tuple[IRLMethod, ...],
                        listed("a list of IRL methods",
                               empty="must be a non-empty list of IRL methods"), distinct]
 
+#: SAMM-IRL variants of the reproduction (``reproduce.variants``): name -> the ``irl`` keys
+#: the variant sets (every other ``irl`` key as configured). ``as_written`` is the paper's
+#: Algorithm 3 as written: the max-margin QP of step 7 and the last w.
+ReproduceVariant = Literal["as_written"]
+REPRODUCE_VARIANTS: dict[str, dict[str, str]] = {
+    "as_written": {"qp": "max_margin", "select": "last"},
+}
+
 
 class ReproduceConfig(ConfigModel):
     """``reproduce``: the grid of the paper reproduction (Table 1b and friends).
@@ -30,7 +39,9 @@ class ReproduceConfig(ConfigModel):
     Every ``adversaries`` x ``methods`` x ``seeds`` cell is run twice: with the ``demos``
     setting of the config (the default: exact expectations) and with sampled
     demonstrations of ``sampled_episodes`` trajectories of ``sampled_max_steps`` steps
-    (the paper's Table 3 sizes).
+    (the paper's Table 3 sizes). Each of ``variants`` adds SAMM-IRL with some ``irl`` keys
+    changed as its own method (key ``samm_<variant>`` in ``summary.json`` and ``cells.json``,
+    its own column of Table 1b).
     """
 
     section: ClassVar[str] = "reproduce"
@@ -38,6 +49,14 @@ class ReproduceConfig(ConfigModel):
     adversaries: AdversaryKinds = Field(("uniform", "rs", "critic", "optimal"),
                                         description="the experts' adversaries")
     methods: IRLMethods = Field(("samm", "max_margin"), description="the IRL methods compared")
+    variants: Annotated[tuple[ReproduceVariant, ...],
+                        listed("a list of SAMM-IRL variants"), distinct] = Field(
+        ("as_written",),
+        description="SAMM-IRL variants run beside methods, each its own method in the "
+                    "tables and metrics (key samm_ and its name: samm_as_written, label "
+                    "'samm (Alg. 3 as written)'): as_written is the paper's "
+                    "Algorithm 3 as written (irl.qp=max_margin, irl.select=last, every other "
+                    "irl key as configured); [] runs none")
     seeds: PosInt = Field(3, le=MAX_ITERATIONS, description="seeds seed..seed+seeds-1")
     sampled_episodes: PosInt = Field(500, le=MAX_EPISODES,
                                      description="demonstrations of the sampled setting "

@@ -15,6 +15,14 @@ Theorem 4 (Eq. 16, 47-48) :func:`iteration_bound`     (iterations of a run)
 
 :func:`perturbation_radius` measures the delta of Lemma 1 for a given adversary kernel.
 All functions take Python numbers or tensors and return Python floats.
+
+A bound can hold and still say nothing: :func:`largest_feature_gap` is the trivial bound on
+a feature-expectation gap (what every policy and adversary meets), and
+:func:`vacuity_ratio` / :func:`is_vacuous` compare a bound with its trivial maximum (1 for
+Theorem 3's contraction factor: a projection on a line through mu~^(i) is never farther
+from mu~_E than mu~^(i)). The rule: a bound is **vacuous** when it is at least
+:data:`VACUOUS_RATIO` (0.95) of its trivial maximum, i.e. it rules out less than 5% of what
+holds anyway.
 """
 
 from __future__ import annotations
@@ -30,17 +38,24 @@ from ..samdp import TabularSAMDP
 from ._checks import as_vector
 
 __all__ = [
+    "VACUOUS_RATIO",
     "IterationBound",
     "believed_gap",
     "contraction_bound",
     "contraction_bound_eps0",
     "diagnostics_row",
+    "is_vacuous",
     "iteration_bound",
+    "largest_feature_gap",
     "lemma1_bound",
     "perturbation_radius",
     "project_on_line",
     "projection_ratio",
+    "vacuity_ratio",
 ]
+
+#: A bound at least this fraction of its trivial maximum is vacuous (:func:`is_vacuous`).
+VACUOUS_RATIO = 0.95
 
 
 # ---------------------------------------------------------------- argument checks
@@ -216,6 +231,74 @@ def perturbation_radius(samdp: TabularSAMDP, kernel, coords) -> float:
     dist = (coords[index] - coords.unsqueeze(1)).norm(dim=-1)     # [S, J]
     dist = dist.masked_fill(kernel.weight.to(samdp.device) <= 0, 0.0)
     return float(dist.max())
+
+
+# ---------------------------------------------------------------- vacuity
+
+def largest_feature_gap(samdp: TabularSAMDP, features, kernel=None) -> float:
+    """The trivial bound on a feature-expectation gap: max ||phi(s) - phi(o)||_2 / (1 - gamma).
+
+    Every discounted feature expectation is 1/(1-gamma) times an average of rows of phi, so
+    the gap between any two of them is at most the largest distance between two rows over
+    (1 - gamma). With ``kernel`` the pairs are (s, o) with nu(o|s) > 0: the bound on Lemma
+    1's ||mu - mu~|| (a policy's actual vs believed expectations under that adversary);
+    without, all pairs of states: the bound on ||mu_E - mu|| for any two policies (what
+    Theorem 4's eps is measured against).
+
+    Args:
+        samdp: the problem (its gamma; normalises ``kernel`` with ``samdp.as_kernel``).
+        features: ``[S, k]`` the feature table phi.
+        kernel: the adversary nu, or ``None`` for all pairs of states.
+
+    Examples:
+        >>> from neural_samm.samdp import TabularSAMDP
+        >>> P = torch.tensor([[[1.0, 0.0]], [[0.0, 1.0]]])  # [S=2, A=1, S=2]
+        >>> m = TabularSAMDP.from_dense(P, torch.tensor([1.0, 0.0]), 0.5, [[0], [1, 0]])
+        >>> phi = [[0.0, 0.0], [3.0, 4.0]]
+        >>> largest_feature_gap(m, phi)  # 5 / (1 - 0.5)
+        10.0
+        >>> largest_feature_gap(m, phi, torch.eye(2))  # nu shows the true state: no gap
+        0.0
+    """
+    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
+    if phi.dim() != 2 or phi.shape[0] != samdp.num_states:
+        raise ValueError(f"features must be [S={samdp.num_states}, k], got "
+                         f"{tuple(phi.shape)}")
+    if not bool(torch.isfinite(phi).all()):
+        raise ValueError("features has non-finite entries")
+    if kernel is None:
+        diameter = float(torch.cdist(phi, phi).max())
+    else:
+        kernel = samdp.as_kernel(kernel)
+        index = kernel.index.to(samdp.device)
+        dist = (phi[index] - phi.unsqueeze(1)).norm(dim=-1)     # [S, J]
+        diameter = float(dist.masked_fill(kernel.weight.to(samdp.device) <= 0, 0.0).max())
+    return diameter / (1.0 - samdp.gamma)
+
+
+def vacuity_ratio(bound, trivial) -> float:
+    """``bound / trivial``: how much of its trivial maximum a bound leaves (>= 1: no better
+    than the trivial bound; ``inf`` for a positive bound on a zero maximum).
+
+    Examples:
+        >>> vacuity_ratio(17.5, 14.0)
+        1.25
+    """
+    bound, trivial = _nonneg(bound, "bound"), _nonneg(trivial, "trivial")
+    if trivial == 0.0:
+        return math.inf if bound > 0 else 1.0
+    return bound / trivial
+
+
+def is_vacuous(bound, trivial, threshold: float = VACUOUS_RATIO) -> bool:
+    """Whether ``bound`` is at least ``threshold`` (default :data:`VACUOUS_RATIO`) of its
+    trivial maximum: it rules out less than ``1 - threshold`` of what holds anyway.
+
+    Examples:
+        >>> is_vacuous(0.9998, 1.0), is_vacuous(0.5, 1.0)
+        (True, False)
+    """
+    return vacuity_ratio(bound, trivial) >= threshold
 
 
 # ---------------------------------------------------------------- Theorem 4

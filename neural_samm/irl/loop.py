@@ -11,8 +11,10 @@ policy for R = w . phi is found and measured) and the weight step:
    the learners' mus: no meaningful w); ``evaluate(w^(i))`` gives pi^(i) and its mu~^(i)
    (steps 8-9); stop when ||mu~_E - mu~^(i)|| <= ``eps`` (step 11);
 3. the result keeps the whole history and reports the w of a **selection rule**: ``last``,
-   ``closest`` (the iterate whose mu~ came closest to mu~_E) or ``mixture`` (Abbeel & Ng's
-   mixed policy, lambda = argmin ||mu~_E - sum_i lambda_i mu~_i|| over the simplex).
+   ``closest`` (the iterate whose mu~ came closest to mu~_E) or ``mixture`` (a mixture of
+   the *weights*, sum_i lambda_i w^(i) with lambda = argmin ||mu~_E - sum_i lambda_i mu~_i||
+   over the simplex; Abbeel & Ng mix the *policies* with these lambda, and the optimal
+   policy of the mixed reward is in general not that mixed policy).
 
 Builders of ``evaluate``: :func:`neural_samm.irl.samm_irl` / :func:`~neural_samm.irl.max_margin_irl`
 (exact or sampled occupancy on a tabular SA-MDP), :func:`~neural_samm.irl.neural.neural_samm_irl`
@@ -113,7 +115,8 @@ class IRLResult:
 
     ``w`` and ``policy`` follow ``select``: ``last`` (the last w with a positive margin),
     ``closest`` (the w whose policy's mu~ came closest to mu~_E) or ``mixture`` (the
-    lambda-weighted w of Abbeel & Ng's mixed policy; ``policy`` is then the lambda-mixture
+    lambda-weighted mixture of the w's, with Abbeel & Ng's lambda, which mix policies:
+    the mixed reward's optimal policy is not the mixed policy; ``policy`` is the lambda-mixture
     of the per-state action distributions, and the mixed policy itself draws pi^(i) with
     probability lambda_i once per episode; tabular policies only).
 

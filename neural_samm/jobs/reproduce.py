@@ -2,19 +2,24 @@
 
 For every adversary of ``reproduce.adversaries`` and seed, the job trains the expert in the
 learner's own model (:func:`~neural_samm.jobs.experts.train_expert`), gives its believed
-feature expectations to every method of ``reproduce.methods`` in two settings:
+feature expectations to every method of ``reproduce.methods`` and every SAMM-IRL variant of
+``reproduce.variants`` (:func:`method_runs`; by default ``samm_as_written``, the paper's
+Algorithm 3 as written: ``irl.qp=max_margin``, ``irl.select=last``) in two settings:
 
 - ``default``: the config's ``demos`` (exact expectations unless configured otherwise);
 - ``sampled``: ``reproduce.sampled_episodes`` demonstrations of
   ``reproduce.sampled_max_steps`` steps (the paper's Table 3 sizes), the learner's
   expectations sampled the same way;
 
-and evaluates the recovered reward (PCC/SCC over states, Table 1b). The run directory gets
+and evaluates the recovered reward (PCC/SCC over states, Table 1b). A run's method key
+(``method`` in ``cells.json``, the method level of the summaries) is the method's name or,
+for a variant, ``samm_<variant>``; every cell also records its ``qp`` and ``select``. The
+run directory gets
 ``config.yaml``, ``summary.json`` (default setting), ``summary_sampled.json``,
 ``cells.json`` (every run's metrics), ``results.md`` (all tables), ``figures/*.png``
 (:mod:`.reproduce_figures`) and TensorBoard events
-under ``tb/<setting>/<adversary>/<method>/seed<k>`` (per-iteration margin, distance, w and
-theorem diagnostics; true and recovered reward heatmaps; hparams).
+under ``tb/<setting>/<adversary>/<method key>/seed<k>`` (per-iteration margin, distance, w
+and theorem diagnostics; true and recovered reward heatmaps; hparams).
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from pathlib import Path
 
 import torch
 
-from ..config import DemosConfig, ExperimentConfig, dump_config
+from ..config import DemosConfig, ExperimentConfig, IRLConfig, dump_config
+from ..config.jobs import REPRODUCE_VARIANTS
 from ..dashboards import RunWriter
 from ..eval import (
     diagnostics_row,
@@ -39,6 +45,7 @@ from ..eval import (
     policy_metrics,
     table2,
 )
+from ..eval.theory import VACUOUS_RATIO, is_vacuous, largest_feature_gap, vacuity_ratio
 from ..rl import value_iteration
 from ..samdp import feature_expectations
 from .build import Problem, build_problem, require_own_expert
@@ -48,7 +55,8 @@ from .pipeline import Outcome, expert_feature_expectations, run_method
 from .pool import run_cells
 from .reproduce_figures import figure_inputs, write_figures
 
-__all__ = ["PAPER_TABLE_1B", "ReproduceResult", "cell_reason", "reproduce"]
+__all__ = ["METHOD_LABELS", "PAPER_TABLE_1B", "MethodRun", "ReproduceResult", "cell_reason",
+           "method_runs", "reproduce"]
 
 #: The paper's Table 1b: metric -> adversary -> method -> (mean, std).
 PAPER_TABLE_1B = {
@@ -60,6 +68,36 @@ PAPER_TABLE_1B = {
             "critic": {"max_margin": (0.62, 0.15), "samm": (0.77, 0.17)}},
 }
 SETTINGS = ("default", "sampled")
+#: Table headers of the method keys that are not a method's own name.
+METHOD_LABELS = {"samm_as_written": "samm (Alg. 3 as written)"}
+
+
+@dataclass(frozen=True)
+class MethodRun:
+    """One method of the reproduction: ``key`` names it in the cells, summaries and tables;
+    ``method`` (an ``irl.method``) runs with ``irl``."""
+
+    key: str
+    method: str
+    irl: IRLConfig
+
+    @property
+    def label(self) -> str:
+        return METHOD_LABELS.get(self.key, self.key)
+
+
+def method_runs(cfg: ExperimentConfig) -> list[MethodRun]:
+    """The methods of a reproduction: each of ``reproduce.methods`` with the config's
+    ``irl``, and each of ``reproduce.variants`` as SAMM-IRL with the variant's ``irl`` keys
+    (:data:`~neural_samm.config.jobs.REPRODUCE_VARIANTS`), listed right after ``samm`` (last
+    when ``samm`` is not among the methods)."""
+    runs = [MethodRun(m, m, cfg.irl) for m in cfg.reproduce.methods]
+    variants = [MethodRun(f"samm_{v}", "samm",
+                          IRLConfig.model_validate({**cfg.irl.model_dump(),
+                                                    **REPRODUCE_VARIANTS[v]}))
+                for v in cfg.reproduce.variants]
+    at = next((i + 1 for i, r in enumerate(runs) if r.key == "samm"), len(runs))
+    return runs[:at] + variants + runs[at:]
 
 
 @dataclass(frozen=True)
@@ -92,15 +130,17 @@ def _settings(cfg: ExperimentConfig) -> dict[str, DemosConfig]:
                                    max_steps=rep.sampled_max_steps)}
 
 
-def _log_run(out_dir: Path, setting: str, problem: Problem, outcome: Outcome, cfg) -> list:
-    """TensorBoard events of one run; returns its per-iteration theorem diagnostics."""
+def _log_run(out_dir: Path, setting: str, problem: Problem, outcome: Outcome,
+             run: MethodRun) -> tuple[list, dict]:
+    """TensorBoard events of one run; returns its per-iteration theorem diagnostics and the
+    trivial bounds they are judged against (:func:`largest_feature_gap`)."""
     samdp, grid = problem.samdp, problem.grid
     k, gamma = problem.features.shape[1], samdp.gamma
     lipschitz = problem.feature_map.lipschitz_bound() or float("nan")
     delta = perturbation_radius(samdp, outcome.expert.kernel, grid.coords())
     hist = outcome.result.history
     rows = []
-    log_dir = out_dir / "tb" / setting / outcome.adversary / outcome.method / f"seed{outcome.seed}"
+    log_dir = out_dir / "tb" / setting / outcome.adversary / run.key / f"seed{outcome.seed}"
     with RunWriter(log_dir) as writer:
         for i, it in enumerate(hist):
             scalars = {"distance": it.distance, "margin": it.margin,
@@ -119,12 +159,15 @@ def _log_run(out_dir: Path, setting: str, problem: Problem, outcome: Outcome, cf
                                    "recovered": outcome.recovered_reward},
                         grid.rows, grid.cols)
         writer.hparams({"setting": setting, "adversary": outcome.adversary,
-                        "method": outcome.method, "seed": outcome.seed, "qp": cfg.irl.qp,
-                        "select": cfg.irl.select, "inner": cfg.irl.inner,
+                        "method": run.key, "seed": outcome.seed, "qp": run.irl.qp,
+                        "select": run.irl.select, "inner": run.irl.inner,
                         "reward_on": problem.reward_on},
                        {"scc": outcome.scc, "pcc": outcome.pcc,
                         "feature_gap": outcome.feature_gap})
-    return rows
+    trivial = {"max_possible_believed_gap": largest_feature_gap(samdp, problem.features,
+                                                                outcome.expert.kernel),
+               "max_possible_gap": largest_feature_gap(samdp, problem.features)}
+    return rows, trivial
 
 
 def _cell(cfg: ExperimentConfig, adversary: str, seed: int, out_dir: str) -> list[dict]:
@@ -135,41 +178,43 @@ def _cell(cfg: ExperimentConfig, adversary: str, seed: int, out_dir: str) -> lis
     records = []
     for setting, demos in _settings(cfg).items():
         mu_E = expert_feature_expectations(problem, expert, demos, seed=seed)
-        for method in cfg.reproduce.methods:
+        for run in method_runs(cfg):
             t0 = time.perf_counter()
             # the paper's tables need no EVD (measured by irl and ablate): keep the demo fast
-            outcome = run_method(problem, expert, mu_E, method, cfg.irl, demos, seed=seed,
+            outcome = run_method(problem, expert, mu_E, run.method, run.irl, demos, seed=seed,
                                  evd=False)
-            diagnostics = _log_run(Path(out_dir), setting, problem, outcome, cfg)
-            record = {"setting": setting, **outcome.metrics(),
+            diagnostics, trivial = _log_run(Path(out_dir), setting, problem, outcome, run)
+            record = {"setting": setting, **outcome.metrics(), "method": run.key,
+                      "qp": run.irl.qp, "select": run.irl.select,
                       "seconds": time.perf_counter() - t0}
-            record["diagnostics"] = _summarise_diagnostics(diagnostics)
+            record["diagnostics"] = _summarise_diagnostics(diagnostics, trivial)
             if setting == "default":
-                record.update(_table_inputs(problem, outcome, cfg))
+                record.update(_table_inputs(problem, outcome, run.key, cfg))
                 record.update(figure_inputs(problem, outcome))
             records.append(record)
     return records
 
 
-def _summarise_diagnostics(rows: list[dict]) -> dict:
+def _summarise_diagnostics(rows: list[dict], trivial: dict) -> dict:
     if not rows:
         return {}
     ratios = [r["projection_ratio"] for r in rows if math.isfinite(r["projection_ratio"])]
     return {"max_projection_ratio": max(ratios) if ratios else float("nan"),
+            "min_contraction_bound": min(r["contraction_bound"] for r in rows),
             "contraction_holds": all(bool(r["contraction_holds"]) for r in rows),
             "eps0": rows[0]["eps0"],
             "max_believed_gap": max(r["believed_gap"] for r in rows),
-            "lemma1_holds": all(bool(r["lemma1_holds"]) for r in rows)}
+            "lemma1_holds": all(bool(r["lemma1_holds"]) for r in rows), **trivial}
 
 
-def _table_inputs(problem: Problem, outcome: Outcome, cfg: ExperimentConfig) -> dict:
+def _table_inputs(problem: Problem, outcome: Outcome, key: str, cfg: ExperimentConfig) -> dict:
     """Table 1a (actual feature expectations) and Table 2 inputs of one default-setting run."""
     samdp, kernel = problem.samdp, outcome.expert.kernel
     expert_policy, learner_policy = outcome.expert.result.policy, outcome.result.policy
     mu_expert = feature_expectations(samdp, expert_policy, problem.features, kernel).actual
     mu_learner = feature_expectations(samdp, learner_policy, problem.features, kernel).actual
     out = {"actual_mu_expert": mu_expert.tolist(), "actual_mu_learner": mu_learner.tolist()}
-    if outcome.adversary == cfg.reproduce.table2_adversary and outcome.method == "samm":
+    if outcome.adversary == cfg.reproduce.table2_adversary and key == "samm":
         goal = problem.grid.goal_state
         reopt = value_iteration(samdp, outcome.recovered_reward).policy
         expert_m = policy_metrics(samdp, expert_policy, problem.true_reward, goal)
@@ -205,18 +250,21 @@ def _summary(cells: list[dict], setting: str) -> dict:
     return summary
 
 
-def _table_1b(summary: dict, methods) -> str:
+def _table_1b(summary: dict, runs: list[MethodRun]) -> str:
+    """Table 1b: a column per method run, the paper's beside each method the paper reports
+    (a variant has no paper column of its own: the paper reports one SAMM-IRL)."""
     rows = []
     for metric in ("scc", "pcc"):
         for adv, by_method in summary.items():
             row = {"metric": metric.upper(), "adversary": adv}
-            for method in methods:
-                s = by_method.get(method)
-                row[method] = "-" if s is None else (
+            for run in runs:
+                s = by_method.get(run.key)
+                row[run.label] = "-" if s is None else (
                     f"{s[f'{metric}_mean']:.2f} ± {s[f'{metric}_std']:.2f}")
-                paper = PAPER_TABLE_1B[metric].get(adv, {}).get(method)
-                row[f"paper {method}"] = ("-" if paper is None
-                                          else f"{paper[0]:.2f} ± {paper[1]:.2f}")
+                if run.key in PAPER_TABLE_1B[metric]["uniform"]:
+                    paper = PAPER_TABLE_1B[metric].get(adv, {}).get(run.key)
+                    row[f"paper {run.key}"] = ("-" if paper is None
+                                               else f"{paper[0]:.2f} ± {paper[1]:.2f}")
             rows.append(row)
     return format_markdown(rows)
 
@@ -254,12 +302,48 @@ def _table_diagnostics(cells: list[dict], k: int, gamma: float) -> str:
         bound = iteration_bound(k, gamma, max(actual_gap, 1e-12), d["eps0"])
         rows.append({"adversary": c["adversary"], "seed": c["seed"],
                      "max ratio (Eq. 28)": d["max_projection_ratio"],
+                     "min bound (Eq. 28)": d["min_contraction_bound"],
                      "Eq. 28 holds": d["contraction_holds"], "eps0 (Eq. 13)": d["eps0"],
                      "max ||mu - mu~||": d["max_believed_gap"],
                      "Lemma 1 holds": d["lemma1_holds"],
                      "final ||mu_E - mu|| (actual)": actual_gap,
                      "Thm 4 T at that eps (Eq. 47)": bound.explicit})
     return format_markdown(rows, floatfmt=".3f")
+
+
+def _table_vacuity(cells: list[dict]) -> str:
+    """Each bound of the diagnostics against its trivial maximum, where the bound is most
+    informative over the default-setting SAMM-IRL runs (the smallest ratio); vacuous by
+    :func:`~neural_samm.eval.theory.is_vacuous` (ratio >= ``VACUOUS_RATIO``).
+
+    - Theorem 3 (Eq. 28): the contraction factor at the measured distances (its smallest
+      over all iterations) against 1 (a projection is never farther than mu~^(i));
+    - Lemma 1 (Eq. 13): eps0 against the largest ||mu - mu~|| the adversary's reach allows
+      and against the largest over any two states (:func:`largest_feature_gap`);
+    - Theorem 4 (Eq. 47): its floor 2 eps0 (targets eps <= 2 eps0 are out of its reach)
+      against the largest ||mu_E - mu|| of any two policies.
+    """
+    runs = [c["diagnostics"] for c in cells if c["setting"] == "default"
+            and c["method"] == "samm" and c.get("diagnostics")]
+    if not runs:
+        return ""
+    bounds = [
+        ("Theorem 3 (Eq. 28): contraction factor at the measured distances",
+         lambda d: (d["min_contraction_bound"], 1.0)),
+        ("Lemma 1 (Eq. 13): eps0 vs the largest ||mu - mu~|| within the adversary's reach",
+         lambda d: (d["eps0"], d["max_possible_believed_gap"])),
+        ("Lemma 1 (Eq. 13): eps0 vs the largest ||mu - mu~|| over any two states",
+         lambda d: (d["eps0"], d["max_possible_gap"])),
+        ("Theorem 4 (Eq. 47): its floor 2 eps0 vs the largest ||mu_E - mu||",
+         lambda d: (2.0 * d["eps0"], d["max_possible_gap"])),
+    ]
+    rows = []
+    for name, pick in bounds:
+        bound, trivial = min((pick(d) for d in runs), key=lambda bt: vacuity_ratio(*bt))
+        rows.append({"bound": name, "value": bound, "trivial maximum": trivial,
+                     "ratio": vacuity_ratio(bound, trivial),
+                     f"vacuous (ratio >= {VACUOUS_RATIO:g})": is_vacuous(bound, trivial)})
+    return format_markdown(rows, floatfmt=".4f")
 
 
 def cell_reason(error: str) -> str:
@@ -297,11 +381,13 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
     summaries = {s: _summary(cells, s) for s in SETTINGS}
     problem = build_problem(cfg)
     names = problem.feature_map.names
+    runs = method_runs(cfg)
     tables = {
-        "table1b_default": _table_1b(summaries["default"], cfg.reproduce.methods),
-        "table1b_sampled": _table_1b(summaries["sampled"], cfg.reproduce.methods),
+        "table1b_default": _table_1b(summaries["default"], runs),
+        "table1b_sampled": _table_1b(summaries["sampled"], runs),
         "table1a": _table_1a(cells, names, torch.tensor(cfg.true_weights)),
         "theory": _table_diagnostics(cells, len(names), cfg.env.gamma),
+        "vacuity": _table_vacuity(cells),
     }
     t2 = next((c["table2"] for c in cells if "table2" in c and c["seed"] == cfg.seed), None)
     if t2 is not None:
@@ -322,10 +408,13 @@ def format_report(cfg: ExperimentConfig, result: ReproduceResult) -> str:
     demos = "exact expectations" if cfg.demos.exact else (
         f"{cfg.demos.episodes} demonstrations x {cfg.demos.max_steps} steps")
     rep = cfg.reproduce
+    variants = "".join(
+        f"; {r.label}: SAMM-IRL with qp={r.irl.qp}, select={r.irl.select}"
+        for r in method_runs(cfg) if r.key != r.method)
     sections = [
         f"# Reproduction: {cfg.name}\n\nSeeds {cfg.seed}..{cfg.seed + rep.seeds - 1}; "
         f"irl: qp={cfg.irl.qp}, select={cfg.irl.select}, inner={cfg.irl.inner}, "
-        f"iterations={cfg.irl.iterations}; reward_on={cfg.env.reward_on}; "
+        f"iterations={cfg.irl.iterations}{variants}; reward_on={cfg.env.reward_on}; "
         f"{result.seconds:.0f} s.",
         f"## Table 1b: correlation of true and recovered rewards ({demos})\n\n"
         + result.tables["table1b_default"],
@@ -339,6 +428,14 @@ def format_report(cfg: ExperimentConfig, result: ReproduceResult) -> str:
                         "adversary)\n\n" + result.tables["table2"])
     sections.append("## Theorem diagnostics (SAMM-IRL, default setting)\n\n"
                     + result.tables["theory"])
+    if result.tables.get("vacuity"):
+        sections.append(
+            "### How far the bounds are from vacuous\n\nEach bound against its trivial "
+            "maximum (what holds for every policy and adversary: 1 for a contraction "
+            "factor, max ||phi(s) - phi(o)|| / (1 - gamma) for a feature-expectation gap), "
+            "where it is tightest over the runs above; a bound at least "
+            f"{VACUOUS_RATIO:g} of its trivial maximum says next to nothing (vacuous).\n\n"
+            + result.tables["vacuity"])
     if result.figures:
         sections.append("## Figures\n\n" + "\n".join(
             f"![{p.stem}](figures/{p.name})" for p in result.figures))
