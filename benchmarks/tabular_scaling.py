@@ -16,6 +16,15 @@ outcomes per (s, a); perturbation radius 1 so J = 5 entries of B(s); gamma 0.9):
   ``LinearModel`` is built once outside the timed step, as ``rso_optimize`` does; its build
   time is reported separately.
 
+Memory bandwidth: each worker first times a STREAM-style triad (``a = b + s c`` in float64)
+in its own process, and each sweep-based record gets ``compulsory_bytes`` (the least its
+sweeps must move), ``bandwidth_gb_per_s`` and ``bandwidth_fraction`` (that over the triad;
+issue 15's target for the optimal adversary at 10^6 states: >= 0.25); see
+``traffic_definition`` in the output. From ``FUSED_MIN_STATES`` states the sweeps are
+compiled (:mod:`neural_samm.samdp.fused`; ``fused_sweeps`` in each record); the warm-up run
+then pays the compilation, and ``warmup_seconds`` says how long it took.
+``NEURAL_SAMM_FUSED=0`` measures the eager sweeps.
+
 Time is wall time (``time.perf_counter``), best of ``--repeats`` runs (one run for grids of
 more than ``--single-run-states`` states), after an untimed warm-up run on a small grid
 that takes the same code paths; the CPU time and minor page faults of that run come with
@@ -53,6 +62,7 @@ from neural_samm.adversaries.optimal import POLICY_ITERATION_MAX_STATES
 from neural_samm.rl.linear import DENSE_MAX_STATES, LinearModel, observation_gradient
 from neural_samm.rl.policy_gradient import ascent_direction
 from neural_samm.samdp import effective_reward, policy_evaluation, random_grid
+from neural_samm.samdp.fused import FUSED_MIN_STATES, fused_enabled
 
 MEASUREMENTS = ("build", "policy_evaluation", "optimal_adversary_vi", "optimal_adversary_auto",
                 "rso_step")
@@ -73,6 +83,45 @@ THROUGHPUT_DEFINITION = (
     "not a count of flops: a policy-evaluation backup touches S * A * M entries, an "
     "optimal-adversary backup S * A * M + S * J * A."
 )
+
+
+TRAFFIC_DEFINITION = (
+    "compulsory_bytes: what the sweeps must move at least, in float64 / int64 (8 bytes): "
+    "per policy-evaluation backup (and per evaluation sweep of the optimal adversary) the "
+    "successor weights and indices [S, K] once each, the reward [S], V read [S] and written "
+    "[S]; per full optimal-adversary backup W [S, J, K], the indices [S, K], the penalised "
+    "reward [S, J] and V read and written (K = the successors per state, samdp.successors()). "
+    "bandwidth_gb_per_s = compulsory_bytes / seconds; bandwidth_fraction = that over the "
+    "STREAM-style triad (a = b + s c on three float64 arrays of 2^25 entries, 24 bytes per "
+    "entry counted, best of 5) the worker measured just before, in the same process and on "
+    "the same thread count."
+)
+
+
+def triad_gb_per_s(n: int = 1 << 25, repeats: int = 5) -> float:
+    """A STREAM-style triad ``a = b + s * c`` (float64), in GB/s (3 x 8 bytes per entry)."""
+    b, c = torch.rand(n, dtype=torch.float64), torch.rand(n, dtype=torch.float64)
+    a = torch.empty_like(b)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        torch.add(b, c, alpha=3.0, out=a)
+        best = min(best, time.perf_counter() - t)
+    return 24 * n / best / 1e9
+
+
+def compulsory_bytes(samdp, what: str, iterations: int, full_backups: int | None) -> int | None:
+    """Least bytes the sweeps of a measurement move (TRAFFIC_DEFINITION); None where the
+    iterations are not sweeps."""
+    S, J = samdp.num_states, samdp.perturb_set.shape[1]
+    K = samdp.successors()[0].shape[1]
+    sweep = 8 * (2 * S * K + 3 * S)
+    if what == "policy_evaluation":
+        return iterations * sweep
+    if full_backups is None:
+        return None
+    full = 8 * (S * J * K + S * K + S * J + 2 * S)
+    return full_backups * full + (iterations - full_backups) * sweep
 
 
 # ---------------------------------------------------------------------------- memory
@@ -218,9 +267,11 @@ def timed(fn: Callable[[], object], repeats: int
     return out, runs, mem
 
 
-def regime(S: int) -> tuple[bool, bool]:
-    """Which code paths the library takes at S states (policy iteration, dense LinearModel)."""
-    return S <= POLICY_ITERATION_MAX_STATES, S <= DENSE_MAX_STATES
+def regime(S: int) -> tuple[bool, bool, bool]:
+    """Which code paths the library takes at S states (policy iteration, dense LinearModel,
+    compiled sweeps)."""
+    return (S <= POLICY_ITERATION_MAX_STATES, S <= DENSE_MAX_STATES,
+            fused_enabled(S, torch.device("cpu")))
 
 
 def warmup_side(n: int) -> int:
@@ -235,10 +286,18 @@ def run_measurement(n: int, what: str, repeats: int, *, warmup: bool = True) -> 
     that takes the same code paths, so that one-off costs (torch's lazy initialisation,
     library pages faulted into RSS) count neither in the time nor in the memory.
     """
-    if warmup:
-        run_measurement(warmup_side(n), what, 1, warmup=False)
     S = n * n
-    rec: dict = {"n": n, "states": S, "measurement": what, "repeats": repeats}
+    rec: dict = {"n": n, "states": S, "measurement": what, "repeats": repeats,
+                 "fused_sweeps": regime(S)[2]}
+    if warmup:
+        t = time.perf_counter()
+        run_measurement(warmup_side(n), what, 1, warmup=False)
+        # with compiled sweeps this includes compiling them (or loading them from
+        # Inductor's disk cache): what a process's first large solve pays once
+        rec["warmup_seconds"] = round(time.perf_counter() - t, 3)
+        rec["warmup_side"] = warmup_side(n)
+    if what != "build" and warmup:
+        rec["triad_gb_per_s"] = round(triad_gb_per_s(), 2)
     if what == "build":
         _, runs, mem = timed(lambda: make_grid(n).build(), repeats)
         return _finish(rec, runs, mem)
@@ -282,6 +341,15 @@ def run_measurement(n: int, what: str, repeats: int, *, warmup: bool = True) -> 
     else:
         raise ValueError(f"unknown measurement {what!r}")
     rec = _finish(rec, runs, mem)
+    traffic = None
+    if rec["iterations_kind"].startswith("Bellman") and what != "rso_step":
+        traffic = compulsory_bytes(samdp, what, rec["iterations"], rec.get("full_backups"))
+    if traffic is not None:
+        rec["compulsory_bytes"] = traffic
+        rec["bandwidth_gb_per_s"] = round(traffic / rec["seconds"] / 1e9, 3)
+        if "triad_gb_per_s" in rec:
+            rec["bandwidth_fraction"] = round(rec["bandwidth_gb_per_s"]
+                                              / rec["triad_gb_per_s"], 3)
     if rec["iterations_kind"].startswith("Bellman"):
         rec["throughput_sajb_per_s"] = S * A * J * rec["iterations"] / rec["seconds"]
         rec["backups_per_s"] = rec["iterations"] / rec["seconds"]
@@ -382,6 +450,8 @@ def main(argv: list[str] | None = None) -> int:
                  "adversary_for_policy_evaluation": "RandomAdversary (uniform over B(s))"},
         "library": {"POLICY_ITERATION_MAX_STATES": POLICY_ITERATION_MAX_STATES,
                     "LinearModel_DENSE_MAX_STATES": DENSE_MAX_STATES,
+                    "FUSED_MIN_STATES": FUSED_MIN_STATES,
+                    "NEURAL_SAMM_FUSED": os.environ.get("NEURAL_SAMM_FUSED", "auto"),
                     "tolerance": "library defaults (tol=1e-10)"},
         "machine": {**machine, "load_average_at_end": [round(x, 2) for x in os.getloadavg()]},
         "timing_method": "'seconds': time.perf_counter wall time, the best of "
@@ -392,6 +462,7 @@ def main(argv: list[str] | None = None) -> int:
                          "slow the wall time: compare cpu_seconds and the load averages.",
         "memory_method": MEMORY_METHOD,
         "throughput_definition": THROUGHPUT_DEFINITION,
+        "traffic_definition": TRAFFIC_DEFINITION,
         "results": results,
         "total_seconds": round(time.perf_counter() - start, 1),
     }

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
+from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value, fused
+from ..samdp.fused import fused_enabled
 from ..samdp.operators import (
     HIGH_GAMMA,
     HIGH_GAMMA_DENSE_MAX_STATES,
@@ -164,11 +165,15 @@ def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor
     v_new = torch.empty_like(v)
     j = torch.zeros(S, dtype=torch.long, device=v.device)
     sweeps = 0
+    fuse = fused_enabled(S, v.device)  # one compiled loop per sweep (neural_samm.samdp.fused)
     for it in range(1, max_iter + 1):
-        for lo, hi in chunks:  # a full backup of T^pi, remembering the minimising j
-            total = torch.baddbmm(r_pen[lo:hi], W[lo:hi], v[succ[lo:hi]].unsqueeze(2),
-                                  alpha=gamma).squeeze(2)
-            v_new[lo:hi], j[lo:hi] = total.min(1)
+        if fuse:
+            v_new, j = fused.min_backup(W, succ, v, r_pen.squeeze(2), gamma)
+        else:
+            for lo, hi in chunks:  # a full backup of T^pi, remembering the minimising j
+                total = torch.baddbmm(r_pen[lo:hi], W[lo:hi], v[succ[lo:hi]].unsqueeze(2),
+                                      alpha=gamma).squeeze(2)
+                v_new[lo:hi], j[lo:hi] = total.min(1)
         delta = float((v_new - v).abs().max())
         v, v_new = v_new, v
         sweeps += 1
@@ -178,8 +183,11 @@ def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor
         w_j = W.gather(1, j.view(S, 1, 1).expand(S, 1, K)).squeeze(1)  # [S, K]
         r_j = r_pen.squeeze(2).gather(1, j.unsqueeze(1)).squeeze(1)
         for _ in range(_EVALUATION_SWEEPS):
-            for lo, hi in chunks:
-                v_new[lo:hi] = r_j[lo:hi] + gamma * (w_j[lo:hi] * v[succ[lo:hi]]).sum(1)
+            if fuse:
+                v_new = fused.backup(w_j, succ, v, r_j, gamma)
+            else:
+                for lo, hi in chunks:
+                    v_new[lo:hi] = r_j[lo:hi] + gamma * (w_j[lo:hi] * v[succ[lo:hi]]).sum(1)
             v, v_new = v_new, v
         sweeps += _EVALUATION_SWEEPS
     raise RuntimeError(f"optimal adversary did not reach tol={tol} in {max_iter} backups")

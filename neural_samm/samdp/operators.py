@@ -48,6 +48,7 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor
 
+from . import fused
 from .kernel import PROB_ATOL, RENORMALISE_ABOVE, PerturbationKernel
 from .tabular import TabularSAMDP
 from .threads import small_problem_single_threaded
@@ -220,12 +221,14 @@ class Sweeper:
 
     ``backup(v, r)`` returns r + gamma * sum_k w[s, k] v[succ[s, k]] (policy evaluation);
     ``push(d, p0)`` returns p0 + gamma * (scatter of d[s] w[s, k] onto succ[s, k])
-    (occupancy). Both write into preallocated buffers, alternating two of them.
+    (occupancy). Both write into preallocated buffers, alternating two of them; on large
+    problems ``backup`` is one compiled loop instead (:mod:`neural_samm.samdp.fused`).
     """
 
     def __init__(self, w: Tensor, succ: Tensor, gamma: float):
         S, K = w.shape
         self.w, self.succ, self.gamma = w, succ, gamma
+        self.fused = fused.fused_enabled(S, w.device)
         step = max(1, CHUNK_ELEMENTS // max(K, 1))
         self.chunks = [(lo, min(S, lo + step)) for lo in range(0, S, step)]
         self._bufs = [torch.empty(S, dtype=w.dtype, device=w.device) for _ in range(2)]
@@ -236,6 +239,8 @@ class Sweeper:
         return self._bufs[self._flip]
 
     def backup(self, v: Tensor, r: Tensor) -> Tensor:
+        if self.fused:
+            return fused.backup(self.w, self.succ, v, r, self.gamma)
         out = self._out()
         for lo, hi in self.chunks:
             out[lo:hi] = (self.w[lo:hi] * v[self.succ[lo:hi]]).sum(1)
