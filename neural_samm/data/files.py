@@ -9,7 +9,6 @@ object is pickled, so :func:`load_demonstrations` reads it with
 from __future__ import annotations
 
 import os
-import pickle
 from pathlib import Path
 
 import torch
@@ -57,9 +56,10 @@ def load_demonstrations(path: str | os.PathLike[str], *,
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
-    except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError) as e:
+    except Exception as e:  # foreign bytes: UnpicklingError, EOFError, UnicodeDecodeError, ...
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
         raise ValueError(f"{path} is not a demonstrations file (refused by "
-                         f"torch.load(weights_only=True)): {e}") from e
+                         f"torch.load(weights_only=True)): {first}") from e
     if not isinstance(payload, dict):
         raise ValueError(f"{path} holds a {type(payload).__name__}, not a dict of tensors")
     expected = (*DEMONSTRATION_FIELDS, "gamma", "version")
