@@ -227,6 +227,7 @@ def test_random_small_valid_configs_run_end_to_end_many(tmp_path, keys):
 
 @pytest.mark.parametrize("blob", [
     # found by the slow suite: bytes that make torch.load's unpickler decode a string
+    b"c\x80\x00",
     b"cF\xeb\xd9\x05\xfa\x00\xb4\x07\xbd\x88 +\x17\x8e\xb6X.\x8c}z\xa9\xb0\x8c\xab\xc53\xbbf",
     b"U\xe2\xbe\xae_\xefd\xb1|\xb1\xaay\xba\x13'\x16XVA\xf3\xa9\x03\x18\x1a\xb1T@t\xf2\x0f",
 ])
