@@ -22,7 +22,8 @@ sweeps must move), ``bandwidth_gb_per_s`` and ``bandwidth_fraction`` (that over 
 issue 15's target for the optimal adversary at 10^6 states: >= 0.25); see
 ``traffic_definition`` in the output. From ``FUSED_MIN_STATES`` states the sweeps are
 compiled (:mod:`neural_samm.samdp.fused`; ``fused_sweeps`` in each record); the warm-up run
-then pays the compilation, and ``warmup_seconds`` says how long it took.
+is then on the same grid (a loop is compiled per size) and pays the compilation, and
+``warmup_seconds`` says how long it took: what the first such solve in a process costs.
 ``NEURAL_SAMM_FUSED=0`` measures the eager sweeps.
 
 Time is wall time (``time.perf_counter``), best of ``--repeats`` runs (one run for grids of
@@ -275,7 +276,10 @@ def regime(S: int) -> tuple[bool, bool, bool]:
 
 
 def warmup_side(n: int) -> int:
-    """The smallest grid side that takes the same code paths as n (for the warm-up run)."""
+    """The smallest grid side that takes the same code paths as n (for the warm-up run); n
+    itself where the sweeps are compiled (a loop is compiled per problem size)."""
+    if regime(n * n)[2]:
+        return n
     return next(m for m in range(3, n + 1) if regime(m * m) == regime(n * n))
 
 

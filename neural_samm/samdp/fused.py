@@ -18,8 +18,10 @@ rounding (~1e-16 relative per sweep), not bitwise (``tests/test_fused.py``).
 When: on CPU problems of at least :data:`FUSED_MIN_STATES` states, when ``torch.compile``
 works here (a C++ compiler is needed). The first call in a process compiles (a few seconds;
 Inductor caches the result on disk, so later processes load it). If compiling fails, the
-eager path runs and one warning says why. A second problem size recompiles once with
-dynamic shapes (torch's default), so later sizes reuse that loop. ``NEURAL_SAMM_FUSED=0``
+eager path runs and one warning says why. Each problem size gets its own loop, compiled for
+its static shapes (a dynamic-shape loop ran 9x slower at 10^6 states); past torch's limit of
+compiled variants per function (``torch._dynamo.config.cache_size_limit``, 8) torch runs the
+function eagerly. ``NEURAL_SAMM_FUSED=0``
 in the environment turns fusion off, ``=1`` forces it at every size (for tests); unset or
 ``auto``: by size.
 """
@@ -66,7 +68,7 @@ def fused_enabled(num_states: int, device: torch.device) -> bool:
 def _run(name: str, fn, *args):
     compiled = _compiled.get(name)
     if compiled is None:
-        compiled = _compiled[name] = torch.compile(fn, fullgraph=True)
+        compiled = _compiled[name] = torch.compile(fn, dynamic=False, fullgraph=True)
     try:
         return compiled(*args)
     except Exception as exc:
