@@ -10,7 +10,10 @@ selection as the preset does it), one model per training mode:
 - ``under_attack``: the critic's PGD on the learner's live Q-network at the config's eps
   (0.05) while training: the agent acts on and learns from perturbed observations;
 - ``sa_dqn``: clean training plus SA-DQN's hinge regulariser (``dqn.robust: sa_pgd``; Zhang
-  et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults, not tuned).
+  et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults unless ``--overrides``
+  sets them, e.g. ``dqn.robust_kappa=1 dqn.robust_margin=1 dqn.robust_eps_frames=25000
+  dqn.robust_select_under_attack=true``: config overrides of the ``sa_dqn`` mode only,
+  recorded in the JSON).
 
 Each model is then scored by ``neural-samm evaluate``'s code (``evaluate_model``): the greedy
 return over ``--episodes`` episodes under the critic's PGD on the model's own Q-network at
@@ -24,6 +27,8 @@ Run from the repository root::
 
     .venv/bin/python benchmarks/robustness.py --seeds 0 1 2          # ~5 min a model, 1 core
     .venv/bin/python benchmarks/robustness.py --seeds 0 --frames 4096 --episodes 3  # a smoke run
+    .venv/bin/python benchmarks/robustness.py --modes sa_dqn --overrides dqn.robust_kappa=1
+    # ^ SA-DQN as configs/expert_cartpole_sa_dqn.yaml trains it (kappa tuned on seeds 100-101)
 """
 
 from __future__ import annotations
@@ -48,13 +53,14 @@ MODES = {
 
 
 def _one(mode: str, seed: int, frames: int | None, episodes: int, eps: list[float],
-         pgd_steps: int, objectives: list[str], work: Path) -> dict:
+         pgd_steps: int, objectives: list[str], work: Path,
+         extra: list[str] | None = None) -> dict:
     from neural_samm.config import load_config
     from neural_samm.jobs.deep_expert import train_deep_expert
     from neural_samm.jobs.evaluate import evaluate_model
 
     overrides = [*MODES[mode], f"seed={seed}", f"name=robustness_{mode}_{seed}",
-                 "dqn.demo_episodes=1"]
+                 "dqn.demo_episodes=1", *(extra or [])]
     if frames is not None:
         overrides.append(f"dqn.frames={frames}")
     cfg = load_config(CONFIG, overrides)
@@ -68,7 +74,8 @@ def _one(mode: str, seed: int, frames: int | None, episodes: int, eps: list[floa
                             attacks=["critic"], eps=eps, seed=20_000 + seed,
                             pgd_steps=pgd_steps, pgd_objective=objective)
         returns[objective] = {e: v["mean_return"] for e, v in ev.table["critic"].items()}
-    return {"mode": mode, "seed": seed, "train_wall_seconds": round(wall, 1),
+    return {"mode": mode, "seed": seed, "overrides": list(extra or []),
+            "train_wall_seconds": round(wall, 1),
             "selected_frames": expert.result.selected_frames, "returns": returns}
 
 
@@ -99,6 +106,8 @@ def main() -> None:
     p.add_argument("--pgd-steps", type=int, default=10, help="steps of the evaluation's PGD")
     p.add_argument("--objectives", nargs="+", default=list(OBJECTIVES), choices=OBJECTIVES,
                    help="what the evaluation's PGD minimises (adversary.pgd_objective)")
+    p.add_argument("--overrides", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="config overrides of the sa_dqn mode (e.g. dqn.robust_kappa=1)")
     p.add_argument("--out", default=None, help="also write the JSON here")
     args = p.parse_args()
     import torch
@@ -111,12 +120,14 @@ def main() -> None:
         for seed in args.seeds:
             for mode in args.modes:
                 runs.append(_one(mode, seed, args.frames, args.episodes, args.eps,
-                                 args.pgd_steps, args.objectives, Path(tmp)))
+                                 args.pgd_steps, args.objectives, Path(tmp),
+                                 args.overrides if mode == "sa_dqn" else None))
                 print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
     out = {"env": "CartPole-v1", "attack": "critic (PGD on the model's own Q-network)",
            "pgd_steps": args.pgd_steps,
            "config": str(CONFIG.relative_to(ROOT)), "episodes": args.episodes,
-           "frames": args.frames or "preset", "runs": runs,
+           "frames": args.frames or "preset", "sa_dqn_overrides": list(args.overrides),
+           "runs": runs,
            "summary": _summary(runs, args.eps, args.objectives)}
     text = json.dumps(out, indent=2)
     print(text)

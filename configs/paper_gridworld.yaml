@@ -137,3 +137,5 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   robust_eps: null
   robust_pgd_steps: null
   robust_margin: null
+  robust_eps_frames: null
+  robust_select_under_attack: null

@@ -101,3 +101,179 @@ def test_the_default_regulariser_changes_training():
     assert not torch.equal(plain.losses, robust.losses)
     sp, sr = plain.q_network.state_dict(), robust.q_network.state_dict()
     assert any(not torch.equal(sp[k], sr[k]) for k in sp)
+
+
+# ---------------------------------------------------------------- the radius's ramp-up
+
+
+def test_ramped_eps_by_hand():
+    from neural_samm.rl.deep.robust import ramped_eps
+
+    # eps * frames / ramp_frames up to ramp_frames, then eps; ramp 0: eps from frame 0
+    assert [ramped_eps(0.05, 25_000, f) for f in (0, 5_000, 12_500, 25_000, 40_000)] == \
+        pytest.approx([0.0, 0.01, 0.025, 0.05, 0.05])
+    assert ramped_eps(0.05, 0, 0) == 0.05
+    assert ramped_eps(0.05, 0, 1_000) == 0.05
+
+
+def test_train_phase_uses_the_ramped_radius(monkeypatch):
+    # one phase of 2 updates after each batch of 256 frames, learning from frame 512 on: the
+    # regulariser sees eps 0.04 * frames / 1024 at 512 and 768, then 0.04
+    from neural_samm.jobs.deep_expert import cartpole_env
+    from neural_samm.rl.deep import learner, train_dqn
+
+    seen = []
+    real = learner.sa_regulariser
+
+    def spy(net, obs, *, eps, steps, margin):
+        seen.append(eps)
+        return real(net, obs, eps=eps, steps=steps, margin=margin)
+
+    monkeypatch.setattr(learner, "sa_regulariser", spy)
+    cfg = DQNConfig.cartpole(frames=1536, init_random_frames=512, updates_per_batch=2,
+                             select_every=0, hidden=(16,), checkpoint_every=None,
+                             robust="sa_pgd", robust_eps=0.04, robust_eps_frames=1024)
+    train_dqn(lambda: cartpole_env(1), cfg, progress=False)
+    by_phase = [0.04 * 512 / 1024, 0.04 * 768 / 1024, 0.04, 0.04, 0.04]
+    assert seen == pytest.approx([e for e in by_phase for _ in range(2)])
+
+
+def test_train_phase_without_frames_uses_the_full_radius(monkeypatch):
+    from neural_samm.rl.deep import learner
+
+    seen = []
+    monkeypatch.setattr(learner, "sa_regulariser",
+                        lambda net, obs, *, eps, steps, margin: seen.append(eps) or
+                        torch.zeros(()))
+
+    class Stub:  # just what train_phase reads
+        class buffer:
+            @staticmethod
+            def sample(n):
+                from tensordict import TensorDict
+
+                return TensorDict({"observation": torch.zeros(n, 4)}, [n])
+
+        loss = staticmethod(lambda batch: {"loss": net(batch["observation"]).sum()})
+        q_network = None
+        params = None
+        optimizer = None
+        target_update = None
+
+    net = nn.Linear(4, 2)
+    Stub.q_network, Stub.params = net, list(net.parameters())
+    Stub.optimizer = torch.optim.SGD(Stub.params, lr=0.0)
+    Stub.target_update = type("U", (), {"step": staticmethod(lambda: None)})
+    cfg = DQNConfig.cartpole(updates_per_batch=3, robust="sa_pgd", robust_eps=0.05,
+                             robust_eps_frames=10_000)
+    learner.train_phase(Stub, cfg)
+    learner.train_phase(Stub, cfg, 2_500)
+    assert seen == pytest.approx([0.05] * 3 + [0.0125] * 3)
+
+
+def test_new_robust_settings_are_validated():
+    default = DQNConfig.cartpole()
+    assert (default.robust_eps_frames, default.robust_select_under_attack) == (0, False)
+    with pytest.raises(ConfigError, match="robust_eps_frames"):
+        DQNConfig.cartpole(robust_eps_frames=1000)  # robust: none
+    with pytest.raises(ConfigError, match="robust_select_under_attack"):
+        DQNConfig.cartpole(robust_select_under_attack=True)
+    with pytest.raises(ConfigError, match="robust_select_under_attack"):
+        DQNConfig.cartpole(robust="sa_pgd", robust_select_under_attack=True, select_every=0)
+    with pytest.raises(ConfigError, match="robust_eps_frames"):
+        DQNConfig.cartpole(robust="sa_pgd", robust_eps_frames=-1)
+    ok = DQNConfig.cartpole(robust="sa_pgd", robust_eps_frames=25_000,
+                            robust_select_under_attack=True)
+    assert ok.robust_eps_frames == 25_000 and ok.robust_select_under_attack
+
+
+# ---------------------------------------------------------------- selection under attack
+
+
+class _FakeEnv:
+    def __init__(self):
+        self.attacked = False
+
+    def append_transform(self, transform):
+        self.attacked = transform == "pgd"
+        return self
+
+    def close(self):
+        pass
+
+
+def test_selection_under_attack_keeps_the_snapshot_a_hand_computation_says(monkeypatch):
+    from types import SimpleNamespace
+
+    from neural_samm.rl.deep import selection as sel_mod
+
+    # (clean, attacked) mean returns of three snapshots: clean alone keeps A (500); the
+    # lower of the two keeps B (min 100 / 400 / 300)
+    table = {0: (500.0, 100.0), 1: (450.0, 400.0), 2: (300.0, 500.0)}
+    net = nn.Linear(4, 2)
+
+    def fake_eval(env, actor, episodes, seed):
+        return SimpleNamespace(mean_return=table[net.tag][int(env.attacked)])
+
+    monkeypatch.setattr(sel_mod, "evaluate_policy", fake_eval)
+    plain, robust = sel_mod.Selection(), sel_mod.Selection()
+    for tag in (0, 1, 2):
+        net.tag = tag
+        with torch.no_grad():
+            net.bias.fill_(tag)
+        plain.evaluate(net, None, _FakeEnv, None, episodes=5, seed=0, frames=100 * tag)
+        robust.evaluate(net, None, _FakeEnv, None, episodes=5, seed=0, frames=100 * tag,
+                        attack=lambda q: "pgd")
+    assert plain.returns == [500.0, 450.0, 300.0] and plain.best_frames == 0
+    assert robust.returns == [100.0, 400.0, 300.0] and robust.best_frames == 100
+    assert robust.best_return == 400.0
+    assert robust.best_state["bias"].tolist() == [1.0, 1.0]
+
+
+def test_pgd_judge_flips_a_greedy_action_inside_the_ball():
+    from neural_samm.jobs.deep_expert import cartpole_env
+    from neural_samm.rl.deep.selection import pgd_judge
+
+    net = nn.Linear(4, 2, bias=False)
+    with torch.no_grad():  # Q = (+theta, -theta): greedy action flips with the angle's sign
+        net.weight.copy_(torch.tensor([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 0.0]]))
+    env = cartpole_env(1).append_transform(pgd_judge(0.05)(net))
+    td = env.reset()
+    clean, shown = td["clean_observation"], td["observation"]
+    assert (shown - clean).abs().max() <= 0.05 + 1e-6
+    # the reset angle is within +-0.05, so the radius-0.05 ball holds the other sign
+    assert net(shown).argmax(-1) != net(clean).argmax(-1)
+
+
+def test_selection_under_attack_leaves_training_unchanged_and_scores_lower(monkeypatch):
+    from neural_samm.jobs.deep_expert import cartpole_env
+    from neural_samm.rl.deep import selection as sel_mod
+    from neural_samm.rl.deep import train_dqn
+
+    attacks = []
+    real = sel_mod.Selection.evaluate
+
+    def spy(self, *args, attack=None, **kwargs):
+        attacks.append(attack)
+        return real(self, *args, attack=attack, **kwargs)
+
+    monkeypatch.setattr(sel_mod.Selection, "evaluate", spy)
+    small = dict(frames=2048, init_random_frames=512, updates_per_batch=8, select_every=512,
+                 select_episodes=2, hidden=(32, 32), checkpoint_every=None, robust="sa_pgd",
+                 robust_eps=0.1)
+    clean = train_dqn(lambda: cartpole_env(1), DQNConfig.cartpole(**small), progress=False)
+    assert attacks == [None] * 4
+    attacked = train_dqn(lambda: cartpole_env(1),
+                         DQNConfig.cartpole(**small, robust_select_under_attack=True),
+                         progress=False)
+    # every judgement also faced SA-DQN's attack at the regulariser's radius
+    assert len(attacks) == 8 and all(a is not None for a in attacks[4:])
+    pgd = attacks[4](attacked.q_network).attack
+    assert (pgd.eps, pgd.steps, pgd.targeted) == (0.1, 10, True)
+    # the judge runs in a fork of the RNG: the same training, scored lower or equal
+    assert torch.equal(clean.losses, attacked.losses)
+    assert torch.equal(clean.eval_frames, attacked.eval_frames)
+    assert (attacked.eval_returns <= clean.eval_returns).all()
+    best = int(max(range(len(attacked.eval_returns)),
+                   key=lambda i: (float(attacked.eval_returns[i]), i)))
+    assert attacked.selected_frames == int(attacked.eval_frames[best])

@@ -41,6 +41,8 @@ dqn:
   robust_eps: 0.05
   robust_pgd_steps: 5
   robust_margin: 0.0
+  robust_eps_frames: 0
+  robust_select_under_attack: false
   seed: 0
 metrics:
   frames: 20480

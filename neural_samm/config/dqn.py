@@ -145,7 +145,18 @@ class DQNConfig(ConfigModel):
                                                       "(raw observation units)")
     robust_pgd_steps: PosInt = Field(5, le=1000, description="PGD steps of the regulariser's "
                                                              "inner maximisation")
-    robust_margin: Float = Field(0.0, ge=0, description="the hinge is on Q-margin < this")
+    robust_margin: Float = Field(0.0, ge=0, description="the hinge is on Q-margin < this "
+                                 "(SA-DQN's hinge constant c: relu(gap + c) pushes a margin "
+                                 "of c; 0 penalises only flips)")
+    robust_eps_frames: NonNegInt = Field(
+        0, le=MAX_DQN_FRAMES, description="frames over which the regulariser's radius grows "
+        "linearly from 0 to robust_eps (SA-DQN's eps schedule; 0: robust_eps from the "
+        "start); needs robust sa_pgd")
+    robust_select_under_attack: Bool = Field(
+        False, description="score each selection snapshot (select_every) by the lower of its "
+        "return in the training conditions and under a 10-step PGD towards the worst action "
+        "at robust_eps on the live Q-network, instead of the former alone; needs robust "
+        "sa_pgd and select_every > 0")
     seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
 
     @field_validator("init_random_frames", "checkpoint_every", "select_every")
@@ -198,6 +209,14 @@ class DQNConfig(ConfigModel):
             issues.add(("frames",), f"{self.frames} frames train on {work:,} minibatch samples "
                        f"(updates_per_batch x batch_size per batch); at most "
                        f"{MAX_TRAINED_SAMPLES:,} (about a day)")
+        if self.robust == "none":
+            for key, default in (("robust_eps_frames", 0), ("robust_select_under_attack", False)):
+                if getattr(self, key) != default:
+                    issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's regulariser "
+                                       f"only; set robust: sa_pgd, or leave it at {default}")
+        if self.robust_select_under_attack and not self.select_every:
+            issues.add(("robust_select_under_attack",), "judges the selection's snapshots; "
+                       "select_every is 0 (no selection)")
         issues.raise_any()
         return self
 

@@ -25,7 +25,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from .config import DQNConfig
 from .networks import action_count, make_q_network
-from .robust import sa_regulariser
+from .robust import ramped_eps, sa_regulariser
 
 __all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make_target_update",
            "train_phase"]
@@ -180,19 +180,22 @@ class FusedSoftUpdate:
         torch._foreach_lerp_(self._target, self._online, self.tau)
 
 
-def train_phase(learner: Learner, cfg: DQNConfig) -> float:
+def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> float:
     """``updates_per_batch`` Adam steps on DQNLoss (Mnih et al. 2015; with
-    ``cfg.robust == "sa_pgd"`` plus SA-DQN's regulariser, :mod:`.robust`), each followed by
-    the target updater's ``step()``; returns the mean loss. One sampling call draws all the
-    minibatches (the buffer does not change in between, so the distribution is that of one
-    call per update)."""
+    ``cfg.robust == "sa_pgd"`` plus SA-DQN's regulariser, :mod:`.robust`, at the radius
+    :func:`~.robust.ramped_eps` gives after ``frames`` collected frames; ``None``: the full
+    ``robust_eps``), each followed by the target updater's ``step()``; returns the mean
+    loss. One sampling call draws all the minibatches (the buffer does not change in
+    between, so the distribution is that of one call per update)."""
     big = learner.buffer.sample(cfg.batch_size * cfg.updates_per_batch)
     total = torch.zeros(())
+    robust_eps = (cfg.robust_eps if frames is None
+                  else ramped_eps(cfg.robust_eps, cfg.robust_eps_frames, frames))
     for batch in big.split(cfg.batch_size):
         loss = learner.loss(batch)["loss"]
         if cfg.robust == "sa_pgd":  # SA-DQN: the TD loss plus kappa * the margin hinge
             loss = loss + cfg.robust_kappa * sa_regulariser(
-                learner.q_network, batch["observation"], eps=cfg.robust_eps,
+                learner.q_network, batch["observation"], eps=robust_eps,
                 steps=cfg.robust_pgd_steps, margin=cfg.robust_margin)
         learner.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -27,7 +27,7 @@ from .checkpoint import (
 from .config import DQNConfig, is_int
 from .learner import Learner, build_learner, train_phase
 from .records import DQNResult, History, attack_effect, log_batch
-from .selection import EVAL_SEED_OFFSET, Selection
+from .selection import EVAL_SEED_OFFSET, Selection, pgd_judge
 
 __all__ = ["train_dqn"]
 
@@ -145,15 +145,18 @@ def _checked_config(config: DQNConfig | None, resume: bool, checkpoint_dir,
 
 def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
     """``judge(history, logger)``: one greedy evaluation of the live network into
-    ``history.selection`` (:mod:`.selection`), or ``None`` when ``cfg.select_every`` is 0."""
+    ``history.selection`` (:mod:`.selection`; with ``cfg.robust_select_under_attack`` also
+    under :func:`~.selection.pgd_judge`'s attack at ``cfg.robust_eps``), or ``None`` when
+    ``cfg.select_every`` is 0."""
     if not cfg.select_every:
         return None
+    attack = pgd_judge(cfg.robust_eps) if cfg.robust_select_under_attack else None
 
     def judge(history: History, logger) -> None:
         mean = history.selection.evaluate(
             learner.q_network, learner.actor, env_fn, adversary,
             episodes=cfg.select_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
-            frames=history.frames)
+            frames=history.frames, attack=attack)
         if logger is not None:
             logger.log_scalar("eval/return", mean, step=history.frames)
     return judge
@@ -222,7 +225,7 @@ def _learn_from_batch(learner: Learner, history: History, cfg: DQNConfig,
     learner.remember(data)
     if history.frames >= max(cfg.init_random_frames, cfg.batch_size):
         t_train = time.perf_counter()
-        mean_loss = train_phase(learner, cfg)
+        mean_loss = train_phase(learner, cfg, history.frames)
         history.updates += cfg.updates_per_batch
         history.train_seconds += time.perf_counter() - t_train
         history.add_loss(mean_loss)

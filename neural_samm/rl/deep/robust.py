@@ -13,6 +13,13 @@ the exact worst case (tested against a grid search). The gradient in theta flows
 the last evaluation only (the attack point is held fixed), as in the paper. ``train_dqn``
 adds ``robust_kappa * R`` to the TD loss when ``DQNConfig.robust == "sa_pgd"``.
 
+The paper's SA-DQN hinge is ``max(gap, -c)`` with a small constant ``c > 0``: it pushes the
+greedy action's Q-margin up to ``c`` rather than only penalising flips. That is
+``relu(gap + c) - c``, the same gradient as :func:`margin_violation` with ``margin = c``
+(``DQNConfig.robust_margin``). Its SA-DQN training (the experiment details of the paper and
+its reference code) also grows the radius linearly from 0 to the target over part of
+training; :func:`ramped_eps` is that schedule (``DQNConfig.robust_eps_frames``).
+
 Why hand-written: TorchRL has no adversarial regulariser for value losses; the PGD here is
 the ten lines it needs, on the Q-network directly.
 """
@@ -22,7 +29,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["margin_gap", "margin_violation", "sa_regulariser"]
+__all__ = ["margin_gap", "margin_violation", "ramped_eps", "sa_regulariser"]
 
 
 def margin_gap(q: Tensor, greedy: Tensor) -> Tensor:
@@ -35,6 +42,16 @@ def margin_gap(q: Tensor, greedy: Tensor) -> Tensor:
 def margin_violation(q: Tensor, greedy: Tensor, margin: float = 0.0) -> Tensor:
     """``[...]`` relu(max_{a != a*} q[..., a] - q[..., a*] + margin)."""
     return torch.relu(margin_gap(q, greedy) + margin)
+
+
+def ramped_eps(eps: float, ramp_frames: int, frames: int) -> float:
+    """The regulariser's radius after ``frames`` environment frames: ``eps * frames /
+    ramp_frames`` up to ``ramp_frames``, then ``eps`` (``ramp_frames`` 0: ``eps`` from the
+    start): SA-DQN's linear schedule of the radius from 0 to its target (module docs;
+    ``DQNConfig.robust_eps_frames``)."""
+    if ramp_frames <= 0 or frames >= ramp_frames:
+        return float(eps)
+    return float(eps) * max(0, int(frames)) / ramp_frames
 
 
 def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int = 5,
