@@ -5,8 +5,10 @@ torch operation works on a few hundred numbers, so a second intra-op thread has 
 gain; but some operations still open a parallel region (batched LU factorisations, small
 broadcast matmuls), and after each region the pool's worker threads wait by spinning. On a
 quiet machine that costs little; beside other processes (a sweep, a second run) the spinning
-workers and the waits for a descheduled worker made the README's tour 6-12x slower at
-torch's default two threads than at one (``benchmarks/threads.py``, issue 15). Torch has no
+workers and the waits for a descheduled worker made the README's tour 2.6x slower at
+torch's default two threads than at one beside two busy processes, 6-12x beside two DQN
+trainings, and doubled its CPU time on a quiet machine (``benchmarks/threads.py``, issue
+15). Torch has no
 per-operation thread setting, so the public tabular solvers run small CPU problems inside
 :func:`single_threaded`: the thread count is 1 for the duration of the call and restored on
 return (also on an exception); the caller's setting is what it was before the call.
