@@ -35,6 +35,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import TabularSAMDP
+from ..samdp.operators import check_features
 from ._checks import as_vector
 
 __all__ = [
@@ -260,12 +261,7 @@ def largest_feature_gap(samdp: TabularSAMDP, features, kernel=None) -> float:
         >>> largest_feature_gap(m, phi, torch.eye(2))  # nu shows the true state: no gap
         0.0
     """
-    phi = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
-    if phi.dim() != 2 or phi.shape[0] != samdp.num_states:
-        raise ValueError(f"features must be [S={samdp.num_states}, k], got "
-                         f"{tuple(phi.shape)}")
-    if not bool(torch.isfinite(phi).all()):
-        raise ValueError("features has non-finite entries")
+    phi = check_features(samdp, features)
     if kernel is None:
         diameter = float(torch.cdist(phi, phi).max())
     else:

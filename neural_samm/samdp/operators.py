@@ -176,6 +176,18 @@ def _check_policy(samdp: TabularSAMDP, policy: Tensor) -> Tensor:
     return torch.where(off, policy / sums, policy) if bool(off.any()) else policy
 
 
+def check_features(samdp: TabularSAMDP, features) -> Tensor:
+    """``features`` as a float64 ``[S, k]`` table on the problem's device; refuses another
+    shape and non-finite entries."""
+    features = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
+    if features.dim() != 2 or features.shape[0] != samdp.num_states:
+        raise ValueError(f"features must be [S={samdp.num_states}, k], "
+                         f"got {tuple(features.shape)}")
+    if not bool(torch.isfinite(features).all()):
+        raise ValueError("features have non-finite entries (NaN or inf)")
+    return features
+
+
 def _check_reward(samdp: TabularSAMDP, reward: Tensor) -> Tensor:
     reward = torch.as_tensor(reward, dtype=torch.float64, device=samdp.device)
     if reward.shape != (samdp.num_states,):
@@ -482,12 +494,7 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
             dense up to ``DENSE_MAX_STATES`` states.
     """
     kernel = samdp.as_kernel(adversary_kernel)
-    features = torch.as_tensor(features, dtype=torch.float64, device=samdp.device)
-    if features.dim() != 2 or features.shape[0] != samdp.num_states:
-        raise ValueError(f"features must be [S={samdp.num_states}, k], "
-                         f"got {tuple(features.shape)}")
-    if not bool(torch.isfinite(features).all()):
-        raise ValueError("features have non-finite entries (NaN or inf)")
+    features = check_features(samdp, features)
     if dense is None:
         dense = samdp.num_states <= DENSE_MAX_STATES
     if dense:
