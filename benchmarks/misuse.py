@@ -2829,15 +2829,10 @@ add("S.symlink_weights.evaluate", "evaluate", "q_network.pt a symlink to /etc/pa
     "refused", _model_case(_symlink_weights, "evaluate", names=("q_network.pt",)))
 
 
-def _atomic_temp(p: Path) -> bool:
-    """``.NAME.*.tmp``: the temporary file of an atomic write (``neural_samm.atomic``), which
-    a SIGKILL can leave beside the intact ``NAME``; the next run into the directory must
-    remove it (checked by ``_sigkill``)."""
-    return p.name.startswith(".") and p.name.endswith(".tmp")
-
-
 def _complete_or_absent(ctx: Ctx, rel: str, job: str) -> tuple[bool, str]:
     """After a SIGKILL: ``rel`` is absent, or every file in it is whole."""
+    from neural_samm.atomic import is_temp_name
+
     root = ctx.p(rel)
     if not root.exists():
         return True, "no run directory (the partial sibling holds the work)"
@@ -2856,7 +2851,9 @@ def _complete_or_absent(ctx: Ctx, rel: str, job: str) -> tuple[bool, str]:
                 torch.load(p, weights_only=True)
         except Exception as e:
             bad.append(f"{p.relative_to(ctx.dir)} ({type(e).__name__})")
-        if p.name.endswith(".tmp") and not _atomic_temp(p):
+        # an atomic writer's temp file beside the intact file is allowed; the next run
+        # into the directory must remove it (checked by _sigkill)
+        if p.name.endswith(".tmp") and not is_temp_name(p.name):
             bad.append(f"{p.relative_to(ctx.dir)} (a temp file)")
     if job == "train-expert" and (root / "card.yaml").exists():
         good, why = _model_consistent(root)

@@ -8,13 +8,24 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_write"]
+__all__ = ["TEMP_GLOB", "atomic_write", "is_temp_name"]
+
+#: the names of atomic_write's temporary files (``.NAME.<random>.tmp`` beside ``NAME``),
+#: which a SIGKILL mid-write can leave behind
+TEMP_GLOB = ".*.tmp"
+_TEMP_NAME = re.compile(r"\..+\.tmp")
+
+
+def is_temp_name(name: str) -> bool:
+    """Whether ``name`` is one of :func:`atomic_write`'s temporary files (:data:`TEMP_GLOB`)."""
+    return _TEMP_NAME.fullmatch(name) is not None
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO], None], *,

@@ -36,6 +36,7 @@ import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from .atomic import TEMP_GLOB, is_temp_name
 from .config import ConfigError
 
 __all__ = ["NAME_PATTERN", "RUN_ENTRIES", "RUN_RECORDS", "check_name", "claimed_run_dir",
@@ -54,8 +55,6 @@ RUN_ENTRIES = frozenset({
 #: the record one of which every run holds: config.yaml (written first by every job that
 #: takes a config), evaluation.json (evaluate's)
 RUN_RECORDS = ("config.yaml", "evaluation.json")
-#: a temporary file :mod:`neural_samm.atomic` left when its writer was killed
-_ATOMIC_LEFTOVER = re.compile(r"\..+\.tmp")
 
 
 def check_name(name: str, source: str = "config") -> str:
@@ -72,13 +71,13 @@ def looks_like_a_run(path: str | os.PathLike) -> bool:
     one of :data:`RUN_RECORDS` and nothing but :data:`RUN_ENTRIES` (and the temporary files
     of an interrupted atomic write)."""
     names = {p.name for p in Path(path).iterdir()}
-    recorded = any(n == r or (n.startswith(f".{r}.") and _ATOMIC_LEFTOVER.fullmatch(n))
+    recorded = any(n == r or (n.startswith(f".{r}.") and is_temp_name(n))
                    for n in names for r in RUN_RECORDS)  # killed while writing it, too
     return not names or (recorded and not _foreign(names))
 
 
 def _foreign(names: set[str]) -> list[str]:
-    return sorted(n for n in names if n not in RUN_ENTRIES and not _ATOMIC_LEFTOVER.fullmatch(n))
+    return sorted(n for n in names if n not in RUN_ENTRIES and not is_temp_name(n))
 
 
 def _target(out: str | None, name: str) -> Path:
@@ -201,7 +200,7 @@ def _clean_leftovers(where: Path) -> None:
     ``.NAME.partial-*`` sibling is kept: it holds what the run finished (an ablation's
     ``cells.partial.jsonl``), for the user to recover or delete."""
     if where.is_dir():
-        for leftover in where.rglob(".*.tmp"):
+        for leftover in where.rglob(TEMP_GLOB):
             leftover.unlink(missing_ok=True)
 
 
