@@ -4,6 +4,7 @@
 # feature formulas, whether the goal may be perturbed, ...): docs/paper_grid.md gives ours.
 name: paper_gridworld
 seed: 0
+device: cpu                 # auto | cpu | cuda | cuda:N (neural_samm.devices)
 env:
   kind: grid
   rows: 5

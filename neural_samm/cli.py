@@ -45,15 +45,22 @@ DEFAULT_NAME = "paper_gridworld"
 MAX_EVAL_EPISODES = 100_000
 
 def _config(args) -> ExperimentConfig:
+    """The job's config; refused (before anything is written) when its ``device`` does not
+    exist on this machine."""
+    from .jobs.build import run_device
+
     if args.config is not None:
         path = Path(args.config)
         if not path.is_file():
             what = "is a directory" if path.is_dir() else "no such file"
             raise ConfigError([f"--config {path}: {what}; give a YAML config file"],
                               "command line")
-        return load_config(path, list(args.overrides))
-    return parse_config({}, list(args.overrides), source="<embedded default config>",
-                        default_name=DEFAULT_NAME)
+        cfg = load_config(path, list(args.overrides))
+    else:
+        cfg = parse_config({}, list(args.overrides), source="<embedded default config>",
+                           default_name=DEFAULT_NAME)
+    run_device(cfg)
+    return cfg
 
 
 def _target(args, cfg: ExperimentConfig) -> Path:

@@ -167,8 +167,8 @@ def test_dict_round_trip(cfg):
 def test_config_to_dict_shape():
     plain = config_to_dict(ExperimentConfig())
     assert list(plain) == [
-        "name", "seed", "env", "layouts", "features", "true_weights", "adversary", "expert",
-        "demos", "irl",
+        "name", "seed", "device", "env", "layouts", "features", "true_weights", "adversary",
+        "expert", "demos", "irl",
         "reproduce", "ablate", "dqn",
     ]
     assert plain["demos"] == {"exact": True}
@@ -314,7 +314,8 @@ def test_error_names_the_file(tmp_path):
 
 def test_unknown_key_top_level():
     msg = _message({"seeed": 1})
-    assert "seeed: unknown key; allowed: name, seed, env, layouts, features, true_weights" in msg
+    assert ("seeed: unknown key; allowed: name, seed, device, env, layouts, features, "
+            "true_weights") in msg
     assert "did you mean 'seed'?" in msg
 
 

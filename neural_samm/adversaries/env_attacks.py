@@ -42,6 +42,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from ..devices import module_device
 from ..rng import resolve
 from ..samdp import OBSERVATION_MODES, GridWorld, PerturbationKernel
 from ._select import first_best
@@ -310,7 +311,28 @@ def check_q_network(q_network) -> Callable[[Tensor], Tensor]:
         raise ValueError("q_network must map tensors to tensors (observation -> Q [..., A]); "
                          "got a TensorDictModule: pass its value network (e.g. "
                          "QValueActor(...).module[0].module)")
+    if isinstance(q_network, torch.nn.Module):
+        return _OnItsDevice(q_network)
     return q_network
+
+
+class _OnItsDevice:
+    """Calls a Q-network on its own device (a DQN trained on a GPU) with observations from
+    wherever the env lives, and returns Q-values there; on one device it is the network
+    itself, call for call (``x.to`` of the same device returns ``x``; autograd, for PGD,
+    flows through the copies)."""
+
+    def __init__(self, module: torch.nn.Module):
+        self.module = module
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        device = module_device(self.module)
+        return self.module(obs.to(device)).to(obs.device)
+
+    def __getattr__(self, name: str):
+        if name == "module":  # not set yet (copy, pickle): no recursion
+            raise AttributeError(name)
+        return getattr(self.module, name)
 
 
 class CriticAttack(GridAttack):

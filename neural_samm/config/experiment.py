@@ -39,6 +39,9 @@ class ExperimentConfig(ConfigModel):
                                                         "config file's stem)")
     seed: NonNegInt = Field(0, le=MAX_SEED,
                             description="seed of the run (every generator is made from it)")
+    device: str = Field("cpu", description="where the run's tensors live: auto | cpu | cuda "
+                                           "| cuda:N (auto: the first CUDA device if there "
+                                           "is one, else cpu; neural_samm.devices)")
     env: EnvConfig = Field(default_factory=EnvConfig, description="the world")
     layouts: LayoutsConfig = Field(default_factory=LayoutsConfig,
                                    description="a family of layouts and its tune / report "
@@ -74,6 +77,13 @@ class ExperimentConfig(ConfigModel):
         if isinstance(data, dict):
             return {k: v for k, v in data.items() if not (v is None and k in SECTIONS)}
         return data
+
+    @field_validator("device", mode="before")
+    @classmethod
+    def _a_device_spec(cls, value: Any) -> str:
+        from ..devices import check_spec
+
+        return check_spec(value)
 
     @field_validator("layouts")
     @classmethod

@@ -72,6 +72,7 @@ def _image_and_norm(img: Tensor, scale_from: Sequence[Tensor], log: bool):
     would otherwise set the scale)."""
     from matplotlib.colors import LogNorm, Normalize
 
+    img, scale_from = img.cpu(), [t.cpu() for t in scale_from]
     hi = max(float(t.max()) for t in scale_from)
     if log and hi > 0:
         positive = [float(t[t > 0].min()) for t in scale_from if bool((t > 0).any())]

@@ -23,7 +23,7 @@ def reward_heatmap(values: Tensor, rows: int, cols: int, *, scale: int = 24,
     Cells are upscaled by ``scale`` (nearest neighbour) so a 5 x 5 grid is readable.
     ``vmin``/``vmax`` default to the table's range.
     """
-    v = torch.as_tensor(values, dtype=torch.float64).reshape(rows, cols)
+    v = torch.as_tensor(values, dtype=torch.float64).cpu().reshape(rows, cols)
     lo = float(v.min()) if vmin is None else vmin
     hi = float(v.max()) if vmax is None else vmax
     norm = (v - lo) / (hi - lo) if hi > lo else torch.zeros_like(v)

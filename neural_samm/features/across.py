@@ -39,6 +39,7 @@ import torch
 from torch import Tensor, nn
 
 from ..config.features import ACROSS_OBJECTIVES, REWARD_OBJECTIVES
+from ..devices import module_device
 from ..rng import isolated, resolve
 from .base import FeatureMap
 from .pretrain import NEIGHBOURHOOD_RADIUS, PretrainResult, presence_targets
@@ -125,13 +126,16 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
     if not params:
         raise ValueError("the encoder has no trainable parameters (frozen?)")
     gen = resolve(seed, generator)
-    obs = [d.observations.float() for d in layouts]
+    dev = module_device(encoder)  # the data follow the encoder (neural_samm.devices)
+    obs = [d.observations.to(dev).float() for d in layouts]
+    rewards = [None if d.reward is None else d.reward.to(dev) for d in layouts]
     heads = nn.ModuleList()
     if objective == "presence":
         targets = [presence_targets(o, radius) for o in obs]
         with isolated(seed, generator):
             heads.append(nn.Sequential(nn.Linear(encoder.dim, 64), nn.ReLU(),
                                        nn.Linear(64, targets[0].shape[1])))
+        heads.to(dev)
     opt = torch.optim.Adam([*params, *heads.parameters()], lr=lr)
     per_step = len(layouts) if layouts_per_step is None else min(layouts_per_step, len(layouts))
     losses = torch.empty(steps)
@@ -141,13 +145,13 @@ def pretrain_across_layouts(encoder: FeatureMap, layouts: Sequence[LayoutData], 
                 else torch.randperm(len(layouts), generator=gen)[:per_step].tolist())
         if objective == "reward_rule":
             loss = shared_span_residual([encoder(obs[i]) for i in pick],
-                                        [layouts[i].reward for i in pick])
+                                        [rewards[i] for i in pick])
         else:
-            loss = torch.zeros(())
+            loss = torch.zeros((), device=dev)
             for i in pick:
                 z = encoder(obs[i])
                 if objective == "rewards":
-                    loss = loss + span_residual(z, layouts[i].reward)
+                    loss = loss + span_residual(z, rewards[i])
                 else:
                     loss = loss + (heads[0](z) - targets[i]).pow(2).mean()
             loss = loss / per_step

@@ -14,6 +14,7 @@ from abc import ABC, abstractmethod
 import torch
 from torch import Tensor, nn
 
+from ..devices import module_device
 from ..samdp import GridWorld
 
 __all__ = ["FeatureMap", "feature_table"]
@@ -54,8 +55,10 @@ class FeatureMap(nn.Module, ABC):
 
 def feature_table(feature_map: FeatureMap, grid: GridWorld, *,
                   dtype: torch.dtype = torch.float64) -> Tensor:
-    """``[S, k]``: phi of every state's observation (the tabular code's feature matrix)."""
+    """``[S, k]``: phi of every state's observation (the tabular code's feature matrix), on
+    the feature map's device."""
     obs = grid.observe(torch.arange(grid.num_states), feature_map.obs_mode)
+    obs = obs.to(module_device(feature_map))
     with torch.no_grad():
         phi = feature_map(obs)
     if phi.shape != (grid.num_states, feature_map.dim):

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from ..devices import module_device
 from ..rng import isolated, resolve
 from .base import FeatureMap
 
@@ -129,7 +130,8 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
                          f" got {objective!r}")
     if objective == "none":
         return PretrainResult(objective, torch.zeros(0))
-    obs = obs.float()
+    dev = module_device(encoder)  # the data and heads follow the encoder (neural_samm.devices)
+    obs = obs.to(dev).float()
     n = obs.shape[0]
     if n == 0:
         raise ValueError("pretrain needs at least one observation")
@@ -149,9 +151,10 @@ def pretrain(encoder: FeatureMap, objective: str, obs: Tensor, *, next_obs: Tens
             if next_obs.shape != obs.shape or actions.shape != (n,):
                 raise ValueError(f"next_obs must be {tuple(obs.shape)} and actions [{n}]; got "
                                  f"{tuple(next_obs.shape)} and {tuple(actions.shape)}")
-            next_obs = next_obs.float()
+            next_obs, actions = next_obs.to(dev).float(), actions.to(dev)
             heads = nn.ModuleDict({"forward_model": _mlp(k + num_actions, k),
                                    "inverse_model": _mlp(2 * k, num_actions)})
+    heads.to(dev)
     params = [p for p in encoder.parameters() if p.requires_grad]
     if not params:
         raise ValueError("the encoder has no trainable parameters (frozen?)")

@@ -45,7 +45,13 @@ from ..dashboards import RunWriter
 from ..dashboards.figures import MapPanel, metric_bars, reward_maps
 from ..eval import format_markdown
 from ..features import make_features
-from .build import build_problem, layout_grid, require_own_expert, single_threaded
+from .build import (
+    build_problem,
+    layout_grid,
+    require_own_expert,
+    run_device,
+    single_threaded,
+)
 from .encoders import ENCODER_CACHE_ENV, cross_layout_encoder
 from .experts import Expert, train_expert
 from .io import append_json_line, atomic_write_text, write_json
@@ -189,12 +195,12 @@ def _pretrain_encoders(cfg: ExperimentConfig, out: Path, *, workers: int | None,
     if not todo:
         return
     run_cells(_pretrain_one, todo, workers=workers, backend=backend,
-              desc="pretrain encoders", progress=progress)
+              desc="pretrain encoders", progress=progress, device=run_device(cfg))
 
 
 def _pretrain_one(cfg: ExperimentConfig, seed: int, folder: str) -> None:
     with single_threaded():
-        cross_layout_encoder(cfg, seed=seed, cache_dir=folder)
+        cross_layout_encoder(cfg, seed=seed, cache_dir=folder, device=run_device(cfg))
 
 
 def _check_feature_sets(cfg: ExperimentConfig) -> None:
@@ -360,7 +366,7 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
                 append_json_line(partial, {k: v for k, v in rec.items() if k != "_maps"})
 
         results = run_cells(_cell, jobs, workers=workers, backend=backend, desc="ablate",
-                            progress=progress, on_done=keep)
+                            progress=progress, on_done=keep, device=run_device(cfg))
     finally:
         if before is None:
             os.environ.pop(ENCODER_CACHE_ENV, None)

@@ -11,6 +11,8 @@ layouts (:mod:`.encoders`).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import warnings
 from dataclasses import dataclass
 
@@ -29,6 +31,7 @@ from ..config.env import CONTINUOUS_ENV_KINDS
 from ..config.features import NEIGHBOURHOOD_OBJECTIVES
 from ..config.fields import MAX_PARAMETERS, MAX_TABLE_ENTRIES, parameter_count
 from ..data import sample_demonstrations
+from ..devices import DeviceError, module_device, resolve_device
 from ..features import FeatureMap, feature_table, make_features
 from ..features.pretrain import pretrain
 from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
@@ -37,7 +40,7 @@ from ..samdp.threads import single_threaded
 
 __all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "check_learned_sizes", "family_of",
            "grid_from_config", "layout_grid", "layout_split", "learner_features",
-           "require_own_expert", "single_threaded", "true_reward_of"]
+           "require_own_expert", "run_device", "single_threaded", "true_reward_of"]
 
 #: Length of each uniform-random exploration episode used for pretraining.
 EXPLORATION_STEPS = 30
@@ -123,6 +126,26 @@ class Problem:
     adversary_config: AdversaryConfig | None = None
     layout: int | None = None
 
+    @property
+    def device(self) -> torch.device:
+        """Where the problem's tables live (``cfg.device``; :mod:`neural_samm.devices`)."""
+        return self.samdp.device
+
+    def to(self, device: torch.device | str) -> Problem:
+        """The same problem with its tables (and a learned feature map) on ``device``."""
+        device = torch.device(device)
+        if device == self.device:
+            return self
+        fmap = self.feature_map  # a learned one is moved (a copy: the caller's stays put)
+        has_tensors = any(True for _ in fmap.parameters()) or any(True for _ in fmap.buffers())
+        if has_tensors and module_device(fmap) != device:
+            fmap = copy.deepcopy(fmap).to(device)
+        return dataclasses.replace(
+            self, samdp=self.samdp.to(device), feature_map=fmap,
+            features=self.features.to(device), true_features=self.true_features.to(device),
+            true_weights=self.true_weights.to(device), true_reward=self.true_reward.to(device),
+            observations=self.observations.to(device))
+
     def adversary(self, kind: str) -> Adversary:
         """The adversary of a config name on this grid, with the config's keys for it
         (:meth:`~neural_samm.config.AdversaryConfig.options_for`)."""
@@ -132,8 +155,10 @@ class Problem:
 
 
 def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, *,
-                     seed: int, experiment: ExperimentConfig | None = None) -> FeatureMap:
-    """The learner's feature map of a ``features`` section.
+                     seed: int, experiment: ExperimentConfig | None = None,
+                     device: torch.device | str = "cpu") -> FeatureMap:
+    """The learner's feature map of a ``features`` section (a learned one initialised on
+    the CPU, then moved to ``device`` and pretrained there).
 
     A learned encoder is seeded with ``seed``; with ``pretrain`` it is trained on
     ``pretrain_episodes`` uniform-random episodes of :data:`EXPLORATION_STEPS` steps from P0
@@ -150,10 +175,11 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
         if experiment is None:
             raise ValueError("an encoder pretrained across layouts needs the experiment config "
                              "(its family and true reward)")
-        return cross_layout_encoder(experiment.replace(features=cfg), seed=seed)
+        return cross_layout_encoder(experiment.replace(features=cfg), seed=seed,
+                                    device=device)
     encoder = make_features("learned", grid, encoder=cfg.encoder, obs=cfg.observation,
                             dim=cfg.dim, spectral_norm=cfg.spectral_norm, seed=seed,
-                            hidden=cfg.hidden)
+                            hidden=cfg.hidden).to(device)
     if cfg.pretrain != "none":
         uniform = torch.full((samdp.num_states, samdp.num_actions), 1.0 / samdp.num_actions,
                              dtype=torch.float64)
@@ -235,16 +261,29 @@ def true_reward_of(cfg: ExperimentConfig, grid: GridWorld,
     return phi, w
 
 
+def run_device(cfg: ExperimentConfig) -> torch.device:
+    """The device of a run (``cfg.device`` on this machine, :func:`~neural_samm.devices.
+    resolve_device`); a :class:`ConfigError` naming ``device`` when it does not exist here."""
+    try:
+        return resolve_device(cfg.device)
+    except DeviceError as exc:
+        raise ConfigError([str(exc)], cfg.name) from None
+
+
 def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
-                  layout: int | None = None) -> Problem:
+                  layout: int | None = None,
+                  device: torch.device | str | None = None) -> Problem:
     """Build the world of an experiment config (one layout of a family env: ``layout``,
-    default :func:`layout_grid`'s).
+    default :func:`layout_grid`'s), on the config's ``device`` (:func:`run_device`: the
+    tables are built on the CPU and moved there; a learned encoder is pretrained there;
+    ``device`` overrides it).
 
     ``seed`` (default ``cfg.seed``) seeds a learned encoder and its pretraining data; the
     handcrafted parts do not depend on it. A true reward that is the same in every state
     is warned about (``UserWarning``): the run is still defined, its reward correlations
     are not.
     """
+    device = run_device(cfg) if device is None else torch.device(device)
     grid = layout_grid(cfg, layout)
     if cfg.env.is_family and layout is None:
         layout = cfg.layouts.run_index()
@@ -253,8 +292,9 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
     samdp = grid.build()
     with single_threaded():  # every table, not only the encoder's training (thread-free bits)
         feature_map = learner_features(cfg.features, grid, samdp,
-                                       seed=cfg.seed if seed is None else seed, experiment=cfg)
-        phi = feature_table(feature_map, grid)
+                                       seed=cfg.seed if seed is None else seed, experiment=cfg,
+                                       device=device)
+        phi = feature_table(feature_map, grid).cpu()
         true_phi, w = true_reward_of(cfg, grid)
         obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
         reward = true_phi @ w
@@ -262,10 +302,11 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
         warnings.warn(f"the true reward is {float(reward[0]):g} in every state (true_weights "
                       f"{list(cfg.true_weights)}): every policy is optimal, and SCC and PCC "
                       "are undefined (reported as null)", UserWarning, stacklevel=2)
-    return Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
-                   true_features=true_phi, true_weights=w, true_reward=reward,
-                   reward_on=cfg.env.reward_on, features_config=cfg.features,
-                   observations=obs, adversary_config=cfg.adversary, layout=layout)
+    problem = Problem(grid=grid, samdp=samdp, feature_map=feature_map, features=phi,
+                      true_features=true_phi, true_weights=w, true_reward=reward,
+                      reward_on=cfg.env.reward_on, features_config=cfg.features,
+                      observations=obs, adversary_config=cfg.adversary, layout=layout)
+    return problem.to(device)
 
 
 def require_own_expert(cfg: ExperimentConfig, job: str) -> None:

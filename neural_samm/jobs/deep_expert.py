@@ -52,7 +52,7 @@ from ..config.dqn import MAX_BUFFER_BYTES, MAX_Q_PARAMETERS
 from ..config.errors import shown
 from ..data import Demonstrations, record_demonstrations, save_demonstrations
 from ..rng import isolated
-from .build import Problem, build_problem, require_own_expert
+from .build import Problem, build_problem, require_own_expert, run_device
 from .io import atomic_write_text, write_json
 from .model_dir import (
     GRID_FILES,
@@ -344,7 +344,8 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         raise ConfigError([f"dqn.robust: {dqn_cfg.robust} perturbs continuous observations "
                            "inside an L-inf ball; a grid's attacks choose within B(s) "
                            f"(env.kind {cfg.env.kind}: use robust: none)"], cfg.name)
-    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg)
+    device = run_device(cfg)  # the networks and replay buffer; the envs step on the CPU
+    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg, device="cpu")
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
         raise ConfigError([f"dqn.num_envs: {cfg.dqn.num_envs} must divide the preset's "
                            f"frames_per_batch ({dqn_cfg.frames_per_batch})"], cfg.name)
@@ -361,12 +362,12 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
                            adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
                            checkpoint_dir=out / "checkpoints", resume=resume,
-                           progress=progress)
+                           progress=progress, device=device)
     except CheckpointError as exc:  # found once the learner is built; nothing written yet
         raise ConfigError([str(exc)], "--resume") from None
     if resuming:  # the config of what the directory now holds
         dump_config(cfg, out / "config.yaml")
-    q_network = result.q_network.eval()
+    q_network = result.q_network.cpu().eval()  # evaluated, recorded and saved on the CPU
     metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
                "frames_per_second": result.frames_per_second,
                "final_epsilon": result.epsilon, "adversary": cfg.adversary.kind,

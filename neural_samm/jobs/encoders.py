@@ -24,6 +24,7 @@ import torch
 from ..atomic import atomic_write
 from ..config import ExperimentConfig
 from ..config.features import REWARD_OBJECTIVES
+from ..devices import cpu_state_dict
 from ..features import FeatureMap, make_features
 from ..features.across import LayoutData, pretrain_across_layouts
 
@@ -31,7 +32,7 @@ __all__ = ["ENCODER_CACHE_ENV", "cross_layout_encoder", "encoder_key", "tune_lay
 
 #: environment variable naming a folder of pretrained encoders (set by jobs for their cells)
 ENCODER_CACHE_ENV = "NEURAL_SAMM_ENCODER_CACHE"
-_CACHE: dict[str, FeatureMap] = {}
+_CACHE: dict[tuple[str, torch.device], FeatureMap] = {}
 
 
 def encoder_key(cfg: ExperimentConfig, seed: int, encoder: FeatureMap) -> str:
@@ -74,9 +75,10 @@ def tune_layout_data(cfg: ExperimentConfig) -> list[LayoutData]:
 
 
 def cross_layout_encoder(cfg: ExperimentConfig, *, seed: int,
-                         cache_dir: str | os.PathLike | None = None) -> FeatureMap:
+                         cache_dir: str | os.PathLike | None = None,
+                         device: torch.device | str = "cpu") -> FeatureMap:
     """The frozen encoder of ``cfg.features`` pretrained across the family's pretrain
-    layouts.
+    layouts, on ``device`` (initialised on the CPU, trained there; files hold CPU tensors).
 
     Looked up in this process's cache, then in ``cache_dir`` (default: the folder named by
     ``$NEURAL_SAMM_ENCODER_CACHE``, if any); trained and stored there otherwise.
@@ -88,18 +90,21 @@ def cross_layout_encoder(cfg: ExperimentConfig, *, seed: int,
     encoder = make_features("learned", first, encoder=f.encoder, obs=f.observation, dim=f.dim,
                             seed=seed, hidden=f.hidden)
     key = encoder_key(cfg, seed, encoder)
-    if key in _CACHE:
-        return _CACHE[key]
+    device = torch.device(device)
+    if (key, device) in _CACHE:
+        return _CACHE[key, device]
+    encoder.to(device)
     folder = cache_dir if cache_dir is not None else os.environ.get(ENCODER_CACHE_ENV)
     path = None if folder is None else Path(folder) / f"{key}.pt"
     if path is not None and path.exists():
-        encoder.load_state_dict(torch.load(path, weights_only=True))
+        encoder.load_state_dict(torch.load(path, weights_only=True, map_location=device))
     else:
         pretrain_across_layouts(encoder, tune_layout_data(cfg), f.pretrain,
                                 steps=f.pretrain_steps, seed=seed, radius=f.pretrain_radius)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, lambda fh: torch.save(encoder.state_dict(), fh), binary=True)
+            atomic_write(path, lambda fh: torch.save(cpu_state_dict(encoder), fh),
+                         binary=True)
     encoder = encoder.frozen()
-    _CACHE[key] = encoder
+    _CACHE[key, device] = encoder
     return encoder

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from multiprocessing import get_all_start_methods, get_context
 from typing import Any
 
+import torch
 from tqdm import tqdm
 
 __all__ = ["BACKENDS", "CellResult", "mp_context", "run_cells"]
@@ -60,7 +61,8 @@ def _ray():
 
 def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None,
               backend: str = "process", desc: str = "cells", progress: bool = True,
-              on_done: Callable[[CellResult], None] | None = None) -> list[CellResult]:
+              on_done: Callable[[CellResult], None] | None = None,
+              device: torch.device | str = "cpu") -> list[CellResult]:
     """``fn(*args)`` for every ``args`` of ``jobs``; results in the order of ``jobs``.
 
     Args:
@@ -73,11 +75,16 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
         progress: show the progress bar.
         on_done: called in this process with each cell's result as it finishes (e.g. to
             keep the finished cells of a long sweep on disk).
+        device: the run's device (``cfg.device``, resolved). On a CUDA device the cells run
+            one after another in this process whatever ``workers`` and ``backend`` say: the
+            GPU is the parallel part, and a forked worker cannot use CUDA.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     jobs = [tuple(j) for j in jobs]
     workers = max(1, min(workers or os.cpu_count() or 1, max(len(jobs), 1)))
+    if torch.device(device).type == "cuda":
+        workers, backend = 1, "process"
     results: list[CellResult | None] = [None] * len(jobs)
     bar = tqdm(total=len(jobs), desc=desc, unit="cell", disable=not progress)
     failed = 0

@@ -48,7 +48,7 @@ from ..eval import (
 from ..eval.theory import VACUOUS_RATIO, is_vacuous, largest_feature_gap, vacuity_ratio
 from ..rl import value_iteration
 from ..samdp import feature_expectations
-from .build import Problem, build_problem, require_own_expert
+from .build import Problem, build_problem, require_own_expert, run_device
 from .experts import train_expert
 from .io import write_json
 from .pipeline import Outcome, expert_feature_expectations, run_method
@@ -371,7 +371,8 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
     dump_config(cfg, out / "config.yaml")
     jobs = [(cfg, adv, seed, str(out)) for adv in cfg.reproduce.adversaries
             for seed in range(cfg.seed, cfg.seed + cfg.reproduce.seeds)]
-    results = run_cells(_cell, jobs, workers=workers, desc="reproduce", progress=progress)
+    results = run_cells(_cell, jobs, workers=workers, desc="reproduce", progress=progress,
+                        device=run_device(cfg))
     failed = [r for r in results if not r.ok]
     if failed:
         _, adv, seed, _ = failed[0].args

@@ -14,6 +14,7 @@ A state flagged ``terminal`` ends the episode after its reward is received.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -248,9 +249,20 @@ class TabularSAMDP:
                                                         strict=True)]
 
     def to(self, device: torch.device | str) -> TabularSAMDP:
-        return TabularSAMDP(self.next_state.to(device), self.prob.to(device),
-                            self.initial.to(device), self.gamma, self.perturb_set.to(device),
-                            self.perturb_mask.to(device), self.terminal.to(device))
+        """This SA-MDP on ``device`` (``self`` when it is there already). The tables are
+        copied as they are, so they are not validated again (checking them would read
+        them back from the device), and the successor cache moves with them."""
+        device = torch.device(device)
+        if device == self.device:
+            return self
+        moved = copy.copy(self)
+        for name in ("next_state", "prob", "initial", "perturb_set", "perturb_mask",
+                     "terminal"):
+            object.__setattr__(moved, name, getattr(self, name).to(device))
+        cache = self._successors
+        object.__setattr__(moved, "_successors",
+                           None if cache is None else tuple(t.to(device) for t in cache))
+        return moved
 
     # ---------------------------------------------------------------- kernels
     def as_kernel(self, adversary_kernel, *, check: bool = True) -> PerturbationKernel:

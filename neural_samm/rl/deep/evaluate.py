@@ -8,9 +8,10 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
 
+from ...devices import module_device
 from .config import is_int
 
 __all__ = ["EvalResult", "evaluate_policy"]
@@ -62,6 +63,15 @@ def evaluate_policy(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictB
         raise ValueError(f"max_steps must be an int >= 1; got {max_steps!r}")
     if seed is not None:
         env.set_seed(seed)
+    # a policy on another device than the env (a DQN on a GPU, gymnasium on the CPU) reads
+    # and writes copies on its own device
+    where = module_device(policy) if isinstance(policy, nn.Module) else None
+    env_device = env.device if env.device is not None else torch.device("cpu")
+    if where is not None and where != env_device:
+        def act(td: TensorDictBase) -> TensorDictBase:
+            return policy(td.to(where)).to(env_device)
+    else:
+        act = policy
     n_envs = max(1, env.batch_size.numel())
     per_env = -(-episodes // n_envs)
     running = torch.zeros(n_envs, dtype=torch.float64)
@@ -70,7 +80,7 @@ def evaluate_policy(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictB
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()
         for _ in range(max_steps):
-            td = policy(td)
+            td = act(td)
             td, td_next = env.step_and_maybe_reset(td)
             nxt = td.get("next")
             running += nxt.get("reward").reshape(n_envs).to(torch.float64)

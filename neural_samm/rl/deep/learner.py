@@ -93,11 +93,12 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         adversary_rngs = generators_of(transform)
     env = env.append_transform(RewardSum())  # the training episodes' returns (records.py)
 
-    actor = QValueActor(q_network, in_keys=["observation"], spec=action_spec)
-    egreedy = EGreedyModule(action_spec, eps_init=cfg.eps_start, eps_end=cfg.eps_end,
+    spec = action_spec.to(device)  # the actions the policy writes live with the networks
+    actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
+    egreedy = EGreedyModule(spec, eps_init=cfg.eps_start, eps_end=cfg.eps_end,
                             annealing_num_steps=cfg.eps_frames).to(device)
     loss = DQNLoss(actor, loss_function=cfg.loss_function, delay_value=True,
-                   double_dqn=cfg.double_dqn, action_space=action_spec)
+                   double_dqn=cfg.double_dqn, action_space=spec)
     loss.make_value_estimator(gamma=cfg.gamma)
     params = list(loss.parameters())
     # fused Adam (torch >= 2.4 on CPU and CUDA): the same update rule in one kernel per
