@@ -108,7 +108,6 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     reward_on = check_reward_on(reward_on)
     policy = _check_policy(samdp, policy)
     reward = _check_reward(samdp, reward)
-    pi_shown = policy[samdp.perturb_set]  # [S, J, A]
     if reward_on == "true_state":
         r = reward.unsqueeze(1).expand(samdp.perturb_set.shape)
     else:
@@ -118,17 +117,19 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     gamma = samdp.gamma
     v = (r.masked_fill(invalid, inf)).min(1).values
 
-    def backup(v: Tensor) -> Tensor:
-        ev = expected_next_value(samdp, v)  # [S, A]
-        return r + gamma * torch.einsum("sja,sa->sj", pi_shown, ev)
-
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {', '.join(SOLVERS)}; got {solver!r}")
     if solver == "policy_iteration" or (solver == "auto" and (
             samdp.num_states <= POLICY_ITERATION_MAX_STATES or gamma >= HIGH_GAMMA)):
+        pi_shown = policy[samdp.perturb_set]  # [S, J, A]
+
+        def backup(v: Tensor) -> Tensor:
+            ev = expected_next_value(samdp, v)  # [S, A]
+            return r + gamma * torch.einsum("sja,sa->sj", pi_shown, ev)
+
         return _policy_iteration(samdp, policy, r, backup, max_iter=max_iter)
-    v, it, sweeps = _value_iteration(samdp, pi_shown, r, v, tol=tol, max_iter=max_iter)
-    j = first_best(backup(v), samdp.perturb_mask, largest=False, tie_tol=1e-11)
+    v, it, sweeps, totals = _value_iteration(samdp, policy, r, v, tol=tol, max_iter=max_iter)
+    j = first_best(totals, samdp.perturb_mask, largest=False, tie_tol=1e-11)
     kernel = choose(samdp, j)
     return OptimalAdversaryResult(sparse=kernel, shown=kernel.index[:, 0], values=v,
                                   value=float(samdp.initial @ v), iterations=it,
@@ -143,25 +144,38 @@ _CHUNK_ELEMENTS = 1 << 20
 _EVALUATION_SWEEPS = 20
 
 
-def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor, *,
-                     tol: float, max_iter: int) -> tuple[Tensor, int, int]:
+def _value_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, v: Tensor, *,
+                     tol: float, max_iter: int) -> tuple[Tensor, int, int, Tensor]:
     """Fixed point of T^pi (Eq. 6) by modified policy iteration, in row chunks.
 
     Alternates one full backup of T^pi (which also picks the minimising shown state j)
     with ``_EVALUATION_SWEEPS`` backups of the fixed adversary j. Stops when a full backup
     moves V by at most ``tol * (1 - gamma) / gamma`` (so ||V - V*|| <= tol). Returns
-    (V, full backups, all sweeps).
+    (V, full backups, all sweeps, the totals ``[S, J]`` of one more backup of V, from which
+    the caller picks the adversary). The policy of the shown states, ``[S, J, A]``, is
+    never held whole: ``W`` is built chunk by chunk (at 10^7 states that table alone is
+    1.6 GB).
     """
-    S, J, _ = pi_shown.shape
+    S, J = samdp.perturb_set.shape
     gamma = samdp.gamma
     succ, P = samdp.successors()  # [S, K], [S, A, K]
     K = succ.shape[1]
-    # W[s, j, k] = sum_a pi(a | B(s)_j) P(succ[s, k] | s, a): fixed while pi is
-    W = torch.bmm(pi_shown, P)
-    # invalid entries of B(s) can never be the minimum
-    r_pen = r.masked_fill(~samdp.perturb_mask, float("inf")).unsqueeze(2).contiguous()
     step = max(1, _CHUNK_ELEMENTS // (J * K + K))
     chunks = [(lo, min(S, lo + step)) for lo in range(0, S, step)]
+    # W[s, j, k] = sum_a pi(a | B(s)_j) P(succ[s, k] | s, a): fixed while pi is
+    W = torch.empty(S, J, K, dtype=torch.float64, device=v.device)
+    for lo, hi in chunks:
+        torch.bmm(policy[samdp.perturb_set[lo:hi]], P[lo:hi], out=W[lo:hi])
+    # invalid entries of B(s) can never be the minimum
+    r_pen = r.masked_fill(~samdp.perturb_mask, float("inf")).unsqueeze(2).contiguous()
+
+    def totals(v: Tensor) -> Tensor:  # [S, J]: r + gamma * T^pi's expectation, by chunks
+        out = torch.empty(S, J, dtype=torch.float64, device=v.device)
+        for lo, hi in chunks:
+            out[lo:hi] = torch.baddbmm(r[lo:hi].unsqueeze(2), W[lo:hi],
+                                       v[succ[lo:hi]].unsqueeze(2), alpha=gamma).squeeze(2)
+        return out
+
     v_new = torch.empty_like(v)
     j = torch.zeros(S, dtype=torch.long, device=v.device)
     sweeps = 0
@@ -178,7 +192,7 @@ def _value_iteration(samdp: TabularSAMDP, pi_shown: Tensor, r: Tensor, v: Tensor
         v, v_new = v_new, v
         sweeps += 1
         if _tolerance_reached(delta, gamma, tol):
-            return v, it, sweeps
+            return v, it, sweeps, totals(v)
         # modified policy iteration: cheap evaluation sweeps with the adversary held at j
         w_j = W.gather(1, j.view(S, 1, 1).expand(S, 1, K)).squeeze(1)  # [S, K]
         r_j = r_pen.squeeze(2).gather(1, j.unsqueeze(1)).squeeze(1)
