@@ -153,8 +153,9 @@ class _ScriptedEnv(EnvBase):
 
 
 def test_episode_tracker_matches_hand_computation():
-    # 2 sub-envs, two batches of 4 steps; rewards r and done flags by hand, summed by the
-    # RewardSum transform of the training env and recorded by History, as in train_dqn
+    # 2 sub-envs, two batches of 4 steps; rewards r and done flags by hand, summed by
+    # History from the batches as in train_dqn, and by TorchRL's RewardSum (on the env here
+    # only to compare: train_dqn no longer appends it)
     r1 = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 1.0, 1.0, 1.0]])
     d1 = torch.tensor([[False, True, False, True], [False, False, False, False]])
     t1 = torch.tensor([[False, True, False, False], [False, False, False, False]])
@@ -165,11 +166,17 @@ def test_episode_tracker_matches_hand_computation():
     tr = History()
     collector = Collector(env, None, frames_per_batch=8, total_frames=16,
                           auto_register_policy_transforms=False)
+    theirs = []
     for batch in collector:
         tr.add_episodes(batch, 2)
         tr.frames += batch.numel()
+        done = batch["next", "done"].reshape(2, -1)
+        theirs.append(batch["next", "episode_reward"].reshape(2, -1)[done])
+        carried = batch["next", "episode_reward"].reshape(2, -1)[:, -1]  # 0 after a done
+        assert torch.equal(tr.running, carried.masked_fill(done[:, -1], 0.0))
     collector.shutdown()
     returns, successes, end_frames = tr.episodes()
+    assert torch.equal(returns, torch.cat(theirs))
     # env 0: [1+2], [3+4] (truncated), [5]; env 1: [1+1+1+1 + 1+2]
     assert returns.tolist() == [3.0, 7.0, 5.0, 7.0]
     assert successes.tolist() == [True, False, True, True]
@@ -177,6 +184,9 @@ def test_episode_tracker_matches_hand_computation():
     assert end_frames.tolist() == [4, 8, 10, 12]
     running = batch["next", "episode_reward"][:, -1].flatten()  # the sums carried on
     assert running.tolist() == [0.0, 0.0]
+    tr.running = torch.tensor([2.0, 3.0])
+    tr.start_segment()  # a checkpoint boundary resets the env: the episodes under way go
+    assert tr.running is None
 
 
 def _tiny_loss(seed=0):

@@ -37,8 +37,7 @@ TorchRL 0.15 pieces: :class:`~torchrl.collectors.Collector`,
 (``delay_value=True``), :class:`~torchrl.objectives.HardUpdate` (and
 :class:`~torchrl.objectives.SoftUpdate`'s update rule, see
 :class:`~neural_samm.rl.deep.learner.FusedSoftUpdate`), :class:`~torchrl.modules.QValueActor` and
-:class:`~torchrl.modules.EGreedyModule`, :class:`~torchrl.envs.transforms.RewardSum` for
-the training episodes' returns, TensorBoard via
+:class:`~torchrl.modules.EGreedyModule`, TensorBoard via
 :class:`~torchrl.record.loggers.tensorboard.TensorboardLogger`.
 
 Checkpoints and exact resumption: every ``checkpoint_every`` frames the loop (1) writes,

@@ -1,8 +1,9 @@
 """The pieces of the deep loop, built from one seed, and one training phase over them.
 
-:func:`build_learner` makes the environment (with the adversary's transform and TorchRL's
-:class:`~torchrl.envs.transforms.RewardSum` appended), the Q-network, the epsilon-greedy
-actor (:class:`~torchrl.modules.QValueActor`, :class:`~torchrl.modules.EGreedyModule`),
+:func:`build_learner` makes the environment (with the adversary's transform appended; the
+training episodes' returns are summed from the batches, :mod:`.records`), the Q-network,
+the epsilon-greedy actor (:class:`~torchrl.modules.QValueActor`,
+:class:`~torchrl.modules.EGreedyModule`),
 :class:`~torchrl.objectives.DQNLoss` with its delayed target network and its updater
 (TorchRL's :class:`~torchrl.objectives.HardUpdate`, or :class:`FusedSoftUpdate`, which
 computes what :class:`~torchrl.objectives.SoftUpdate` does at a tenth of the cost), fused
@@ -19,7 +20,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torch import Tensor, nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
-from torchrl.envs import EnvBase, RewardSum, Transform
+from torchrl.envs import EnvBase, Transform
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
@@ -91,7 +92,6 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                              f"{type(transform).__name__}")
         env = env.append_transform(transform)
         adversary_rngs = generators_of(transform)
-    env = env.append_transform(RewardSum())  # the training episodes' returns (records.py)
 
     spec = action_spec.to(device)  # the actions the policy writes live with the networks
     actor = QValueActor(q_network, in_keys=["observation"], spec=spec)

@@ -179,7 +179,7 @@ def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                           auto_register_policy_transforms=False)
     if saved is not None:
         restore_rng(learner, saved)
-    _start_segment(collector, cfg, history.frames)
+    _start_segment(collector, cfg, history)
     bar = tqdm(total=total, initial=history.frames, disable=not progress, unit="frame",
                desc="dqn", dynamic_ncols=True)
     t_batch = time.perf_counter()
@@ -198,18 +198,19 @@ def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                     save_checkpoint(ckpt_path, cfg, learner, history)
                 if stop_after_frames is not None and history.frames >= stop_after_frames:
                     break
-                _start_segment(collector, cfg, history.frames)
+                _start_segment(collector, cfg, history)
     finally:
         bar.close()
         collector.shutdown(close_env=False)
 
 
-def _start_segment(collector: Collector, cfg: DQNConfig, frames: int) -> None:
+def _start_segment(collector: Collector, cfg: DQNConfig, history: History) -> None:
     """Reseed the env with ``seed + frames`` and reset it, at the start and at every
     checkpoint boundary, whether or not checkpoints are written: a resumed and an
-    uninterrupted run take the same path from here."""
-    collector.set_seed(cfg.seed + frames, static_seed=True)
+    uninterrupted run take the same path from here (the episodes under way are dropped)."""
+    collector.set_seed(cfg.seed + history.frames, static_seed=True)
     collector.reset()
+    history.start_segment()
 
 
 def _learn_from_batch(learner: Learner, history: History, cfg: DQNConfig,

@@ -2,14 +2,16 @@
 attack's effect on the agent (:class:`History`), their TensorBoard scalars, and what a run
 returns (:class:`DQNResult`).
 
-Episode returns come from TorchRL's :class:`~torchrl.envs.transforms.RewardSum`, appended
-to the training env by :func:`~neural_samm.rl.deep.learner.build_learner`: its
-``("next", "episode_reward")`` at a ``done`` step is the return of the episode that ended
-there. An episode cut at a checkpoint boundary never reaches ``done`` (the boundary resets
-the env, and RewardSum's sum with it), so it is left out. Its cost is mostly TorchRL's
-``TransformedEnv`` layer over an env with no transform yet: CPU time per 256-frame batch
-of the clean grid (16 sub-envs, epsilon-greedy policy) 9.4 -> 13.8 ms, with the uniform
-adversary already appended 18.7 -> 19.2 ms (medians of 150 interleaved batches).
+Episode returns are summed from the collector's batches (:meth:`History.add_episodes`):
+each sub-env's running float32 sum of ``("next", "reward")``, step by step, read at a
+``done`` step and reset there, which is the arithmetic of TorchRL's
+:class:`~torchrl.envs.transforms.RewardSum` (the returns are the same, bit for bit;
+``tests/test_dqn.py``). An episode cut at a checkpoint boundary never reaches ``done`` (the
+boundary resets the env, :meth:`History.start_segment` the sums), so it is left out. Why
+not RewardSum itself: as a transform it wraps a clean env in TorchRL's ``TransformedEnv``,
+whose layer cost a third of a CartPole step (606 -> 817 us per
+``step_and_maybe_reset`` on a loaded machine; 9.4 -> 13.8 ms CPU per 256-frame batch of
+the clean grid); summing a batch here costs one small loop over its time steps.
 """
 
 from __future__ import annotations
@@ -27,10 +29,8 @@ from .selection import Selection
 if TYPE_CHECKING:
     from torchrl.modules import QValueActor
 
-__all__ = ["EPISODE_RETURN", "DQNResult", "History", "attack_effect", "log_batch"]
+__all__ = ["DQNResult", "History", "attack_effect", "log_batch"]
 
-#: the key RewardSum writes (its default ``episode_<reward key>``)
-EPISODE_RETURN = "episode_reward"
 
 
 @dataclass
@@ -102,6 +102,8 @@ class History:
         last_episodes: ``(returns, successes)`` of the newest batch, or ``None`` when no
             episode ended in it.
         train_seconds: wall time spent in training phases by this call.
+        running: ``[n_envs]`` float32, the reward summed so far in each sub-env's current
+            episode (``None`` at the start of a segment).
     """
 
     frames: int = 0
@@ -115,18 +117,33 @@ class History:
     selection: Selection = field(default_factory=Selection)
     last_episodes: tuple[Tensor, Tensor] | None = None
     train_seconds: float = 0.0
+    running: Tensor | None = None
+
+    def start_segment(self) -> None:
+        """The env was reset (the start of a run or a checkpoint boundary): the episodes
+        under way are dropped."""
+        self.running = None
 
     def add_episodes(self, data: TensorDictBase, n_envs: int) -> None:
         """Record the episodes that ended in a collector batch ``[*B, T]`` (``B`` flattened
         to ``n_envs``; sub-env by sub-env, in time order), collected after ``frames``."""
         nxt = data.get("next")
-        done = nxt.get("done").reshape(n_envs, -1)
+        done = nxt.get("done").reshape(n_envs, -1).cpu()
+        reward = nxt.get("reward").reshape(n_envs, -1).to(device="cpu", dtype=torch.float32)
+        running = (torch.zeros(n_envs, dtype=torch.float32) if self.running is None
+                   else self.running)
+        sums = torch.empty_like(reward)  # the episode's return so far, at every step
+        for t in range(reward.shape[1]):
+            running = running + reward[:, t]
+            sums[:, t] = running
+            running = running.masked_fill(done[:, t], 0.0)
+        self.running = running
         self.last_episodes = None
         if not bool(done.any()):
             return
         rows, ts = done.nonzero(as_tuple=True)
-        returns = nxt.get(EPISODE_RETURN).reshape(n_envs, -1)[rows, ts].to(torch.float32)
-        successes = nxt.get("terminated").reshape(n_envs, -1)[rows, ts]
+        returns = sums[rows, ts]
+        successes = nxt.get("terminated").reshape(n_envs, -1).cpu()[rows, ts]
         self.returns.append(returns)
         self.successes.append(successes)
         # the collector interleaves sub-envs: n_envs frames per time step
