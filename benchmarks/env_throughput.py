@@ -12,7 +12,10 @@ of a batch of ``B``) at batch sizes 1, 64 and 4096 of:
   sub-envs. No TorchRL, nothing stored.
 - ``torchrl_step``: ``GridEnv`` driven by ``env.rand_action`` + ``env.step_and_maybe_reset``
   (tensordicts through ``step``/``step_mdp``/auto-reset; nothing stored): the same work as
-  ``raw`` plus TorchRL's per-step machinery.
+  ``raw`` plus TorchRL's per-step machinery and, with one-hot actions (the default), building
+  the ``[B, 4]`` bool rows in ``rand_action`` and decoding them in the step (``raw`` draws
+  integer actions; ``torchrl_step_categorical``, with ``Categorical(4)`` actions, has no such
+  extra work).
 - ``torchrl_rollout``: ``env.rollout(T, break_when_any_done=False)`` (random policy), which
   also stacks the whole trajectory into one tensordict.
 - ``collector``: a ``torchrl.collectors.Collector`` over GridEnv with its random policy

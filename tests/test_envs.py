@@ -148,6 +148,101 @@ def test_one_hot_decoding_fast_path_and_fallbacks():
     assert torch.equal(env._decode_one_hot(hot.t().contiguous().t()), idx)  # non-contiguous
 
 
+def test_one_hot_decoding_matches_argmax_on_any_batch_shape():
+    gen = torch.Generator().manual_seed(1)
+    for batch_size in ((), (7,), (2, 3)):
+        env = GridEnv(small_grid(), batch_size=batch_size)
+        n = max(1, torch.Size(batch_size).numel())
+        for _ in range(20):
+            hot = one_hot(torch.randint(4, (n,), generator=gen))
+            hot[torch.rand(n, generator=gen) < 0.2] = False  # all-False rows: argmax 0
+            hot = hot.view(*batch_size, 4)
+            expected = hot.to(torch.uint8).argmax(-1).reshape(-1)
+            assert torch.equal(env._decode_one_hot(hot), expected)
+        a = env.rand_action()["action"]  # the fast rand_action's rows decode as argmax too
+        assert a.dtype == torch.bool and a.shape == (*batch_size, 4)
+        assert torch.equal(env._decode_one_hot(a), a.to(torch.uint8).argmax(-1).reshape(-1))
+
+
+@pytest.mark.parametrize("obs_mode", OBSERVATION_MODES)
+def test_observation_lookup_matches_grid_observe(obs_mode):
+    """The table lookups (one integer per row where rows are 1-8 bytes) give grid.observe."""
+    gen = torch.Generator().manual_seed(0)
+    for grid in (small_grid(), GridWorld(rows=1, cols=2, goal=(0, 1), initial=((0, 0, 1.0),)),
+                 paper_grid()):
+        for batch_size in ((), (5,), (2, 3)):
+            env = GridEnv(grid, batch_size=batch_size, obs_mode=obs_mode)
+            assert env._obs_table is not None
+            for shape in (batch_size, (grid.num_states,)):
+                states = torch.randint(grid.num_states, shape, generator=gen)
+                expected = grid.observe(states, obs_mode)
+                got = env._observe(states)
+                assert got.dtype == expected.dtype and got.shape == expected.shape
+                assert got.is_contiguous() and torch.equal(got, expected)
+                got.fill_(7)  # a fresh tensor: writing to it leaves the table alone
+                assert torch.equal(env._observe(states), expected)
+
+
+def test_inverse_cdf_sampling_matches_counting():
+    """Successors and P0 draws are #{k : cdf[k] <= u}, counted by hand with the same u."""
+    from neural_samm.samdp.torch_env import initial_cdf, transition_cdf
+
+    grid = small_grid(slip=0.3, initial=((0, 0, 0.5), (2, 0, 0.25), (0, 3, 0.25)))
+    m = grid.build()
+    S, A = m.num_states, m.num_actions
+    env = GridEnv(grid, batch_size=(S * A * 50,), categorical_action_encoding=True, seed=3)
+    states = torch.arange(S).repeat_interleave(A * 50)
+    actions = torch.arange(A).repeat_interleave(50).repeat(S)
+    td = reset_to(env, states)
+    td["action"] = actions
+    rng = env._rng.get_state()
+    nxt = env.step(td)["next", "state"]
+    u = torch.rand((S * A * 50, 1), generator=torch.Generator().set_state(rng))
+    cdf = transition_cdf(m.prob).float()[states, actions]  # [N, M]
+    k = (cdf <= u).sum(-1)
+    assert torch.equal(nxt, m.next_state[states, actions, k])
+    support, init = initial_cdf(m.initial)
+    rng = env._rng.get_state()
+    drawn = env._sample_initial(10_000)
+    u = torch.rand((10_000, 1), generator=torch.Generator().set_state(rng))
+    assert torch.equal(drawn, support[(init.float() <= u).sum(-1)])
+    # the identity behind the one-kernel count, on rows with ties, zeros and exact hits
+    prob = torch.rand(200, 6, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    prob[prob < 0.3] = 0.0
+    prob[:, 0] += 1e-3
+    rows = transition_cdf(prob / prob.sum(-1, keepdim=True)).float()
+    u = torch.cat([rows[:, :1], rows[:, 2:3], torch.rand(200, 1), torch.zeros(200, 1)], 1)
+    for j in range(u.shape[1]):
+        uj = u[:, j:j + 1]
+        assert torch.equal(torch.searchsorted(rows, uj, right=True).view(-1),
+                           (rows <= uj).sum(-1))
+
+
+def test_auto_reset_flags_are_distinct_tensors():
+    env = GridEnv(small_grid(), batch_size=(16,), max_steps=1, seed=0)
+    td = env.rand_action(env.reset())
+    _, td = env.step_and_maybe_reset(td)  # every sub-env truncated and reset
+    assert bool((td["step_count"] == 0).all())
+    flags = [td[k] for k in ("done", "terminated", "truncated")]
+    for i, flag in enumerate(flags):
+        assert flag.shape == (16, 1) and not bool(flag.any())
+        flag.fill_(True)
+        assert all(not bool(other.any()) for other in flags[i + 1:])
+
+
+def test_max_steps_can_be_changed_and_is_validated():
+    env = GridEnv(small_grid(), batch_size=(3,), max_steps=5, seed=0)
+    env.max_steps = 2
+    trunc = env.rollout(4, break_when_any_done=False)["next", "truncated"].squeeze(-1)
+    assert torch.equal(trunc, torch.tensor([False, True, False, True]).expand(3, 4))
+    env.max_steps = None
+    assert not bool(env.rollout(150)["next", "done"].any())
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_steps"):
+            env.max_steps = bad
+    assert env.max_steps is None
+
+
 def test_rand_action_is_uniform_and_in_spec():
     for categorical in (False, True):
         env = GridEnv(small_grid(), batch_size=(40_000,), categorical_action_encoding=categorical)

@@ -46,13 +46,16 @@ instead of drawing from P0 (TorchRL's deterministic-reset protocol; ``env.rollou
 set_state=True, auto_reset=True, tensordict=...)`` works too).
 
 Speed: tables are precomputed (flat ``next_state``, cumulative probabilities in float32 with
-one uniform draw per stochastic step, P0 over its support, an ``[S, *obs]`` observation
-table up to 4M elements). ``rand_action`` and ``maybe_reset`` (the auto-reset of
-``rollout``/``Collector``) are overridden with lean versions that give the same results
-as EnvBase's generic ones, and the generic post-step completion is skipped (``_step`` returns
-complete, spec-shaped entries) unless ``env.run_type_checks`` is set. On the paper grid at
-B = 4096 a step costs about 2x a bare torch loop over the same tables
-(``benchmarks/env_throughput.py``).
+one uniform draw per stochastic step, counted with one ``searchsorted``, P0 over its support,
+an ``[S, *obs]`` observation table up to 4M elements, whose rows of at most 8 bytes (index,
+coords) are looked up as one integer each). ``rand_action`` and ``maybe_reset`` (the
+auto-reset of ``rollout``/``Collector``) are overridden with lean versions that give the same
+results as EnvBase's generic ones, and the generic post-step completion is skipped (``_step``
+returns complete, spec-shaped entries) unless ``env.run_type_checks`` is set. The per-step
+code avoids per-call overheads that rival the kernels at these sizes (0-dim tensor operands
+instead of Python numbers, shapes as unpacked ints). On the paper grid at B = 4096 a step
+with one-hot actions costs about 1.8x a bare torch loop over the same tables, 1.5x with
+categorical ones (``benchmarks/env_throughput.py``).
 
 Examples:
     >>> from neural_samm.samdp import GridEnv, paper_grid
@@ -96,6 +99,14 @@ _ONE_HOT_LUT = torch.zeros(_ONE_HOT_MOD, dtype=torch.int64)  # code -> action
 _ONE_HOT_LUT[torch.tensor([1, 3, 9, 5])] = torch.arange(4)
 _ONE_HOT_BITS = torch.tensor([1, 1 << 8, 1 << 16, 1 << 24], dtype=torch.int32)  # action -> row
 _LITTLE_ENDIAN = sys.byteorder == "little"
+
+# integer dtype of each row size in bytes (observation rows read as one integer each)
+_ROW_DTYPES = {1: torch.uint8, 2: torch.int16, 4: torch.int32, 8: torch.int64}
+
+# 0-dim (CPU) operands of the step's elementwise ops: a Python number is wrapped into a
+# tensor at every call, which costs more than the op itself at small sizes
+_MOD_I32 = torch.tensor(_ONE_HOT_MOD, dtype=torch.int32)
+_ONE_I64 = torch.tensor(1, dtype=torch.int64)
 
 if hasattr(TensorDict, "_new_unsafe"):  # skips the per-key checks of the constructor
     _new_td = TensorDict._new_unsafe
@@ -216,7 +227,7 @@ class GridEnv(EnvBase):
         self.reward_timing = reward_timing
         self._arrival = reward_timing == "arrival"
         self.obs_mode = check_obs_mode(obs_mode)
-        self.max_steps = _check_max_steps(max_steps)
+        self.max_steps = max_steps  # (validated by the setter)
         super().__init__(device=device, batch_size=torch.Size(batch_size))
         dev = self.device
         self.grid = grid
@@ -230,6 +241,17 @@ class GridEnv(EnvBase):
             self._rng.seed()
         else:
             self.set_seed(seed)
+
+    @property
+    def max_steps(self) -> int | None:
+        """Episode length limit (``truncated``), ``None`` for no limit."""
+        return self._max_steps
+
+    @max_steps.setter
+    def max_steps(self, value: int | None) -> None:
+        self._max_steps = _check_max_steps(value)
+        self._max_steps_t = (None if self._max_steps is None  # 0-dim operand of the step
+                             else torch.tensor(self._max_steps, dtype=torch.int64))
 
     # ---------------------------------------------------------------- tables and specs
     def _build_tables(self) -> None:
@@ -259,20 +281,43 @@ class GridEnv(EnvBase):
         self._obs_table = (self.grid.observe(states, self.obs_mode).to(dev)
                            .reshape(S, -1).contiguous()
                            if obs_numel <= _OBS_TABLE_LIMIT else None)  # [S, D] or None
+        # Rows of 1, 2, 4 or 8 bytes (index, coords) as one integer each: [S] (a 1-D
+        # index_select is several times faster than a 2-D one); None: 2-D rows
+        self._obs_rows, self._obs_dtype = None, None
+        if self._obs_table is not None:
+            row_bytes = self._obs_table.shape[1] * self._obs_table.element_size()
+            if self._obs_table.shape[1] == 1:
+                self._obs_rows = self._obs_table.reshape(S)
+            elif row_bytes in _ROW_DTYPES:
+                self._obs_rows = self._obs_table.view(_ROW_DTYPES[row_bytes]).reshape(S)
+                self._obs_dtype = self._obs_table.dtype
+        # whether the lookup for [N] states is already [N, *obs] (no view needed): [N] rows
+        # of one integer for obs shape (), [N, D] rows for obs shape (D,)
+        if self._obs_rows is not None:
+            self._obs_flat_shaped = self._obs_dtype is None and self._obs_shape == ()
+        else:
+            self._obs_flat_shaped = len(self._obs_shape) == 1
 
     def _observe(self, states: Tensor) -> Tensor:
         """``[*B]`` states -> ``[*B, *obs]`` observations (``grid.observe`` semantics)."""
         if self._obs_table is None:
             return self.grid.observe(states, self.obs_mode)
-        if states.dim() == 1:
-            out = self._obs_table.index_select(0, states)
-            return out if len(self._obs_shape) == 1 else out.view((-1, *self._obs_shape))
-        flat = self._obs_table.index_select(0, states.reshape(-1))
-        return flat.view((*states.shape, *self._obs_shape))
+        flat = states.dim() == 1
+        idx = states if flat else states.reshape(-1)
+        if self._obs_rows is not None:  # one integer per row, viewed back as the obs dtype
+            out = self._obs_rows.index_select(0, idx)
+            if self._obs_dtype is not None:
+                out = out.view(self._obs_dtype)  # [N * D]
+        else:
+            out = self._obs_table.index_select(0, idx)  # [N, D]
+        if flat:  # (a shape as unpacked ints: a tuple or torch.Size argument is slower)
+            return out if self._obs_flat_shaped else out.view(-1, *self._obs_shape)
+        return out.view((*states.shape, *self._obs_shape))
 
     def _make_specs(self) -> None:
         B, dev, g, S = self.batch_size, self.device, self.grid, self._S
         self._B, self._col, self._dev = B, torch.Size((*B, 1)), dev  # cached for _step
+        self._flat_batch = len(B) == 1  # [N] state tensors need no reshape
         if self.obs_mode == "index":
             obs = Bounded(0, S - 1, shape=B, dtype=torch.int64, device=dev)
         elif self.obs_mode == "coords":
@@ -309,8 +354,10 @@ class GridEnv(EnvBase):
         """``[n]`` states drawn from P0 (inverse CDF over P0's support, one uniform each)."""
         if self._init_support.numel() == 1:
             return self._init_support.expand(n).clone()
-        u = torch.rand((n, 1), generator=self._rng, device=self.device)
-        return self._init_support.index_select(0, (self._init_cdf <= u).sum(-1))
+        u = torch.rand(n, generator=self._rng, device=self._dev)
+        # #{k : cdf[k] <= u} (the cdf is non-decreasing) in one kernel
+        return self._init_support.index_select(
+            0, torch.searchsorted(self._init_cdf, u, right=True))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         """Fresh episodes for the sub-envs in ``"_reset"`` (all of them when it is absent).
@@ -364,24 +411,30 @@ class GridEnv(EnvBase):
         return state
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        # Hot path: shapes go to view/zeros as unpacked ints (a torch.Size or tuple argument
+        # costs a few microseconds more per call), and [N] tensors are not reshaped when the
+        # batch is one-dimensional.
         B, col, dev = self._B, self._col, self._dev
         s = tensordict.get("state")
         a = tensordict.get("action")
-        if len(B) != 1:
+        if not self._flat_batch:
             s = s.reshape(-1)  # [N], N = prod(B)
         code = self._one_hot_code(a) if self._fast_one_hot else None
         if code is not None:  # rows of the code tables: s * 11 + code
             idx = torch.add(code, s, alpha=_ONE_HOT_MOD)
             next_flat, cdf = self._next_code, self._cdf_code
         else:  # rows s * A + a
-            a = a.reshape(-1) if self.categorical_action_encoding else self._decode_one_hot(a)
+            if not self.categorical_action_encoding:
+                a = self._decode_one_hot(a)
+            elif not self._flat_batch or a.dim() != 1:
+                a = a.reshape(-1)
             idx = torch.add(a, s, alpha=self._A)
             next_flat, cdf = self._next_flat, self._cdf
         if self._M == 1:
             nxt = next_flat.index_select(0, idx)
-        else:  # inverse CDF with one uniform draw per sub-env
-            u = torch.rand((idx.shape[0], 1), generator=self._rng, device=dev)
-            m = (cdf.index_select(0, idx) <= u).sum(-1)
+        else:  # inverse CDF with one uniform draw per sub-env: m = #{k : cdf[k] <= u}
+            u = torch.rand(idx.shape[0], 1, generator=self._rng, device=dev)
+            m = torch.searchsorted(cdf.index_select(0, idx), u, right=True).view(-1)
             nxt = next_flat.index_select(0, torch.add(m, idx, alpha=self._M))
         left = self._terminal.index_select(0, s) if self._has_terminal else None
         if not self._arrival:  # the state left pays, and a terminal one ends the episode
@@ -390,19 +443,19 @@ class GridEnv(EnvBase):
             paid, ends = nxt, None
         else:  # the arrived-at state pays; a terminal start pays its own reward and ends
             paid, ends = torch.where(left, s, nxt), left | self._terminal.index_select(0, nxt)
-        reward = self.reward_table.index_select(0, paid).view(col)
-        count = tensordict.get("step_count") + 1
+        reward = self.reward_table.index_select(0, paid).view(*col)
+        count = tensordict.get("step_count") + _ONE_I64
         if ends is None:
-            terminated = torch.zeros(col, dtype=torch.bool, device=dev)
+            terminated = torch.zeros(*col, dtype=torch.bool, device=dev)
         else:
-            terminated = ends.view(col)
-        if self.max_steps is None:
-            truncated = torch.zeros(col, dtype=torch.bool, device=dev)
+            terminated = ends.view(*col)
+        if self._max_steps_t is None:
+            truncated = torch.zeros(*col, dtype=torch.bool, device=dev)
             done = terminated.clone()
         else:
-            truncated = count >= self.max_steps
+            truncated = count >= self._max_steps_t
             done = terminated | truncated
-        if len(B) != 1:
+        if not self._flat_batch:
             nxt = nxt.view(B)
         return _new_td({"observation": self._observe(nxt), "state": nxt, "step_count": count,
                         "reward": reward, "done": done, "terminated": terminated,
@@ -422,7 +475,7 @@ class GridEnv(EnvBase):
         if action.dtype != torch.bool or not action.is_contiguous():
             return None
         try:
-            return action.view(torch.int32).reshape(-1).remainder(_ONE_HOT_MOD)
+            return action.view(torch.int32).reshape(-1).remainder(_MOD_I32)
         except RuntimeError:  # storage offset not 4-byte aligned
             return None
 
@@ -439,10 +492,10 @@ class GridEnv(EnvBase):
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
         """Uniform random actions (a fast path of ``EnvBase.rand_action``; global torch RNG)."""
         B = self.batch_size
-        a = torch.randint(self._A, B, device=self.device)
+        a = torch.randint(self._A, B, device=self._dev)
         if self._fast_one_hot:  # int32 rows with one byte set, viewed as 4 bools
-            a = self._one_hot_bits.index_select(0, a.reshape(-1)).view(torch.bool)
-            a = a.view(*B, self._A)
+            a = self._one_hot_bits.index_select(0, a if a.dim() == 1 else a.reshape(-1))
+            a = a.view(torch.bool).view(*B, self._A)
         elif not self.categorical_action_encoding:
             a = self._eye.index_select(0, a.reshape(-1)).view(*B, self._A)
         if tensordict is None:
@@ -458,23 +511,24 @@ class GridEnv(EnvBase):
         a step at large batch sizes.
         """
         done = tensordict.get("done", None)
-        if done is None or "state" not in tensordict.keys() or \
-                "step_count" not in tensordict.keys():
+        state = tensordict.get("state", None)
+        count = tensordict.get("step_count", None)
+        if done is None or state is None or count is None:
             return super().maybe_reset(tensordict)
-        B = self.batch_size
-        mask = done.reshape(B)
-        n = int(mask.sum())
+        col = self._col
+        mask = done.reshape(-1) if self._flat_batch else done.reshape(self._B)
+        n = int(torch.count_nonzero(mask))
         if n == 0:
             return tensordict
-        state = tensordict.get("state").masked_scatter(mask, self._sample_initial(n))
-        zeros = torch.zeros  # three distinct tensors: consumers may write in place
-        shape, dev = (*B, 1), self.device
+        state = state.masked_scatter(mask, self._sample_initial(n))
+        count = count.masked_fill(done if done.shape == col else mask.view(col), 0)
+        # three distinct (non-overlapping) flags from one allocation: consumers may write in
+        # place
+        done, terminated, truncated = torch.zeros(3, *col, dtype=torch.bool,
+                                                  device=self._dev).unbind(0)
         tensordict.update({"observation": self._observe(state), "state": state,
-                           "step_count": tensordict.get("step_count").masked_fill(
-                               mask.view(shape), 0),
-                           "done": zeros(shape, dtype=torch.bool, device=dev),
-                           "terminated": zeros(shape, dtype=torch.bool, device=dev),
-                           "truncated": zeros(shape, dtype=torch.bool, device=dev)})
+                           "step_count": count, "done": done, "terminated": terminated,
+                           "truncated": truncated})
         return tensordict
 
     def __repr__(self) -> str:
