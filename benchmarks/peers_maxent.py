@@ -25,8 +25,9 @@ imitation runs in its own virtualenv (``bash peers/make_venv.sh imitation``;
 ``peers/imitation_mce.py``), the project's side here; the tables travel as ``.npz`` files.
 
 4. **Speed.** One MCE iteration (soft policy + occupancy) on a 50 x 50 grid, best of 3,
-   the project's infinite-horizon solve against imitation's dense finite-horizon one
-   (``--speed-side``; ``--speed-only`` runs just this).
+   the project's infinite-horizon solve (what ``mce_irl`` runs per gradient: cold, and the
+   mean over a run whose solves are warm-started) against imitation's dense finite-horizon
+   one (``--speed-side``; ``--speed-only`` runs just this; :func:`_iteration_speed`).
 
 Run from the repository root::
 
@@ -140,33 +141,62 @@ def _realizable(python: str, horizon: int, mce_iter: int, work: Path) -> dict:
 
 
 def _iteration_speed(side: int, python: str, repeats: int, work: Path) -> dict:
-    """One MCE iteration (the soft policy of a reward and its discounted occupancy) on a
-    ``side x side`` grid, the project's against imitation's, best of ``repeats`` each.
-    imitation plans over a finite horizon: H = log(1e-10) / log(gamma), where gamma^H
-    reaches the tolerance (1e-10) of the project's infinite-horizon solve."""
+    """One MCE iteration (the soft policy of a reward and its discounted feature
+    expectations) on a ``side x side`` grid, the project's against imitation's, best of
+    ``repeats`` each, on one thread.
+
+    The project's side is what :func:`~neural_samm.irl.maxent.mce_irl` runs per gradient
+    (:class:`~neural_samm.irl.maxent.MCELearner`: the soft solve to 1e-13, the occupancy):
+    ``cold`` is one such evaluation from scratch (a fresh learner, V started at R, no
+    factorisation); ``in_run`` is the mean per evaluation of a whole ``mce_irl`` run (L-BFGS
+    with its line search, 12 steps, on the grid's five paper features against a realizable
+    target), where each solve is warm-started from the previous one's values and Newton
+    factorisation, as the library does. imitation plans over a finite horizon:
+    H = log(1e-10) / log(gamma), where gamma^H reaches 1e-10 (it has no warm start: every
+    iteration is a full backward and forward pass over dense S x A x S tables).
+    ``threads_max_abs_diff``: the cold evaluation's mu at one thread against two."""
     import math
     import time
 
+    from neural_samm.features import PaperGridFeatures, feature_table
+    from neural_samm.irl.maxent import MCELearner, mce_irl
     from neural_samm.rl import soft_value_iteration
-    from neural_samm.samdp import occupancy, random_grid
-    from neural_samm.samdp.torch_env import default_reward
+    from neural_samm.samdp import feature_expectations, random_grid
 
     g = random_grid(side, side, n_danger=max(1, side // 5), seed=0)
-    m, r = g.build(), default_reward(g).double()
-    best = float("inf")
+    m = g.build()
+    phi = feature_table(PaperGridFeatures(g), g)
+    w_true = torch.tensor([0.68, 0.34, 0.34, -0.51, -0.17], dtype=torch.float64)
+    cold, mus = float("inf"), {}
+    for threads in (2, 1):  # the timing at one thread, last
+        torch.set_num_threads(threads)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            step = MCELearner(m, phi)(w_true)
+            cold = min(cold, time.perf_counter() - t0) if threads == 1 else cold
+        mus[threads] = step.actual_mu
+    expert = soft_value_iteration(m, phi @ w_true, tol=1e-13).policy
+    mu_E = feature_expectations(m, expert, phi, tol=1e-13).actual
+    in_run, evaluations = float("inf"), 0
     for _ in range(repeats):
         t0 = time.perf_counter()
-        occupancy(m, soft_value_iteration(m, r).policy)
-        best = min(best, time.perf_counter() - t0)
+        res = mce_irl(m, phi, mu_E, iterations=12, tol=1e-9)
+        evaluations = res.evaluations
+        in_run = min(in_run, (time.perf_counter() - t0) / evaluations)
     horizon = math.ceil(math.log(1e-10) / math.log(m.gamma))
     eye = np.eye(m.num_states, dtype=np.float32)
+    r = phi @ w_true
     tables = {"P": m.dense_transitions().numpy(), "R": r.numpy(), "P0": m.initial.numpy(),
               "gamma": m.gamma, "horizon": horizon, "phi": eye,
               "occupancy": np.zeros(m.num_states), "mce_iter": 1, "timing": repeats}
     peer = _peer(python, tables, work, f"speed_{side}")
     theirs = float(peer["seconds"])
     return {"side": side, "states": m.num_states, "imitation_horizon": horizon,
-            "neural_samm_s": best, "imitation_s": theirs, "ratio": theirs / best}
+            "neural_samm_cold_s": cold, "neural_samm_in_run_s": in_run,
+            "in_run_evaluations": evaluations, "in_run_final_gap": res.gaps[-1],
+            "imitation_s": theirs, "ratio_cold": theirs / cold,
+            "ratio_in_run": theirs / in_run,
+            "threads_max_abs_diff": float((mus[1] - mus[2]).abs().max())}
 
 
 def main() -> None:

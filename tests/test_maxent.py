@@ -297,3 +297,193 @@ def test_the_irl_job_trains_the_encoder_with_sa_mce(tmp_path):
                        for j in ("true", "false"))
     assert trained["method"] == "sa_mce" and trained["iterations"] == 30
     assert trained["scc"] != frozen["scc"]
+
+
+# ---------------------------------------------------------------- Newton's factorisations
+
+
+def _grid_problem(n: int, seed: int = 0):
+    from neural_samm.samdp import GridWorld
+
+    grid = GridWorld(rows=n, cols=n, goal=(n - 1, n - 1), danger=((1, 1),), slip=0.1,
+                     initial=((0, 0, 0.5), (n - 1, 0, 0.5)))
+    m = grid.build()
+    rng = np.random.default_rng(seed)
+    return m, torch.as_tensor(rng.normal(size=m.num_states))
+
+
+@pytest.mark.parametrize("n", [4, 22])  # a dense (16 states) and a sparse (484) Jacobian
+def test_newton_reuses_factorisations_and_refines_the_occupancy_from_them(n):
+    """Chord steps and a warm factorisation reach the sweeps' fixed point; the occupancy
+    refined from the last factorisation is the dense direct solve's."""
+    from neural_samm.samdp.operators import occupancy_dense
+
+    m, r = _grid_problem(n)
+    ref = soft_value_iteration(m, r, solver="iteration", tol=1e-13)
+    cold = soft_value_iteration(m, r, solver="newton", tol=1e-13)
+    assert cold.system is not None and cold.system.dense == (n == 4)
+    assert torch.allclose(cold.values, ref.values, atol=1e-11, rtol=0)
+    d = cold.system.occupancy(m, cold.policy)
+    assert torch.allclose(d, occupancy_dense(m, cold.policy), atol=1e-11, rtol=0)
+    # the next solve, of a nearby reward, from the last one's values and factorisation
+    near = r + 0.05 * torch.as_tensor(np.random.default_rng(1).normal(size=m.num_states))
+    warm = soft_value_iteration(m, near, solver="newton", tol=1e-13, init=cold.values,
+                                system=cold.system)
+    again = soft_value_iteration(m, near, solver="iteration", tol=1e-13)
+    assert torch.allclose(warm.values, again.values, atol=1e-11, rtol=0)
+    assert torch.allclose(warm.policy, again.policy, atol=1e-11, rtol=0)
+    # a far policy's occupancy does not contract from this factorisation: None, not a guess
+    far = torch.zeros_like(cold.policy)
+    far[:, 0] = 1.0
+    got = cold.system.occupancy(m, far)
+    assert got is None or torch.allclose(got, occupancy_dense(m, far), atol=1e-9)
+    other, _ = _grid_problem(n + 1)
+    with pytest.raises(ValueError, match=r"system must be the SoftResult\.system"):
+        soft_value_iteration(other, torch.zeros(other.num_states), system=cold.system)
+
+
+def test_auto_hands_over_to_the_sweeps_when_the_factorisation_fills_in(monkeypatch):
+    """On dynamics whose sparse LU fills in (here: a lowered limit), ``auto`` takes one
+    Newton step, finishes with the sweeps, and a solve started from its system sweeps at
+    once; the values are the sweeps' either way."""
+    SOFT = __import__("neural_samm.rl.soft", fromlist=["x"])
+    m, r = _grid_problem(22)
+    monkeypatch.setattr(SOFT, "NEWTON_FILL_PER_STATE", 1)
+    ref = soft_value_iteration(m, r, solver="iteration", tol=1e-13)
+    auto = soft_value_iteration(m, r, tol=1e-13)
+    assert auto.system is not None and auto.system.filled
+    assert torch.allclose(auto.values, ref.values, atol=1e-11, rtol=0)
+    again = soft_value_iteration(m, r, tol=1e-13, system=auto.system)
+    assert again.system is auto.system and again.iterations > 100  # sweeps only
+    assert torch.allclose(again.values, ref.values, atol=1e-11, rtol=0)
+
+
+# ---------------------------------------------------------------- sampled expectations
+
+
+def _paper_grid_case():
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.features import PaperGridFeatures, feature_table
+    from neural_samm.samdp import paper_grid
+
+    grid = paper_grid()
+    m = grid.build()
+    phi = feature_table(PaperGridFeatures(grid), grid)
+    w = torch.tensor([0.68, 0.34, 0.34, -0.51, -0.17], dtype=torch.float64)
+    return m, phi, w, make_adversary("uniform").attack(m)
+
+
+@pytest.mark.parametrize("attacked", [False, True])
+def test_sampled_learner_expectations_converge_to_the_exact_ones(attacked):
+    """The sampled mu and mu~ of the soft policy (fed shown states under the kernel) against
+    feature_expectations: unbiased, the error shrinking like 1 / sqrt(episodes) (the
+    truncation at 100 steps costs at most 0.9^100 / 0.1 = 3e-4 per feature)."""
+    from neural_samm.irl.maxent import MCELearner
+
+    m, phi, w, nu = _paper_grid_case()
+    kernel = nu if attacked else None
+    policy = soft_value_iteration(m, phi @ w, kernel, value_under_attack=False).policy
+    exact = feature_expectations(m, policy, phi, kernel)
+    rms = {}
+    for n in (64, 4096):
+        errors = []
+        for seed in range(4):
+            step = MCELearner(m, phi, kernel, expectations="sampled", episodes=n,
+                              max_steps=100, seed=seed)(w)
+            assert torch.allclose(step.soft.policy, policy, atol=1e-9, rtol=0)
+            errors += [step.believed_mu - exact.believed, step.actual_mu - exact.actual]
+            if not attacked:
+                assert torch.equal(step.believed_mu, step.actual_mu)
+        errors = torch.stack(errors)
+        rms[n] = float(errors.pow(2).mean().sqrt())
+        if n == 4096:
+            assert float(errors.abs().max()) < 0.08, errors
+    assert rms[4096] < 0.03 and rms[4096] < rms[64] / 4, rms
+
+
+def test_sampled_runs_are_seeded_and_a_generator_is_a_seed():
+    m, phi, w, nu = _paper_grid_case()
+    mu = feature_expectations(m, soft_value_iteration(m, phi @ w, nu).policy, phi,
+                              nu).believed
+    kw = dict(expectations="sampled", episodes=40, max_steps=30, iterations=4)
+    for fn, args in ((mce_irl, ()), (sa_mce_irl, (nu,))):
+        a = fn(m, phi, mu, *args, seed=3, **kw)
+        b = fn(m, phi, mu, *args, seed=3, **kw)
+        g = fn(m, phi, mu, *args, generator=torch.Generator().manual_seed(3), seed=99, **kw)
+        c = fn(m, phi, mu, *args, seed=4, **kw)
+        assert a.expectations == "sampled" and a.evaluations == 6  # start, 4 steps, final
+        for other in (b, g):
+            assert torch.equal(a.ws, other.ws) and torch.equal(a.mus, other.mus)
+            assert a.gaps == other.gaps
+        assert not torch.equal(a.ws, c.ws)
+        # one generator chains runs: the second run continues its stream
+        gen = torch.Generator().manual_seed(3)
+        first = fn(m, phi, mu, *args, generator=gen, **kw)
+        second = fn(m, phi, mu, *args, generator=gen, **kw)
+        assert torch.equal(first.ws, a.ws) and not torch.equal(second.ws, a.ws)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mce_with_sampled_expectations_recovers_the_exact_runs_reward(seed):
+    """The paper grid's clean soft expert: 40 Adam steps on sampled expectations (300
+    trajectories of 60 steps per gradient) against the exact run (L-BFGS to the optimum)."""
+    from neural_samm.eval import reward_correlation
+
+    m, phi, w, _ = _paper_grid_case()
+    mu = feature_expectations(m, soft_value_iteration(m, phi @ w).policy, phi).actual
+    exact = mce_irl(m, phi, mu)
+    assert exact.converged
+    sampled = mce_irl(m, phi, mu, expectations="sampled", episodes=300, max_steps=60,
+                      iterations=40, lr=0.2, seed=seed)
+    assert not sampled.converged  # the sampling noise keeps the gap above tol
+    assert reward_correlation(phi @ exact.w, phi @ sampled.w).scc > 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sa_mce_with_sampled_expectations_recovers_the_exact_runs_reward(seed):
+    from neural_samm.eval import reward_correlation
+
+    m, phi, w, nu = _paper_grid_case()
+    mu = feature_expectations(m, soft_value_iteration(m, phi @ w, nu).policy, phi,
+                              nu).believed
+    exact = sa_mce_irl(m, phi, mu, nu)
+    sampled = sa_mce_irl(m, phi, mu, nu, expectations="sampled", episodes=2000,
+                         max_steps=80, iterations=100, lr=0.2, seed=seed)
+    assert reward_correlation(phi @ exact.w, phi @ sampled.w).scc > 0.9
+
+
+def test_bad_sampling_settings_are_refused_in_one_line():
+    model, _, phi, _ = _problem(0)
+    mu = torch.zeros(K, dtype=torch.float64)
+    cases = [(dict(expectations="monte_carlo"), "expectations must be one of exact, sampled"),
+             (dict(expectations="sampled", optimizer="lbfgs"), "optimizer='lbfgs' needs exact"),
+             (dict(expectations="sampled", episodes=0), "episodes must be an int >= 1"),
+             (dict(expectations="sampled", max_steps=2.5), "max_steps must be an int >= 1"),
+             (dict(expectations="sampled", seed=-1), "seed must be an int >= 0")]
+    for kwargs, message in cases:
+        for fn in (mce_irl, sa_mce_irl):
+            with pytest.raises(ValueError, match=message) as err:
+                fn(model, phi, mu, **kwargs)
+            assert "\n" not in str(err.value)
+    with pytest.raises(TypeError, match=r"generator must be a torch\.Generator"):
+        mce_irl(model, phi, mu, expectations="sampled", generator=0)
+
+
+def test_mce_on_a_sparse_grid_does_not_depend_on_the_thread_count():
+    """Above 400 states the solvers run on the caller's threads: a run at one and at two
+    threads agrees to 1e-12 (the occupancy refined from the Newton factorisation)."""
+    m, _ = _grid_problem(22)
+    phi = torch.as_tensor(np.random.default_rng(0).random((m.num_states, 3)))
+    r = phi @ torch.tensor([1.0, -0.5, 0.2], dtype=torch.float64)
+    mu = feature_expectations(m, soft_value_iteration(m, r).policy, phi).actual
+    before = torch.get_num_threads()
+    runs = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            runs.append(mce_irl(m, phi, mu, iterations=8))
+    finally:
+        torch.set_num_threads(before)
+    assert torch.allclose(runs[0].ws, runs[1].ws, atol=1e-12, rtol=0)
+    assert torch.allclose(runs[0].mus, runs[1].mus, atol=1e-12, rtol=0)

@@ -58,7 +58,11 @@ class DemosConfig(ConfigModel):
     most ``max_steps`` steps (``exact: false``, both counts required; ``exact`` is inferred
     false when a count is given), or from the recorded demonstrations of a model directory
     written by ``neural-samm train-expert`` (``source``; the IRL job then starts from its
-    ``demos.pt`` and ``adversary_kernel.pt`` instead of training an expert).
+    ``demos.pt`` and ``adversary_kernel.pt`` instead of training an expert). With sampled
+    demonstrations (``episodes`` and ``max_steps``) the learner's expectations are sampled
+    too, as many trajectories per policy (SAMM-IRL and Max-Margin IRL at each iteration,
+    MCE and SA-MCE IRL at each gradient, stepping with Adam); exact otherwise (``source``
+    included).
     """
 
     section: ClassVar[str] = "demos"
@@ -140,7 +144,9 @@ class IRLConfig(ConfigModel):
                                    description="starts of each exact inner solve")
     solver: ExpertSolver = Field("exact", description="the inner forward solver")
     mce_steps: PosInt = Field(300, le=MAX_ITERATIONS, description="optimiser steps of mce / "
-                              "sa_mce (L-BFGS for mce, Adam for sa_mce); they stop at the "
-                              "feature gap tol")
+                              "sa_mce (L-BFGS for mce, Adam for sa_mce and, with sampled "
+                              "demos, for both: the learner's expectations are then sampled, "
+                              "demos.episodes x demos.max_steps per gradient); they stop at "
+                              "the feature gap tol")
     temperature: Float = Field(1.0, gt=0, description="the soft policy's temperature (mce, "
                                "sa_mce)")

@@ -148,18 +148,25 @@ def _joint_samm(problem: Problem, expert: Expert, irl: IRLConfig, demos: DemosCo
 
 
 def _maxent(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
-            irl: IRLConfig):
+            irl: IRLConfig, demos: DemosConfig, *, seed: int):
     """MCE IRL (the clean soft expert, mu~_E read as actual expectations, as Max-Margin IRL
     reads it) or SA-MCE IRL (the soft policy fed the expert's adversary, believed
-    expectations); exact learner expectations (irl/maxent.py)."""
-    common = dict(temperature=irl.temperature, iterations=irl.mce_steps, tol=irl.tol)
+    expectations); the learner's expectations exact or sampled as SAMM-IRL's, by
+    ``demos`` (irl/maxent.py). The samples use SAMM-IRL's first-round stream, not the
+    demonstrations' (``seed``)."""
+    expectations = "exact" if demos.exact else "sampled"
+    common = dict(temperature=irl.temperature, iterations=irl.mce_steps, tol=irl.tol,
+                  expectations=expectations, episodes=demos.episodes or 500,
+                  max_steps=demos.max_steps or 100,
+                  seed=(seed * 100_003 + 1) % 2**63)
     if method == "mce":
         res = mce_irl(problem.samdp, problem.features, expert_mu, **common)
     else:
         res = sa_mce_irl(problem.samdp, problem.features, expert_mu, expert.kernel,
                          reward_on=problem.reward_on, **common)
     return res.as_irl_result(expert_mu, {"temperature": irl.temperature,
-                                         "reward_on": problem.reward_on})
+                                         "reward_on": problem.reward_on,
+                                         "expectations": expectations})
 
 
 def _deep_maxent(problem: Problem, expert: Expert, method: str, irl: IRLConfig,
@@ -217,7 +224,7 @@ def run_method(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
         result, features = _deep_maxent(problem, expert, method, irl, demos, seed=seed)
         expert_mu = result.expert_mu
     elif method in ("mce", "sa_mce"):
-        result = _maxent(problem, expert, expert_mu, method, irl)
+        result = _maxent(problem, expert, expert_mu, method, irl, demos, seed=seed)
     else:
         raise ValueError(f"irl.method must be samm, max_margin, mce or sa_mce; got "
                          f"{method!r}")
@@ -283,17 +290,19 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
         raise ValueError(f"{where}: card.yaml's metrics.adversary "
                          f"{loaded.card.get('metrics', {}).get('adversary')!r} differs from its "
                          f"config's adversary.kind {theirs['adversary']['kind']!r}")
-    _check_demos_in_world(problem.samdp, loaded.demos, where)
+    _check_demos_in_world(problem.samdp.to("cpu"), loaded.demos, where)  # the files' device
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
-    policy = loaded.policy.to(torch.float64)
-    values = evaluate(samdp, policy, reward, loaded.kernel, reward_on=reward_on)
+    dev = problem.device  # the model's tables join the problem's (neural_samm.devices)
+    policy = loaded.policy.to(device=dev, dtype=torch.float64)
+    kernel = loaded.kernel.to(dev)
+    values = evaluate(samdp, policy, reward, kernel, reward_on=reward_on)
     result = PolicyResult(policy=policy, value=values.value, values=values.v,
                           method="dqn")
     expert = Expert(adversary=loaded.card["metrics"]["adversary"], result=result,
-                    kernel=loaded.kernel, value_attacked=values.value,
+                    kernel=kernel, value_attacked=values.value,
                     value_clean=evaluate(samdp, policy, reward).value,
                     value_worst=float("nan"))
-    mu_E = empirical_feature_expectations(loaded.demos, problem.features)[1]
+    mu_E = empirical_feature_expectations(loaded.demos.to(dev), problem.features)[1]
     return expert, mu_E
 
 
