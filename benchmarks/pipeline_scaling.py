@@ -16,7 +16,9 @@ default config itself (the paper grid). Per run:
 - ``scc``, ``pcc``, ``iterations``, ``stop_reason``.
 
 The inner solver is :func:`~neural_samm.rl.best_response` with its defaults: the softmax
-ascent up to 400 states and Frank-Wolfe above (``method="auto"``). Other processes on the
+ascent up to 400 states and Frank-Wolfe with Newton steps on the face above
+(:func:`~neural_samm.rl.frank_wolfe.frank_wolfe_newton`, ``method="auto"``; plain
+Frank-Wolfe, the solver before, is ``method="frank_wolfe"``). Other processes on the
 machine move the wall times (the load average is recorded); CPU seconds move less.
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::

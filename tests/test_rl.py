@@ -212,11 +212,205 @@ def test_best_response_method_auto_and_refusal():
     R = torch.from_numpy(_grid_reward(big))
     K = make_adversary("uniform").attack(m)
     br = best_response(m, R, K, steps=20)
-    assert br.method == "best_response_frank_wolfe" and br.value <= br.bound
+    assert br.method == "best_response_frank_wolfe_newton" and br.value <= br.bound
+    fw = best_response(m, R, K, steps=20, method="frank_wolfe")
+    assert fw.method == "best_response_frank_wolfe" and fw.value <= br.value + 1e-12
     small = _grid(3, 3).build()
     assert best_response(small, torch.zeros(9), None, steps=5).method == "best_response"
-    with pytest.raises(ValueError, match="method must be one of auto, ascent, frank_wolfe"):
+    with pytest.raises(ValueError, match="method must be one of auto, ascent, frank_wolfe, "
+                                         "frank_wolfe_newton"):
         best_response(small, torch.zeros(9), None, method="newton")
+
+
+# ---------------------------------------------------------------- Frank-Wolfe + Newton
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_frank_wolfe_newton_beats_deterministic_on_random_samdps(seed):
+    """Frank-Wolfe with Newton steps on the face (the solver above DENSE_MAX_STATES),
+    forced on small problems: against the brute force over every deterministic observation
+    policy, never below plain Frank-Wolfe by more than 1e-9, and J only ever increases."""
+    m, R, kernels = _random_best_response_case(seed)
+    for K in kernels:
+        for reward_on in ("true_state", "believed"):
+            br, _ = _check_best_response(m, R, K, reward_on, restarts=2,
+                                         method="frank_wolfe_newton")
+            assert br.method == "best_response_frank_wolfe_newton"
+            assert all(b > a for a, b in zip(br.history, br.history[1:], strict=False))
+            fw = best_response(m, torch.from_numpy(R), torch.from_numpy(K),
+                               reward_on=reward_on, restarts=2, method="frank_wolfe")
+            assert br.value >= fw.value - 1e-9, (br.value, fw.value)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_frank_wolfe_newton_never_below_frank_wolfe_on_larger_random_samdps(seed):
+    """6-11 states, 2-4 actions, stochastic and deterministic kernels, from the clean
+    greedy and the uniform start: at the defaults J is never below plain Frank-Wolfe's by
+    more than 1e-9 relative; with the Newton steps forced from the first iteration
+    (``newton_gap=1``, which can end at a worse local maximum: the reason they wait) and at
+    the defaults the solution is a policy and its reported J and V are exact."""
+    from neural_samm.rl.frank_wolfe import frank_wolfe, frank_wolfe_newton
+    from neural_samm.samdp import effective_reward
+
+    rng = np.random.default_rng(3000 + seed)
+    S, A = int(rng.integers(6, 12)), int(rng.integers(2, 5))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=3, max_b=4,
+                                             terminal=seed % 3 == 0)
+    m = _build(P, p0, gamma, B, term)
+    R = rng.normal(size=S)
+    for K in (O.random_kernel(rng, B), O.deterministic_kernel([rng.choice(b) for b in B], S)):
+        kernel = m.as_kernel(torch.from_numpy(K))
+        r = effective_reward(m, torch.from_numpy(R), kernel, "true_state")
+        starts = [value_iteration(m, r).policy, torch.full((S, A), 1.0 / A, dtype=torch.float64)]
+        for start in starts:
+            old = frank_wolfe(m, kernel, r, start, steps=100)
+            for kw in ({}, {"newton_gap": 1.0}):
+                pi, J, V, hist, _ = frank_wolfe_newton(m, kernel, r, start, steps=100, **kw)
+                np.testing.assert_allclose(pi.sum(1).numpy(), 1.0, atol=1e-12)
+                assert float(pi.min()) >= 0.0
+                V_np = O.evaluate(P, pi.numpy(), K, R, gamma, term)
+                np.testing.assert_allclose(V.numpy(), V_np, atol=1e-9, rtol=0)
+                assert J == pytest.approx(p0 @ V_np, abs=1e-9) and J == hist[-1]
+                if not kw:
+                    assert J >= old[1] - 1e-9 * abs(old[1]), (J, old[1])
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_frank_wolfe_newton_without_adversary_is_value_iteration(case):
+    """With nu = identity every stationary point is optimal, so the method reaches the value
+    iteration optimum, at the defaults and with Newton steps from the first iteration."""
+    from neural_samm.rl.frank_wolfe import frank_wolfe_newton
+
+    m, R = _vi_cases()[case]
+    vi = value_iteration(m, torch.from_numpy(R))
+    br = best_response(m, torch.from_numpy(R), None, restarts=1, method="frank_wolfe_newton")
+    assert br.value == pytest.approx(vi.value, abs=1e-9)
+    kernel = m.as_kernel(None)
+    uniform = torch.full((m.num_states, m.num_actions), 1.0 / m.num_actions,
+                         dtype=torch.float64)
+    _, J, _, _, _ = frank_wolfe_newton(m, kernel, torch.from_numpy(R), uniform, steps=200,
+                                       newton_gap=1.0)
+    assert J == pytest.approx(vi.value, abs=1e-8)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_frank_wolfe_newton_follows_frank_wolfe_until_newton_steps(seed):
+    """With the Newton steps switched off the predicted line search skips only trials that
+    fail: the iterates are plain Frank-Wolfe's, bit for bit, with fewer evaluations. On a
+    21 x 20 grid (the sparse path) and on a small random problem (the dense path)."""
+    from neural_samm.rl.frank_wolfe import frank_wolfe, frank_wolfe_newton
+    from neural_samm.rl.linear import LinearModel
+    from neural_samm.samdp import effective_reward
+
+    if seed == 0:
+        g = _grid(21, 20, danger=((3, 4), (10, 10), (15, 3)))
+        m = g.build()
+        R = torch.from_numpy(_grid_reward(g))
+        kernel = m.as_kernel(make_adversary("uniform").attack(m))
+    else:
+        m, R_np, kernels = _random_best_response_case(seed)
+        R, kernel = torch.from_numpy(R_np), m.as_kernel(torch.from_numpy(kernels[0]))
+    r = effective_reward(m, R, kernel, "true_state")
+    start = value_iteration(m, r).policy
+    calls = {"n": 0}
+    original = LinearModel.values_and_occupancy, LinearModel.solver
+
+    def counted(fn):
+        def wrapper(*a, **k):
+            calls["n"] += 1
+            return fn(*a, **k)
+        return wrapper
+
+    try:
+        LinearModel.values_and_occupancy = counted(original[0])
+        LinearModel.solver = counted(original[1])
+        old = frank_wolfe(m, kernel, r, start, steps=40)
+        n_old, calls["n"] = calls["n"], 0
+        new = frank_wolfe_newton(m, kernel, r, start, steps=40, newton_gap=0.0, late_gap=0.0)
+        n_new = calls["n"]
+    finally:
+        LinearModel.values_and_occupancy, LinearModel.solver = original
+    assert new[3] == old[3] and torch.equal(new[0], old[0]) and new[1] == old[1]
+    assert n_new <= n_old
+    if seed == 0:
+        assert n_new < 0.8 * n_old, (n_new, n_old)  # 53 of 77 when written
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_face_hessian_and_segment_series_match_finite_differences(seed):
+    """face_hessian against central differences of the exact gradient, and the series
+    along a segment against J evaluated there; surely_worse never skips an improving step."""
+    from neural_samm.rl.frank_wolfe import (
+        _Point,
+        face_hessian,
+        segment_series,
+        surely_worse,
+    )
+    from neural_samm.rl.linear import ObservationObjective
+
+    rng = np.random.default_rng(4000 + seed)
+    S, A = int(rng.integers(5, 9)), int(rng.integers(2, 4))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=3, max_b=3,
+                                             terminal=seed % 2 == 1)
+    m = _build(P, p0, gamma, B, term)
+    K = O.random_kernel(rng, B) if seed < 2 else \
+        O.deterministic_kernel([rng.choice(b) for b in B], S)
+    obj = ObservationObjective(m, m.as_kernel(torch.from_numpy(K)), torch.from_numpy(
+        rng.normal(size=S)))
+    pi = torch.from_numpy(O.random_policy(rng, S, A))
+    pt = _Point(obj, pi)
+    rows = torch.from_numpy(rng.integers(0, S, size=4))
+    refs = torch.zeros(4, dtype=torch.int64)
+    acts = torch.ones(4, dtype=torch.int64)
+    H = face_hessian(m, obj.kernel, pt.v, pt.d, pt.solve, rows, acts, refs).numpy()
+    h = 1e-6
+    for k in range(4):
+        E = torch.zeros(S, A, dtype=torch.float64)
+        E[rows[k], acts[k]] += 1.0
+        E[rows[k], refs[k]] -= 1.0
+        gp, gm = (_Point(obj, pi + t * E).grad for t in (h, -h))
+        dg = (gp - gm) / (2 * h)
+        col = (dg[rows, acts] - dg[rows, refs]).numpy()
+        np.testing.assert_allclose(H[:, k], col, atol=1e-6, rtol=1e-5)
+    greedy = torch.nn.functional.one_hot(pt.grad.argmax(1), A).to(torch.float64)
+    c = segment_series(m, obj.kernel, pt.v, pt.d, pt.solve, greedy - pi)
+    assert c[0] == pytest.approx(float(((greedy - pi) * pt.grad).sum()), abs=1e-12)
+    for alpha in (1e-3, 0.01, 0.05):  # the series converges for small steps
+        J = _Point(obj, torch.lerp(pi, greedy, alpha)).J
+        taylor = sum(ck * alpha ** (i + 1) for i, ck in enumerate(c))
+        assert pt.J + taylor == pytest.approx(J, abs=1e-10)
+    for _ in range(20):  # random directions and steps: skipped ones are worse
+        target = torch.from_numpy(O.random_policy(rng, S, A))
+        c = segment_series(m, obj.kernel, pt.v, pt.d, pt.solve, target - pi)
+        for alpha in (1.0, 0.5, 0.25, 0.125, 1 / 64):
+            J = _Point(obj, torch.lerp(pi, target, alpha)).J
+            if surely_worse(c, alpha, 1e-13 * abs(pt.J)):
+                assert J < pt.J, (alpha, J, pt.J)
+
+
+def test_linear_model_solver_matches_values_and_occupancy():
+    """LinearModel.solver: the factorisation of values_and_occupancy, dense and sparse, for
+    vector and matrix right-hand sides."""
+    from neural_samm.rl.linear import LinearModel
+
+    rng = np.random.default_rng(4100)
+    P, p0, gamma, B, term = O.random_problem(rng, 7, 3, outcomes=3, terminal=True)
+    m = _build(P, p0, gamma, B, term)
+    pi = torch.from_numpy(O.random_policy(rng, 7, 3))
+    r = torch.from_numpy(rng.normal(size=7))
+    for dense in (True, False):
+        model = LinearModel(m, dense=dense, sparse=not dense)
+        v, d = model.values_and_occupancy(pi, r)
+        solve = model.solver(pi)
+        np.testing.assert_allclose(solve.values(r).numpy(), v.numpy(), atol=1e-12)
+        np.testing.assert_allclose(solve.occupancy(m.initial).numpy(), d.numpy(), atol=1e-12)
+        rhs = torch.stack([r, m.initial, r - 1.0], 1)
+        np.testing.assert_allclose(solve.values(rhs)[:, 1].numpy(),
+                                   solve.values(m.initial).numpy(), atol=1e-12)
+        np.testing.assert_allclose(solve.occupancy(rhs)[:, 0].numpy(),
+                                   solve.occupancy(r).numpy(), atol=1e-12)
+    with pytest.raises(NotImplementedError):
+        LinearModel(m, dense=False, sparse=False).solver(pi)
 
 
 # ---------------------------------------------------------------- 11. no adversary

@@ -27,22 +27,48 @@ V and the occupancy per trial point).
 Stopping: after ``steps`` iterations, when the gap falls to ``tol * |J|`` or below, when
 the last ``PROGRESS_WINDOW`` iterations together raised J by at most ``progress_tol *
 |J|``, or when no step of at least ``MIN_STEP`` improves J.
+
+:func:`frank_wolfe_newton` (``method="auto"`` above 400 states) runs these same iterations,
+skipping the line-search trials that a series of J along the segment predicts to fail
+(nearly all that do fail, about half of all trials on a 32 x 32 grid), and once the
+iterate has settled (a small gap) replaces the slow tail, a zig-zag that mostly shaves
+residual mass off actions the local optimum does not use and balances the few
+observations where it is stochastic, by Newton steps on the face of the product of
+simplices. Its docstring has the details and the measurements.
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
 from torch import Tensor
 
-from ..samdp import PerturbationKernel, TabularSAMDP
-from .linear import ObservationObjective
+from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
+from .linear import ObservationObjective, observation_gradient
 
-__all__ = ["MIN_STEP", "PROGRESS_WINDOW", "frank_wolfe"]
+__all__ = ["ACTIVE_MASS", "FACE_MAX", "MIN_STEP", "NEWTON_AFTER", "NEWTON_GAP",
+           "NEWTON_LATE_GAP", "NEWTON_STEPS", "PROGRESS_WINDOW", "face_hessian", "frank_wolfe",
+           "frank_wolfe_newton", "pade_increment", "project_rows", "segment_series",
+           "surely_worse"]
 
 #: iterations over which the stalled-progress rule measures the gain
 PROGRESS_WINDOW = 10
 #: the smallest step tried by the line search
 MIN_STEP = 2.0**-20
+#: :func:`frank_wolfe_newton` takes Newton steps once the Frank-Wolfe gap is at most
+#: ``NEWTON_GAP * |J|``, or at most ``NEWTON_LATE_GAP * |J|`` after ``NEWTON_AFTER``
+#: iterations, and the face has at most ``FACE_MAX`` free coordinates
+NEWTON_GAP = 1e-4
+NEWTON_LATE_GAP = 1e-3
+NEWTON_AFTER = 30
+FACE_MAX = 80
+#: an unused-looking action (its gradient below the row's reference action's) with at most
+#: this much mass is estimated to be zero at the optimum and its mass dropped
+ACTIVE_MASS = 0.05
+#: the fractions of the Newton step tried
+NEWTON_STEPS = (1.0, 0.25, 0.0625)
 
 
 def frank_wolfe(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
@@ -100,3 +126,330 @@ def frank_wolfe(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Ten
                 J - history[-1 - PROGRESS_WINDOW] <= progress_tol * abs(J):
             break
     return pi, J, v, history, gap
+
+
+class _Point:
+    """An iterate of :func:`frank_wolfe_newton` and what one factorisation gives there."""
+
+    def __init__(self, objective: ObservationObjective, pi: Tensor):
+        model, kernel, r = objective.model, objective.kernel, objective.r
+        self.pi = pi
+        self.solve = model.solver(kernel.believe(pi))
+        self.v = self.solve.values(r)
+        self.d = self.solve.occupancy(objective.samdp.initial)
+        q = model.q_values(self.v, r)
+        self.grad, self.d_obs = observation_gradient(kernel, self.d, q)
+        self.J = float(objective.samdp.initial @ self.v)
+
+
+def face_hessian(samdp: TabularSAMDP, kernel: PerturbationKernel, v: Tensor, d: Tensor,
+                 solve, rows: Tensor, acts: Tensor, refs: Tensor) -> Tensor:
+    """``[m, m]`` the exact Hessian of J along the face directions
+    E_k = e(rows_k, acts_k) - e(rows_k, refs_k) (mass moved within one observation's row).
+
+    J(pi) = p0^T M^{-1} r with M = I - gamma P_{pi o nu} affine in pi (Eq. 4), so with
+    B_k = gamma P_{E_k o nu} (minus the derivative of M along E_k), V = M^{-1} r and the
+    occupancy d = M^{-T} p0:
+
+        d^2 J / dx_j dx_k = d^T (B_j M^{-1} B_k + B_k M^{-1} B_j) V
+                          = (B_j^T d) . (M^{-1} B_k V) + (B_k^T d) . (M^{-1} B_j V),
+
+    m solves with the factorisation ``solve`` of M that the iterate already has (no new
+    factorisation). ``v``, ``d``: V and the occupancy at the iterate.
+    """
+    gamma = samdp.gamma
+    succ, P = samdp.successors()  # [S, K], [S, A, K]
+    S, m = samdp.num_states, rows.shape[0]
+    hit = torch.zeros(S, m, dtype=v.dtype, device=v.device)
+    hit[rows, torch.arange(m, device=v.device)] = 1.0
+    # nu(o_k | s): how often true state s shows direction k's observation
+    nu = (kernel.weight.to(v.dtype).unsqueeze(-1) * hit[kernel.index]).sum(1)  # [S, m]
+    next_v = expected_next_value(samdp, v)  # [S, A]
+    Bv = gamma * nu * (next_v[:, acts] - next_v[:, refs])  # [S, m]: B_k V
+    flow = (gamma * d.unsqueeze(1) * nu).unsqueeze(2) * (P[:, acts] - P[:, refs])  # [S, m, K]
+    BTd = torch.zeros(S, m, dtype=v.dtype, device=v.device).index_add_(
+        0, succ.reshape(-1), flow.transpose(1, 2).reshape(-1, m))  # [S, m]: B_k^T d
+    H = BTd.T @ solve.values(Bv)
+    return H + H.T
+
+
+def segment_series(samdp: TabularSAMDP, kernel: PerturbationKernel, v: Tensor, d: Tensor,
+                   solve, direction: Tensor, order: int = 5) -> list[float]:
+    """``[c_1, ..., c_{2 order + 1}]``: the Taylor coefficients of J along a segment,
+    J(pi + alpha D) - J(pi) = sum_k c_k alpha^k, from ``2 order`` solves with the iterate's
+    factorisation ``solve`` of M = I - gamma P_{pi o nu} (``v``, ``d``: V and the occupancy
+    there; ``direction``: D ``[S, A]``, rows summing to zero).
+
+    With B = gamma P_{D o nu}, M - alpha B is the system of pi + alpha D (Eq. 4), so
+    J(alpha) = p0^T (M - alpha B)^{-1} r = sum_k alpha^k p0^T (M^{-1} B)^k V (the Neumann
+    series of (I - alpha M^{-1} B)^{-1}); with x_j = (M^{-1} B)^j V and
+    y_i = (M^{-T} B^T)^i d, c_k = y_i^T B x_j for any i + j = k - 1 (c_1 is the directional
+    derivative, the Frank-Wolfe gap for D = greedy - pi)."""
+    succ, P = samdp.successors()
+    w = samdp.gamma * torch.bmm(kernel.believe(direction).unsqueeze(1), P).squeeze(1)  # [S, K]
+    flat = succ.reshape(-1)
+    Bx, ys = [(w * v[succ]).sum(1)], [d]
+    for _ in range(order):
+        Bx.append((w * solve.values(Bx[-1])[succ]).sum(1))
+        BTy = torch.zeros_like(d).index_add_(0, flat, (w * ys[-1].unsqueeze(1)).reshape(-1))
+        ys.append(solve.occupancy(BTy))
+    return [float(ys[min(k, order)] @ Bx[k - min(k, order)]) for k in range(2 * order + 1)]
+
+
+def pade_increment(c: list[float], alpha: float, n: int) -> float:
+    """The [n/n] Pade approximant (Baker & Graves-Morris, *Pade Approximants*, 2nd ed.,
+    1996, Sec. 1.1) of (J(alpha) - J(0)) / alpha = sum_k c_{k+1} alpha^k, from
+    ``c = [c_1, ..., c_{2n+1}, ...]``, times alpha; NaN when its denominator is singular or
+    not positive on [0, alpha] (a pole: J itself has none there, every point of the segment
+    being a policy)."""
+    s = np.asarray(c[:2 * n + 1], dtype=np.float64)
+    lhs = np.array([[s[k - j] for j in range(1, n + 1)] for k in range(n + 1, 2 * n + 1)])
+    try:
+        q = np.concatenate([[1.0], np.linalg.solve(lhs, -s[n + 1:2 * n + 1])])
+    except np.linalg.LinAlgError:
+        return float("nan")
+    p = np.array([q[:min(k, n) + 1] @ s[k::-1][:min(k, n) + 1] for k in range(n + 1)])
+    den = np.polyval(q[::-1], np.linspace(0.0, alpha, 33))
+    if not np.isfinite(den).all() or den.min() <= 0.0:
+        return float("nan")
+    return float(alpha * np.polyval(p[::-1], alpha) / den[-1])
+
+
+def surely_worse(c: list[float], alpha: float, scale: float) -> bool:
+    """Whether J(pi + alpha D) < J(pi) is certain enough to skip evaluating it, from the
+    series ``c`` of :func:`segment_series` (``2 n + 1`` terms): either the Taylor sum is
+    negative by more than its last two terms (it has converged at alpha), or the three
+    highest-order finite [k/k] Pade approximants (k <= n) are all negative by more than
+    twice their spread (an error estimate); ``scale`` is added for rounding. The Taylor
+    test covers directions whose series ends (the Pade systems are then singular). On
+    recorded 32 x 32 line searches (14 IRL calls, both starts) it skipped 1118 of the 1145
+    rejected trials under the uniform adversary and 561 of 599 under the critic, and none
+    of the accepted ones."""
+    taylor = sum(ck * alpha ** (k + 1) for k, ck in enumerate(c))
+    tail = abs(c[-1]) * alpha ** len(c) + abs(c[-2]) * alpha ** (len(c) - 1)
+    if tail <= 1e-3 * abs(taylor) + scale and taylor + tail + scale < 0.0:
+        return True
+    pade = [pade_increment(c, alpha, k) for k in range(1, (len(c) - 1) // 2 + 1)]
+    pade = [x for x in pade if math.isfinite(x)][-3:]
+    return len(pade) >= 2 and max(pade) + 2.0 * (max(pade) - min(pade)) + scale < 0.0
+
+
+class _Segment:
+    """The Frank-Wolfe segment from an iterate to its greedy vertex, with its series
+    (:func:`segment_series`) computed on first use."""
+
+    def __init__(self, samdp: TabularSAMDP, kernel: PerturbationKernel, point: _Point,
+                 greedy: Tensor):
+        self.samdp, self.kernel, self.point, self.greedy = samdp, kernel, point, greedy
+        self._series: list[float] | None = None
+
+    def surely_worse(self, alpha: float) -> bool:
+        """:func:`surely_worse` at ``alpha`` along this segment."""
+        if self._series is None:
+            p = self.point
+            self._series = segment_series(self.samdp, self.kernel, p.v, p.d, p.solve,
+                                          self.greedy - p.pi)
+        return surely_worse(self._series, alpha, 1e-13 * abs(self.point.J))
+
+
+def _newton_direction(H: Tensor, u: Tensor, radius: float) -> Tensor:
+    """The trust-region step: argmax of the model u . s + s^T H s / 2 over ||s|| <= radius
+    (More & Sorensen, SIAM J. Sci. Stat. Comput. 4(3), 1983; Nocedal & Wright, *Numerical
+    Optimization*, 2nd ed., Thm. 4.1).
+
+    In the eigenbasis of ``H`` (eigenpairs lambda_i, q_i; w = Q^T u) the step is
+    s = sum_i q_i w_i / (mu - lambda_i): Newton's step (mu = 0) when H is negative definite
+    and that step lies inside the radius, otherwise the mu > max(lambda_max, 0) (found by
+    bisection, to 1e-10 relative) that puts it on the boundary, so a direction of
+    non-negative curvature (which a policy switch often is: J is then convex along it and
+    its maximum over the segment at the end) is followed as far as the radius allows. In
+    the hard case (w orthogonal to the top eigenvectors) the step stays inside."""
+    lam, Q = torch.linalg.eigh(H)
+    w = Q.T @ u
+    scale = max(float(lam.abs().max()), 1e-300)
+
+    def norm(mu: float) -> float:
+        return float((w / (mu - lam)).norm())
+
+    low = max(float(lam.max()), 0.0)
+    if low == 0.0 and float(lam.max()) < -1e-12 * scale and norm(0.0) <= radius:
+        return Q @ (w / -lam)  # Newton's step
+    low = low + 1e-12 * scale
+    if norm(low) <= radius:
+        return Q @ (w / (low - lam))  # the hard case
+    hi = low + float(w.norm()) / radius  # norm(hi) <= radius
+    lo = low
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if norm(mid) > radius else (lo, mid)
+    return Q @ (w / (hi - lam))
+
+
+def project_rows(y: Tensor) -> Tensor:
+    """The Euclidean projection of each row of ``y [n, A]`` onto the probability simplex
+    (the sort-based algorithm of Held, Wolfe & Crowder, Math. Program. 6, 1974; Duchi et
+    al., ICML 2008)."""
+    A = y.shape[1]
+    u = torch.sort(y, dim=1, descending=True).values
+    excess = u.cumsum(1) - 1.0
+    k = torch.arange(1, A + 1, dtype=y.dtype, device=y.device)
+    last = (u - excess / k > 0).to(torch.int64).cumsum(1).argmax(1, keepdim=True)
+    theta = excess.gather(1, last) / (last + 1).to(y.dtype)
+    return (y - theta).clamp_min(0.0)
+
+
+class _NewtonStep:
+    """Step 2 of :func:`frank_wolfe_newton` at ``point``: the iterate with the ``drop [S, A]``
+    masses moved onto the reference actions ``ref``, plus alpha times the damped Newton
+    step over the ``free [m, 2]`` (row, action) coordinates (reduced gradient ``u``), its
+    rows projected onto the simplex."""
+
+    def __init__(self, objective: ObservationObjective, point: _Point, ref: Tensor,
+                 u: Tensor, drop: Tensor, free: Tensor):
+        samdp, pi = objective.samdp, point.pi
+        self.objective, self.point = objective, point
+        is_ref = torch.nn.functional.one_hot(ref, samdp.num_actions).to(pi.dtype)
+        base = torch.where(drop, torch.zeros_like(pi), pi)
+        self.base = base + is_ref * (pi - base).sum(1, keepdim=True)
+        self.delta, self.moved = torch.zeros_like(pi), drop.any(1)
+        if free.shape[0]:
+            rows, acts = free[:, 0], free[:, 1]
+            H = face_hessian(samdp, objective.kernel, point.v, point.d, point.solve, rows,
+                             acts, ref[rows])
+            step = _newton_direction(H, u[rows, acts], 1.5 * rows.unique().numel() ** 0.5)
+            delta = self.delta.index_put_((rows, acts), step)
+            self.delta = delta - is_ref * delta.sum(1, keepdim=True)
+            self.moved = self.moved | (self.delta != 0).any(1)
+
+    def take(self) -> _Point | None:
+        """The first candidate, for alpha in :data:`NEWTON_STEPS`, that raises J (or None;
+        only alpha = 1 when there is no Newton step, only drops)."""
+        steps = NEWTON_STEPS if bool((self.delta != 0).any()) else (1.0,)
+        for a in steps:
+            cand = self.base.clone()
+            cand[self.moved] = project_rows(self.base[self.moved] + a * self.delta[self.moved])
+            new = _Point(self.objective, cand)
+            if new.J > self.point.J:
+                return new
+        return None
+
+
+def frank_wolfe_newton(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
+                       start: Tensor, *, steps: int = 500, tol: float = 1e-10,
+                       progress_tol: float = 1e-7,
+                       objective: ObservationObjective | None = None,
+                       newton_gap: float = NEWTON_GAP, late_gap: float = NEWTON_LATE_GAP,
+                       newton_after: int = NEWTON_AFTER, face_max: int = FACE_MAX,
+                       active_mass: float = ACTIVE_MASS
+                       ) -> tuple[Tensor, float, Tensor, list[float], float]:
+    """Frank-Wolfe with a predicted line search, then projected Newton steps on the face
+    (an active-set method); the default best-response solver above 400 states.
+
+    The same problem, arguments and returns as :func:`frank_wolfe` (the best response to a
+    fixed adversary, max_pi E_P0 V_{pi o nu}: the observer's inner problem of paper
+    Figure 3b, Eq. 4-5), one factorisation of I - gamma P_{pi o nu} per evaluated point.
+
+    **Line search.** Each iteration tries :func:`frank_wolfe`'s step sizes in the same order
+    and accepts the same one, but first asks the Taylor series of J along the segment
+    (:func:`segment_series`, ten solves with the factorisation the iterate already has) and
+    its Pade approximants whether a trial fails (:func:`surely_worse`); a trial predicted
+    to fail is not evaluated. So until Newton steps begin the iterates are Frank-Wolfe's
+    own, bit for bit (unless a skipped trial would have been accepted: none was among the
+    recorded ones, see :func:`surely_worse`), at about one evaluation per iteration
+    instead of two.
+
+    **Newton steps** begin once the gap is at most ``newton_gap * |J|`` (or, after
+    ``newton_after`` iterations, ``late_gap * |J|``) and the face below has at most
+    ``face_max`` free coordinates: up to then the path, and so which local optimum of this
+    non-concave problem it heads for, is Frank-Wolfe's. At an iterate pi with gradient g:
+
+    1. the face: in each shown observation o the reference action ref(o) = argmax_a
+       pi(o, a), and the reduced gradient u(o, a) = g(o, a) - g(o, ref(o)). An action with
+       u < 0 and no mass, or at most ``active_mass``, is estimated to be unused at the
+       optimum (the epsilon-active set of Bertsekas' projected Newton method, SIAM J.
+       Control Optim. 20(2), 1982; over the simplex as in Cristofari, De Santis, Lucidi &
+       Rinaldi, Comput. Optim. Appl. 77, 2020) and its mass is moved onto ref(o). Every
+       other non-reference action of a shown observation is a free coordinate
+       x(o, a) = pi(o, a) (ref(o) absorbing the change), an unused one with u > 0 included
+       (the direction in which the face grows);
+    2. the exact Hessian H of J over the free coordinates (:func:`face_hessian`: one solve
+       per coordinate with the iterate's factorisation) and the trust-region step on u
+       (:func:`_newton_direction`: Newton's where H is negative definite and its step
+       short, else of norm 1.5 per row it moves); the candidates are the dropped iterate
+       plus alpha times the step, each row projected onto its simplex
+       (:func:`project_rows`, Bertsekas' projection arc), for alpha in
+       :data:`NEWTON_STEPS`, the first one that raises J taken;
+    3. when none raises J (or the face is too large), a Frank-Wolfe step as above, its line
+       search stopping after 4 halvings when a Newton step was tried.
+
+    Near a local maximum whose face Hessian is negative definite (strict complementarity)
+    the face is identified and the steps converge quadratically: on a 32 x 32 grid under
+    the uniform adversary a few Newton steps take the gap from 1e-4 to 1e-12 of |J|, which
+    Frank-Wolfe does not reach in 100 iterations. Measured on recorded SAMM-IRL inner
+    problems (24 x 24 and 32 x 32 tune layouts, uniform and critic adversaries, 264 calls
+    of two starts each; ``docs/results.md``): 2.9-7.5x fewer evaluations than
+    :func:`frank_wolfe` with its 100-iteration cap (the least under the critic adversary,
+    whose inner problems are mostly walks between vertices), J higher by more than 1e-6
+    (relative) in 143 calls, within 1e-6 in 118 and lower in 3 (by 1.7e-5, 2.8e-6 and
+    3.4e-3: the two paths end at different local maxima). The gap is no bound on the
+    suboptimality (J is not concave); the stopping rules are :func:`frank_wolfe`'s.
+    Problems above
+    :data:`~neural_samm.rl.linear.SPARSE_MAX_STATES` states (no factorisation to reuse)
+    run :func:`frank_wolfe` itself.
+
+    Extra args:
+        newton_gap, late_gap, newton_after: when Newton steps begin (above).
+        face_max: the most free coordinates a Newton step takes (its Hessian costs that many
+            solves and an eigendecomposition).
+        active_mass: the mass up to which an action with a negative reduced gradient is
+            dropped.
+    """
+    objective = objective or ObservationObjective(samdp, kernel, reward_eff)
+    model = objective.model
+    if not (model.dense or model.sparse):
+        return frank_wolfe(samdp, kernel, reward_eff, start, steps=steps, tol=tol,
+                           progress_tol=progress_tol, objective=objective)
+    A = samdp.num_actions
+    point = _Point(objective, start.to(torch.float64))
+    history, alpha, gap = [point.J], 1.0, float("inf")
+    newton = False
+    for _ in range(steps):
+        pi, grad, J = point.pi, point.grad, point.J
+        seen = (point.d_obs > 0).unsqueeze(1)
+        greedy = torch.nn.functional.one_hot(grad.argmax(1), A).to(pi.dtype)
+        greedy = torch.where(seen, greedy, pi)  # unseen rows stay
+        gap = float(((greedy - pi) * grad).sum())
+        if gap <= tol * max(abs(J), 1e-300):
+            break
+        # step 1: the face
+        ref = pi.argmax(1)
+        u = grad - grad.gather(1, ref.unsqueeze(1))
+        is_ref = torch.nn.functional.one_hot(ref, A).to(torch.bool)
+        movable = seen & ~is_ref & ~((u <= 0) & (pi == 0))
+        drop = movable & (u < 0) & (pi <= active_mass)
+        free = (movable & ~drop).nonzero()
+        newton = newton or (free.shape[0] <= face_max and (
+            gap <= newton_gap * abs(J)
+            or (len(history) > newton_after and gap <= late_gap * abs(J))))
+        segment = _Segment(samdp, kernel, point, greedy)
+        new, after_newton = None, False
+        if newton and free.shape[0] <= face_max and (free.shape[0] or bool(drop.any())):
+            new, after_newton = _NewtonStep(objective, point, ref, u, drop, free).take(), True
+        if new is None:  # Frank-Wolfe's backtracking line search
+            alpha = min(1.0, 2.0 * alpha)
+            floor = alpha / 16 if after_newton else MIN_STEP
+            while alpha >= floor:
+                if not segment.surely_worse(alpha):  # else predicted worse: not evaluated
+                    new = _Point(objective, torch.lerp(pi, greedy, alpha))
+                    if new.J > J:
+                        break
+                    new = None
+                alpha *= 0.5
+        if new is None:
+            break  # no step improves J
+        point = new
+        history.append(point.J)
+        if len(history) > PROGRESS_WINDOW and \
+                point.J - history[-1 - PROGRESS_WINDOW] <= progress_tol * abs(point.J):
+            break
+    return point.pi, point.J, point.v, history, gap

@@ -88,6 +88,20 @@ class LinearModel:
         d = torch.linalg.lu_solve(lu, pivots, self.samdp.initial.unsqueeze(1), adjoint=True)
         return v, d[:, 0]
 
+    def solver(self, policy_eff: Tensor) -> SparseSolve | DenseSolve:
+        """(I - gamma P_pi) factorised once, for solves with any right-hand sides ``[S]`` or
+        ``[S, m]`` (``values(b)``: (I - gamma P_pi) x = b; ``occupancy(b)``: the transposed
+        system): the factorisation :meth:`values_and_occupancy` uses, kept for further
+        solves (the face Hessian of :func:`~neural_samm.rl.frank_wolfe.frank_wolfe_newton`).
+        Not available on the sweep path (above :data:`SPARSE_MAX_STATES` states)."""
+        if self.sparse:
+            return self._factor(policy_eff)
+        if not self.dense:
+            raise NotImplementedError("no factorisation on the sweep path "
+                                      f"(more than {SPARSE_MAX_STATES} states)")
+        P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+        return DenseSolve(self.eye - self.gamma * P_pi)
+
     def q_values(self, v: Tensor, reward_eff: Tensor) -> Tensor:
         """``[S, A]`` Q(s, a) = R(s) + gamma sum_s' P(s'|s,a) V(s')."""
         return reward_eff.unsqueeze(1) + self.gamma * expected_next_value(self.samdp, v)
@@ -109,6 +123,28 @@ class LinearModel:
             if delta * self.gamma <= self.tol * (1 - self.gamma):
                 return d.clone()
         raise RuntimeError("occupancy did not converge")
+
+
+class DenseSolve:
+    """A dense LU factorisation of ``M [S, S]`` with :class:`SparseSolve`'s interface:
+    ``values(b)`` solves M x = b, ``occupancy(b)`` solves M^T x = b, for ``b [S]`` or
+    ``[S, m]`` (the same factorisation and solves as
+    :meth:`LinearModel.values_and_occupancy`'s dense path)."""
+
+    def __init__(self, M: Tensor):
+        self.lu, self.pivots = torch.linalg.lu_factor(M)
+
+    def _solve(self, b: Tensor, adjoint: bool) -> Tensor:
+        col = b.dim() == 1
+        x = torch.linalg.lu_solve(self.lu, self.pivots, b.unsqueeze(1) if col else b,
+                                  adjoint=adjoint)
+        return x[:, 0] if col else x
+
+    def values(self, b: Tensor) -> Tensor:
+        return self._solve(b, False)
+
+    def occupancy(self, b: Tensor) -> Tensor:
+        return self._solve(b, True)
 
 
 def observation_gradient(kernel: PerturbationKernel, d: Tensor, q: Tensor) -> tuple[Tensor, Tensor]:

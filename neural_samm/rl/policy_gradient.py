@@ -11,8 +11,9 @@ with d the discounted occupancy. The solver parameterises pi = softmax(theta) an
 along the gradient preconditioned by the observation occupancy (a natural-gradient /
 mirror-ascent step, theta(o, a) += eta * (Qbar(o, a) - Vbar(o)), which is an ascent
 direction), with a backtracking line search on J, from several starts. Problems above
-:data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` states are solved by Frank-Wolfe
-instead (:mod:`neural_samm.rl.frank_wolfe`; ``method="auto"``).
+:data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` states are solved by Frank-Wolfe with
+Newton steps on the face instead (:func:`~neural_samm.rl.frank_wolfe.frank_wolfe_newton`;
+``method="auto"``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from ..rng import resolve
 from ..samdp import PerturbationKernel, TabularSAMDP, effective_reward
 from ..samdp.operators import DENSE_MAX_STATES
 from ..samdp.threads import small_problem_single_threaded
-from .frank_wolfe import frank_wolfe
+from .frank_wolfe import frank_wolfe, frank_wolfe_newton
 from .linear import ObservationObjective, ascent_direction
 from .result import PolicyResult
 from .value_iteration import value_iteration
@@ -35,8 +36,13 @@ __all__ = ["BEST_RESPONSE_METHODS", "ascent_direction", "best_of_starts", "best_
            "initial_logits", "per_start", "softmax_ascent"]
 
 #: ``best_response(method=...)``: ``auto`` is ``ascent`` up to DENSE_MAX_STATES states (the
-#: fused dense objective) and ``frank_wolfe`` above
-BEST_RESPONSE_METHODS = ("auto", "ascent", "frank_wolfe")
+#: fused dense objective) and ``frank_wolfe_newton`` above (``frank_wolfe``: plain
+#: Frank-Wolfe, the default above DENSE_MAX_STATES before; kept for comparison)
+BEST_RESPONSE_METHODS = ("auto", "ascent", "frank_wolfe", "frank_wolfe_newton")
+
+#: the Frank-Wolfe methods: their solver and the ``PolicyResult.method`` they report
+_FRANK_WOLFE = {"frank_wolfe": (frank_wolfe, "best_response_frank_wolfe"),
+                "frank_wolfe_newton": (frank_wolfe_newton, "best_response_frank_wolfe_newton")}
 
 #: (theta [R, S, A]) -> (objective J [R], ascent direction [R, S, A], state values [R, S])
 Objective = Callable[[Tensor], tuple[Tensor, Tensor, Tensor]]
@@ -204,7 +210,10 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
             (:func:`~neural_samm.rl.frank_wolfe.frank_wolfe`, for large problems: ``steps``
             iterations at most, from the deterministic starts only: the clean greedy policy,
             then the uniform one, the warm start ``init`` replacing the last; it draws no
-            random numbers) or ``auto`` (:data:`BEST_RESPONSE_METHODS`).
+            random numbers), ``frank_wolfe_newton``
+            (:func:`~neural_samm.rl.frank_wolfe.frank_wolfe_newton`: the same starts and
+            iterations, with Newton steps on the face at the end) or ``auto``
+            (:data:`BEST_RESPONSE_METHODS`).
 
     Returns:
         :class:`PolicyResult` of the best start, with ``bound`` the clean optimum of the
@@ -214,13 +223,13 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         raise ValueError(f"method must be one of {', '.join(BEST_RESPONSE_METHODS)}; "
                          f"got {method!r}")
     if method == "auto":
-        method = "ascent" if samdp.num_states <= DENSE_MAX_STATES else "frank_wolfe"
+        method = "ascent" if samdp.num_states <= DENSE_MAX_STATES else "frank_wolfe_newton"
     kernel: PerturbationKernel = samdp.as_kernel(adversary_kernel)
     r = effective_reward(samdp, reward, kernel, reward_on)
     clean = value_iteration(samdp, r)
-    if method == "frank_wolfe":
+    if method in _FRANK_WOLFE:
         return _frank_wolfe_starts(samdp, kernel, r, clean, restarts=restarts, steps=steps,
-                                   tol=tol, init=init)
+                                   tol=tol, init=init, method=method)
     objective = ObservationObjective(samdp, kernel, r)
     starts = initial_logits(samdp, r, restarts, seed, init=init, generator=generator,
                             clean_policy=clean.policy)
@@ -232,8 +241,9 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
 
 def _frank_wolfe_starts(samdp: TabularSAMDP, kernel: PerturbationKernel, r: Tensor,
                         clean: PolicyResult, *, restarts: int, steps: int, tol: float,
-                        init: Tensor | None) -> PolicyResult:
-    """:func:`best_response` by Frank-Wolfe from its deterministic starts."""
+                        init: Tensor | None, method: str = "frank_wolfe") -> PolicyResult:
+    """:func:`best_response` by a Frank-Wolfe ``method`` (``frank_wolfe`` or
+    ``frank_wolfe_newton``) from its deterministic starts."""
     if restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {restarts}")
     S, A = samdp.num_states, samdp.num_actions
@@ -242,10 +252,11 @@ def _frank_wolfe_starts(samdp: TabularSAMDP, kernel: PerturbationKernel, r: Tens
     if init is not None:
         starts[-1] = torch.as_tensor(init, dtype=torch.float64, device=samdp.device)
     objective = ObservationObjective(samdp, kernel, r)
-    runs = [frank_wolfe(samdp, kernel, r, s, steps=steps, tol=tol, objective=objective)
+    solver, name = _FRANK_WOLFE[method]
+    runs = [solver(samdp, kernel, r, s, steps=steps, tol=tol, objective=objective)
             for s in starts]
     b = max(range(len(runs)), key=lambda i: (runs[i][1], -i))
     policy, J, v, hist, _ = runs[b]
-    return PolicyResult(policy=policy, value=J, values=v, method="best_response_frank_wolfe",
+    return PolicyResult(policy=policy, value=J, values=v, method=name,
                         history=tuple(hist), restarts=tuple(run[1] for run in runs),
                         bound=clean.value)
