@@ -340,13 +340,10 @@ def test_frank_wolfe_newton_follows_frank_wolfe_until_newton_steps(seed):
 def test_face_hessian_and_segment_series_match_finite_differences(seed):
     """face_hessian against central differences of the exact gradient, and the series
     along a segment against J evaluated there; surely_worse never skips an improving step."""
-    from neural_samm.rl.frank_wolfe import (
-        _Point,
-        face_hessian,
-        segment_series,
-        surely_worse,
-    )
+    from neural_samm.rl.face_newton import face_hessian
+    from neural_samm.rl.frank_wolfe import _Point
     from neural_samm.rl.linear import ObservationObjective
+    from neural_samm.rl.segment_series import segment_series, surely_worse
 
     rng = np.random.default_rng(4000 + seed)
     S, A = int(rng.integers(5, 9)), int(rng.integers(2, 4))

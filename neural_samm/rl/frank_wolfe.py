@@ -39,19 +39,17 @@ simplices. Its docstring has the details and the measurements.
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import torch
 from torch import Tensor
 
-from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
+from ..samdp import PerturbationKernel, TabularSAMDP
+from .face_newton import face_hessian, project_rows, trust_region_step
 from .linear import ObservationObjective, observation_gradient
+from .segment_series import segment_series, surely_worse
 
 __all__ = ["ACTIVE_MASS", "FACE_MAX", "MIN_STEP", "NEWTON_AFTER", "NEWTON_GAP",
-           "NEWTON_LATE_GAP", "NEWTON_STEPS", "PROGRESS_WINDOW", "face_hessian", "frank_wolfe",
-           "frank_wolfe_newton", "pade_increment", "project_rows", "segment_series",
-           "surely_worse"]
+           "NEWTON_LATE_GAP", "NEWTON_STEPS", "PROGRESS_WINDOW", "frank_wolfe",
+           "frank_wolfe_newton"]
 
 #: iterations over which the stalled-progress rule measures the gain
 PROGRESS_WINDOW = 10
@@ -142,98 +140,6 @@ class _Point:
         self.J = float(objective.samdp.initial @ self.v)
 
 
-def face_hessian(samdp: TabularSAMDP, kernel: PerturbationKernel, v: Tensor, d: Tensor,
-                 solve, rows: Tensor, acts: Tensor, refs: Tensor) -> Tensor:
-    """``[m, m]`` the exact Hessian of J along the face directions
-    E_k = e(rows_k, acts_k) - e(rows_k, refs_k) (mass moved within one observation's row).
-
-    J(pi) = p0^T M^{-1} r with M = I - gamma P_{pi o nu} affine in pi (Eq. 4), so with
-    B_k = gamma P_{E_k o nu} (minus the derivative of M along E_k), V = M^{-1} r and the
-    occupancy d = M^{-T} p0:
-
-        d^2 J / dx_j dx_k = d^T (B_j M^{-1} B_k + B_k M^{-1} B_j) V
-                          = (B_j^T d) . (M^{-1} B_k V) + (B_k^T d) . (M^{-1} B_j V),
-
-    m solves with the factorisation ``solve`` of M that the iterate already has (no new
-    factorisation). ``v``, ``d``: V and the occupancy at the iterate.
-    """
-    gamma = samdp.gamma
-    succ, P = samdp.successors()  # [S, K], [S, A, K]
-    S, m = samdp.num_states, rows.shape[0]
-    hit = torch.zeros(S, m, dtype=v.dtype, device=v.device)
-    hit[rows, torch.arange(m, device=v.device)] = 1.0
-    # nu(o_k | s): how often true state s shows direction k's observation
-    nu = (kernel.weight.to(v.dtype).unsqueeze(-1) * hit[kernel.index]).sum(1)  # [S, m]
-    next_v = expected_next_value(samdp, v)  # [S, A]
-    Bv = gamma * nu * (next_v[:, acts] - next_v[:, refs])  # [S, m]: B_k V
-    flow = (gamma * d.unsqueeze(1) * nu).unsqueeze(2) * (P[:, acts] - P[:, refs])  # [S, m, K]
-    BTd = torch.zeros(S, m, dtype=v.dtype, device=v.device).index_add_(
-        0, succ.reshape(-1), flow.transpose(1, 2).reshape(-1, m))  # [S, m]: B_k^T d
-    H = BTd.T @ solve.values(Bv)
-    return H + H.T
-
-
-def segment_series(samdp: TabularSAMDP, kernel: PerturbationKernel, v: Tensor, d: Tensor,
-                   solve, direction: Tensor, order: int = 5) -> list[float]:
-    """``[c_1, ..., c_{2 order + 1}]``: the Taylor coefficients of J along a segment,
-    J(pi + alpha D) - J(pi) = sum_k c_k alpha^k, from ``2 order`` solves with the iterate's
-    factorisation ``solve`` of M = I - gamma P_{pi o nu} (``v``, ``d``: V and the occupancy
-    there; ``direction``: D ``[S, A]``, rows summing to zero).
-
-    With B = gamma P_{D o nu}, M - alpha B is the system of pi + alpha D (Eq. 4), so
-    J(alpha) = p0^T (M - alpha B)^{-1} r = sum_k alpha^k p0^T (M^{-1} B)^k V (the Neumann
-    series of (I - alpha M^{-1} B)^{-1}); with x_j = (M^{-1} B)^j V and
-    y_i = (M^{-T} B^T)^i d, c_k = y_i^T B x_j for any i + j = k - 1 (c_1 is the directional
-    derivative, the Frank-Wolfe gap for D = greedy - pi)."""
-    succ, P = samdp.successors()
-    w = samdp.gamma * torch.bmm(kernel.believe(direction).unsqueeze(1), P).squeeze(1)  # [S, K]
-    flat = succ.reshape(-1)
-    Bx, ys = [(w * v[succ]).sum(1)], [d]
-    for _ in range(order):
-        Bx.append((w * solve.values(Bx[-1])[succ]).sum(1))
-        BTy = torch.zeros_like(d).index_add_(0, flat, (w * ys[-1].unsqueeze(1)).reshape(-1))
-        ys.append(solve.occupancy(BTy))
-    return [float(ys[min(k, order)] @ Bx[k - min(k, order)]) for k in range(2 * order + 1)]
-
-
-def pade_increment(c: list[float], alpha: float, n: int) -> float:
-    """The [n/n] Pade approximant (Baker & Graves-Morris, *Pade Approximants*, 2nd ed.,
-    1996, Sec. 1.1) of (J(alpha) - J(0)) / alpha = sum_k c_{k+1} alpha^k, from
-    ``c = [c_1, ..., c_{2n+1}, ...]``, times alpha; NaN when its denominator is singular or
-    not positive on [0, alpha] (a pole: J itself has none there, every point of the segment
-    being a policy)."""
-    s = np.asarray(c[:2 * n + 1], dtype=np.float64)
-    lhs = np.array([[s[k - j] for j in range(1, n + 1)] for k in range(n + 1, 2 * n + 1)])
-    try:
-        q = np.concatenate([[1.0], np.linalg.solve(lhs, -s[n + 1:2 * n + 1])])
-    except np.linalg.LinAlgError:
-        return float("nan")
-    p = np.array([q[:min(k, n) + 1] @ s[k::-1][:min(k, n) + 1] for k in range(n + 1)])
-    den = np.polyval(q[::-1], np.linspace(0.0, alpha, 33))
-    if not np.isfinite(den).all() or den.min() <= 0.0:
-        return float("nan")
-    return float(alpha * np.polyval(p[::-1], alpha) / den[-1])
-
-
-def surely_worse(c: list[float], alpha: float, scale: float) -> bool:
-    """Whether J(pi + alpha D) < J(pi) is certain enough to skip evaluating it, from the
-    series ``c`` of :func:`segment_series` (``2 n + 1`` terms): either the Taylor sum is
-    negative by more than its last two terms (it has converged at alpha), or the three
-    highest-order finite [k/k] Pade approximants (k <= n) are all negative by more than
-    twice their spread (an error estimate); ``scale`` is added for rounding. The Taylor
-    test covers directions whose series ends (the Pade systems are then singular). On
-    recorded 32 x 32 line searches (14 IRL calls, both starts) it skipped 1118 of the 1145
-    rejected trials under the uniform adversary and 561 of 599 under the critic, and none
-    of the accepted ones."""
-    taylor = sum(ck * alpha ** (k + 1) for k, ck in enumerate(c))
-    tail = abs(c[-1]) * alpha ** len(c) + abs(c[-2]) * alpha ** (len(c) - 1)
-    if tail <= 1e-3 * abs(taylor) + scale and taylor + tail + scale < 0.0:
-        return True
-    pade = [pade_increment(c, alpha, k) for k in range(1, (len(c) - 1) // 2 + 1)]
-    pade = [x for x in pade if math.isfinite(x)][-3:]
-    return len(pade) >= 2 and max(pade) + 2.0 * (max(pade) - min(pade)) + scale < 0.0
-
-
 class _Segment:
     """The Frank-Wolfe segment from an iterate to its greedy vertex, with its series
     (:func:`segment_series`) computed on first use."""
@@ -250,52 +156,6 @@ class _Segment:
             self._series = segment_series(self.samdp, self.kernel, p.v, p.d, p.solve,
                                           self.greedy - p.pi)
         return surely_worse(self._series, alpha, 1e-13 * abs(self.point.J))
-
-
-def _newton_direction(H: Tensor, u: Tensor, radius: float) -> Tensor:
-    """The trust-region step: argmax of the model u . s + s^T H s / 2 over ||s|| <= radius
-    (More & Sorensen, SIAM J. Sci. Stat. Comput. 4(3), 1983; Nocedal & Wright, *Numerical
-    Optimization*, 2nd ed., Thm. 4.1).
-
-    In the eigenbasis of ``H`` (eigenpairs lambda_i, q_i; w = Q^T u) the step is
-    s = sum_i q_i w_i / (mu - lambda_i): Newton's step (mu = 0) when H is negative definite
-    and that step lies inside the radius, otherwise the mu > max(lambda_max, 0) (found by
-    bisection, to 1e-10 relative) that puts it on the boundary, so a direction of
-    non-negative curvature (which a policy switch often is: J is then convex along it and
-    its maximum over the segment at the end) is followed as far as the radius allows. In
-    the hard case (w orthogonal to the top eigenvectors) the step stays inside."""
-    lam, Q = torch.linalg.eigh(H)
-    w = Q.T @ u
-    scale = max(float(lam.abs().max()), 1e-300)
-
-    def norm(mu: float) -> float:
-        return float((w / (mu - lam)).norm())
-
-    low = max(float(lam.max()), 0.0)
-    if low == 0.0 and float(lam.max()) < -1e-12 * scale and norm(0.0) <= radius:
-        return Q @ (w / -lam)  # Newton's step
-    low = low + 1e-12 * scale
-    if norm(low) <= radius:
-        return Q @ (w / (low - lam))  # the hard case
-    hi = low + float(w.norm()) / radius  # norm(hi) <= radius
-    lo = low
-    while hi - lo > 1e-10 * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if norm(mid) > radius else (lo, mid)
-    return Q @ (w / (hi - lam))
-
-
-def project_rows(y: Tensor) -> Tensor:
-    """The Euclidean projection of each row of ``y [n, A]`` onto the probability simplex
-    (the sort-based algorithm of Held, Wolfe & Crowder, Math. Program. 6, 1974; Duchi et
-    al., ICML 2008)."""
-    A = y.shape[1]
-    u = torch.sort(y, dim=1, descending=True).values
-    excess = u.cumsum(1) - 1.0
-    k = torch.arange(1, A + 1, dtype=y.dtype, device=y.device)
-    last = (u - excess / k > 0).to(torch.int64).cumsum(1).argmax(1, keepdim=True)
-    theta = excess.gather(1, last) / (last + 1).to(y.dtype)
-    return (y - theta).clamp_min(0.0)
 
 
 class _NewtonStep:
@@ -316,7 +176,7 @@ class _NewtonStep:
             rows, acts = free[:, 0], free[:, 1]
             H = face_hessian(samdp, objective.kernel, point.v, point.d, point.solve, rows,
                              acts, ref[rows])
-            step = _newton_direction(H, u[rows, acts], 1.5 * rows.unique().numel() ** 0.5)
+            step = trust_region_step(H, u[rows, acts], 1.5 * rows.unique().numel() ** 0.5)
             delta = self.delta.index_put_((rows, acts), step)
             self.delta = delta - is_ref * delta.sum(1, keepdim=True)
             self.moved = self.moved | (self.delta != 0).any(1)
@@ -372,12 +232,14 @@ def frank_wolfe_newton(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_e
        other non-reference action of a shown observation is a free coordinate
        x(o, a) = pi(o, a) (ref(o) absorbing the change), an unused one with u > 0 included
        (the direction in which the face grows);
-    2. the exact Hessian H of J over the free coordinates (:func:`face_hessian`: one solve
-       per coordinate with the iterate's factorisation) and the trust-region step on u
-       (:func:`_newton_direction`: Newton's where H is negative definite and its step
-       short, else of norm 1.5 per row it moves); the candidates are the dropped iterate
-       plus alpha times the step, each row projected onto its simplex
-       (:func:`project_rows`, Bertsekas' projection arc), for alpha in
+    2. the exact Hessian H of J over the free coordinates
+       (:func:`~neural_samm.rl.face_newton.face_hessian`: one solve per coordinate with the
+       iterate's factorisation) and the trust-region step on u
+       (:func:`~neural_samm.rl.face_newton.trust_region_step`: Newton's where H is
+       negative definite and its step short, else of norm 1.5 per row it moves); the
+       candidates are the dropped iterate plus alpha times the step, each row projected
+       onto its simplex (:func:`~neural_samm.rl.face_newton.project_rows`, Bertsekas'
+       projection arc), for alpha in
        :data:`NEWTON_STEPS`, the first one that raises J taken;
     3. when none raises J (or the face is too large), a Frank-Wolfe step as above, its line
        search stopping after 4 halvings when a Newton step was tried.
