@@ -27,7 +27,7 @@ from collections.abc import Iterator
 import numpy as np
 import torch
 
-__all__ = ["child_seed", "isolated", "numpy_rng", "resolve"]
+__all__ = ["child_seed", "isolated", "numpy_rng", "resolve", "round_seed"]
 
 #: child seeds drawn from a generator lie in [0, 2^63)
 _SEED_BOUND = 2**63 - 1
@@ -54,6 +54,13 @@ def resolve(seed: int | None = 0, generator: torch.Generator | None = None, *,
     else:
         gen.manual_seed(_check_seed(seed))
     return gen
+
+
+def round_seed(seed: int, k: int) -> int:
+    """The seed of round ``k`` of a run seeded with ``seed`` (SAMM-IRL's k-th sampled
+    measurement of the learner; MCE's learner samples use round 1), in [0, 2^63) so that any
+    config seed (up to 2^63 - 1) gives a seed torch accepts."""
+    return (int(seed) * 100_003 + int(k)) % 2**63
 
 
 def child_seed(generator: torch.Generator) -> int:

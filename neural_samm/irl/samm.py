@@ -38,7 +38,7 @@ from torch import Tensor
 from ..adversaries import Adversary, OptimalAdversary
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..rl import PolicyResult
-from ..rng import resolve
+from ..rng import resolve, round_seed
 from ..samdp import PerturbationKernel, TabularSAMDP, check_reward_on, feature_expectations
 from ..samdp.threads import small_problem_single_threaded
 from .loop import (
@@ -178,7 +178,7 @@ def samm_irl(samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor, *,
             return fe.believed, fe.actual
         sample_round[0] += 1
         demos = sample_demonstrations(samdp, policy, kernel, episodes=episodes,
-                                      max_steps=max_steps, seed=seed * 100_003 + sample_round[0],
+                                      max_steps=max_steps, seed=round_seed(seed, sample_round[0]),
                                       generator=generator)
         actual, believed = empirical_feature_expectations(demos, phi)
         return believed, actual

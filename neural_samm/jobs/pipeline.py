@@ -26,7 +26,7 @@ from ..irl.deep_maxent import deep_mce_irl
 from ..irl.maxent import mce_irl, sa_mce_irl
 from ..irl.neural import neural_samm_irl, shown_occupancy
 from ..rl import PolicyResult, evaluate
-from ..rng import isolated
+from ..rng import isolated, round_seed
 from ..samdp import feature_expectations
 from .build import Problem, single_threaded
 from .experts import Expert, train_expert
@@ -158,7 +158,7 @@ def _maxent(problem: Problem, expert: Expert, expert_mu: Tensor, method: str,
     common = dict(temperature=irl.temperature, iterations=irl.mce_steps, tol=irl.tol,
                   expectations=expectations, episodes=demos.episodes or 500,
                   max_steps=demos.max_steps or 100,
-                  seed=(seed * 100_003 + 1) % 2**63)
+                  seed=round_seed(seed, 1))
     if method == "mce":
         res = mce_irl(problem.samdp, problem.features, expert_mu, **common)
     else:
