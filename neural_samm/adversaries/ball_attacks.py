@@ -186,21 +186,38 @@ class PGDAttack(EnvAttack):
         self.random_start = bool(random_start)
         self.generator = attack_generator(seed, generator)
 
-    def _loss(self, q: Tensor, target: Tensor) -> Tensor:
+    @staticmethod
+    def _loss(q: Tensor, target: Tensor, targeted: bool) -> Tensor:
         """``[*B]`` the adversary's objective (lower is better for it)."""
-        if self.targeted:
+        if targeted:
             return -torch.log_softmax(q, -1).gather(-1, target).squeeze(-1)
         return q.gather(-1, target).squeeze(-1)
 
     def perturb(self, observation: Tensor, state: Tensor | None = None) -> Perturbation:
+        return self._descend(observation, None)
+
+    def perturb_towards(self, observation: Tensor, target: Tensor) -> Perturbation:
+        """The targeted descent (the cross-entropy objective whatever ``targeted`` says)
+        towards the given actions ``target [*B]`` instead of the worst clean ones: the
+        actor of a policy-perturbation adversary (PA-AD, Sun et al. 2022), whose director
+        picks the action to induce (:mod:`neural_samm.rl.deep.director`)."""
+        return self._descend(observation, torch.as_tensor(target, dtype=torch.long))
+
+    def _descend(self, observation: Tensor, target: Tensor | None) -> Perturbation:
         _check_float(observation, "PGDAttack")
+        targeted = self.targeted if target is None else True
         with torch.inference_mode(False), torch.enable_grad():
             obs = observation.detach().clone()
             with torch.no_grad():
                 q0 = self.q_network(obs)
             if q0.dim() < 1:
                 raise ValueError("q_network must return Q-values [..., A]")
-            target = (q0.argmin(-1) if self.targeted else q0.argmax(-1)).unsqueeze(-1)
+            if target is None:
+                target = q0.argmin(-1) if targeted else q0.argmax(-1)
+            elif target.shape != q0.shape[:-1]:
+                raise ValueError(f"target must be one action per observation, shape "
+                                 f"{tuple(q0.shape[:-1])}; got {tuple(target.shape)}")
+            target = target.to(q0.device).unsqueeze(-1)
             event = obs.dim() - (q0.dim() - 1)
             x = obs
             if self.random_start:
@@ -210,7 +227,7 @@ class PGDAttack(EnvAttack):
             best, best_loss = x.detach().clone(), None
             for t in range(self.steps + 1):
                 x = x.detach().requires_grad_(t < self.steps)
-                loss = self._loss(self.q_network(x), target)
+                loss = self._loss(self.q_network(x), target, targeted)
                 if best_loss is None:
                     best_loss = loss.detach().clone()
                 else:

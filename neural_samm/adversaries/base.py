@@ -47,7 +47,7 @@ __all__ = ["ENV_CONTEXT", "EXPERT_SOLVES", "FACES", "Adversary", "AdversaryParam
 #: with continuous observations (an L-inf ball of radius ``eps`` in raw units).
 FACES = ("tabular", "grid", "continuous")
 #: What an environment face may be given besides the world (see :meth:`Adversary.env_attack`).
-ENV_CONTEXT = ("q_network", "kernel")
+ENV_CONTEXT = ("q_network", "kernel", "env_fn")
 #: How the jobs make this kind's expert (the best policy in the model the adversary defines):
 #: ``clean`` value iteration, the ``best_response`` to its kernel against the clean expert,
 #: or ``robust`` (RSO, Eq. 8: the policy meets its own optimal adversary).
@@ -138,7 +138,8 @@ class Adversary(ABC):
     # ------------------------------------------------------------------ environment face
     def env_attack(self, *, grid: GridWorld | None = None, obs_mode: str | None = None,
                    q_network: nn.Module | None = None, kernel: PerturbationKernel | None = None,
-                   low=None, high=None, seed: int | None = None,
+                   env_fn: Callable[[], object] | None = None, low=None, high=None,
+                   seed: int | None = None,
                    generator: torch.Generator | None = None) -> EnvAttack:
         """The strategy that perturbs an environment's observations.
 
@@ -149,6 +150,8 @@ class Adversary(ABC):
                 need it: the critic).
             kernel: a tabular kernel to sample (the optimal adversary against a fixed
                 policy).
+            env_fn: builds the clean environment (kinds that learn in it against a fixed
+                ``q_network``: the learned adversary's continuous face).
             low, high: bounds of valid continuous observations.
             seed: seed of the attack's own generator.
             generator: the attack draws from this generator instead (it becomes the
@@ -164,7 +167,7 @@ class Adversary(ABC):
         if face not in self.faces:
             raise ValueError(f"the {self.name} adversary cannot attack {face} observations "
                              f"(it applies to: {', '.join(sorted(self.faces))})")
-        given = {"q_network": q_network, "kernel": kernel}
+        given = {"q_network": q_network, "kernel": kernel, "env_fn": env_fn}
         missing = [k for k in sorted(self.needs) if given[k] is None]
         if missing:
             raise ValueError(f"the {self.name} adversary's environment face needs "
@@ -176,8 +179,9 @@ class Adversary(ABC):
             attack = self._grid_attack(grid, obs_mode, q_network=q_network, kernel=kernel,
                                        seed=seed)
         else:
+            extra = {"env_fn": env_fn} if "env_fn" in self.needs else {}
             attack = self._continuous_attack(q_network=q_network, low=low, high=high,
-                                             seed=seed)
+                                             seed=seed, **extra)
         if generator is not None:  # every attack draws from its ``generator`` attribute
             attack.generator = resolve(None, generator)
         return attack

@@ -85,6 +85,13 @@ def attack_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
     return kinds_for(_family(cfg), provided=frozenset({"q_network"}))
 
 
+def evaluation_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
+    """The kinds that can attack a trained (fixed) expert on the config's env: those of
+    :func:`attack_kinds` and the ones that also learn in the clean env against it (the
+    learned adversary on CartPole)."""
+    return kinds_for(_family(cfg), provided=frozenset({"q_network", "env_fn"}))
+
+
 def deep_adversary(cfg: ExperimentConfig, kind: str | None = None,
                    problem: Problem | None = None) -> Adversary:
     """The adversary ``kind`` (default ``adversary.kind``) for a deep expert on the config's
@@ -101,8 +108,12 @@ def _attacking_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
     kind = cfg.adversary.kind if kind is None else kind
     allowed = attack_kinds(cfg)
     if kind not in allowed:
+        hint = (f" ({kind} learns against a fixed policy: evaluate a trained model with "
+                f"`neural-samm evaluate --attacks {kind}`)"
+                if kind in evaluation_kinds(cfg) else "")
         raise ConfigError([f"adversary.kind: {kind!r} cannot attack a deep expert on "
-                           f"{cfg.env.kind}; allowed: {', '.join(allowed)}"], cfg.name)
+                           f"{cfg.env.kind} while it trains; allowed: {', '.join(allowed)}"
+                           + hint], cfg.name)
     return kind
 
 
@@ -134,11 +145,13 @@ def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: 
 def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int):
     """``q_network -> Transform`` of an adversary kind's environment face, or ``None`` for
     ``none`` (no transform at all)."""
-    adversary = deep_adversary(cfg, kind, problem)
+    adversary = make_adversary(kind, grid=None if problem is None else problem.grid,
+                               **cfg.adversary.options_for(kind))
     if isinstance(adversary, NoAdversary):  # the clean env: no transform at all
         return None
     if problem is None:
-        return adversary.attack_factory(seed=seed)
+        extra = {"env_fn": cartpole_env} if "env_fn" in adversary.needs else {}
+        return adversary.attack_factory(seed=seed, **extra)
     return adversary.attack_factory(grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from ..config import AdversaryConfig, ConfigError, ExperimentConfig
 from ..rng import isolated
 from .build import build_problem
-from .deep_expert import attack_kinds
+from .deep_expert import attack_kinds, evaluation_kinds
 from .io import write_json
 from .model_dir import check_model_dir
 
@@ -52,11 +52,13 @@ class Evaluation:
 
 
 def _attacks(cfg: ExperimentConfig, requested: list[str] | None) -> list[tuple[str, str]]:
-    """``[(name as asked, registered kind)]``."""
-    allowed = list(attack_kinds(cfg))
+    """``[(name as asked, registered kind)]``: by default the kinds that attack a learner
+    (:func:`~.deep_expert.attack_kinds`); on request also those that first learn against
+    the fixed model (``learned`` on CartPole: minutes of DQN per radius)."""
+    allowed = list(evaluation_kinds(cfg))
     aliases = {a: k for a, k in ATTACK_ALIASES.items()
                if k in allowed and cfg.env.kind == "cartpole"}
-    names = allowed if requested is None else requested
+    names = list(attack_kinds(cfg)) if requested is None else requested
     out = []
     for name in names:
         kind = aliases.get(name, name)

@@ -1,6 +1,8 @@
 """``adversary.kind: learned``: the optimal adversary of the agent's policy, learned by DQN
 in the adversary's MDP (:mod:`neural_samm.rl.deep.adversary`; Zhang et al. 2021, ATLA)
-instead of solved from the tables (``optimal``).
+instead of solved from the tables (``optimal``); on continuous observations (CartPole), the
+adversary of a fixed deep victim learned as a PA-AD director over the victim's actions with
+targeted PGD as its actor (:mod:`neural_samm.rl.deep.director`; Sun et al. 2022).
 
 The kind lives in ``rl`` (layer 2), beside the learner it runs, not in ``adversaries``
 (layer 1), which may not import ``rl``; :mod:`neural_samm.rl` registers it when imported
@@ -15,21 +17,27 @@ from typing import Annotated, ClassVar
 
 from pydantic import Field, Strict
 
-from ..adversaries.base import Adversary, AdversaryParams, require
-from ..config.fields import NonNegInt
+from ..adversaries.base import Adversary, require
+from ..adversaries.critic import MAX_PGD_STEPS
+from ..adversaries.simple import EpsParams
+from ..config.fields import NonNegInt, PosInt
 from ..samdp import PerturbationKernel
 
 __all__ = ["LearnedAdversary", "LearnedParams"]
 
 
-class LearnedParams(AdversaryParams):
+class LearnedParams(EpsParams):
     """Config keys of the learned adversary."""
 
     frames: Annotated[int, Strict(), Field(ge=256, le=10_000_000)] = Field(
         20_480, description="DQN frames in the "
-                           "adversary's MDP (epsilon decays over 30% of them; the grid DQN "
-                           "preset's other hyper-parameters)")
+                           "adversary's MDP (grids: epsilon decays over 30% of them, the grid "
+                           "DQN preset's other hyper-parameters; continuous observations: the "
+                           "CartPole preset's, epsilon over 16%)")
     dqn_seed: NonNegInt = Field(0, description="seed of the adversary's DQN and its MDP")
+    pgd_steps: PosInt = Field(10, le=MAX_PGD_STEPS, json_schema_extra={"env": "continuous"},
+                              description="steps of the targeted PGD that induces the "
+                                          "director's action (continuous observations only)")
 
 
 class LearnedAdversary(Adversary):
@@ -42,7 +50,12 @@ class LearnedAdversary(Adversary):
 
     name = "learned"
     Params = LearnedParams
-    faces = frozenset({"tabular"})
+    faces = frozenset({"tabular", "continuous"})
+    #: the continuous face learns in the clean env (``env_fn``) against a fixed victim
+    #: (``q_network``): ``neural-samm evaluate --attacks learned`` provides both;
+    #: ``train-expert``, whose victim is still learning, does not (ATLA's alternation is not
+    #: built)
+    needs = frozenset({"q_network", "env_fn"})
     adaptive = True
     summary = "the optimal adversary of the agent's policy learned by DQN in its MDP (ATLA)"
     #: the ``env.reward_on`` settings it can attack under: its MDP pays -R(true state)
@@ -64,3 +77,18 @@ class LearnedAdversary(Adversary):
         return learn_adversary(samdp, require(policy, "the agent's policy", "learned"),
                                require(reward, "the agent's reward", "learned"),
                                config=cfg).kernel
+
+    def _continuous_attack(self, *, q_network, low, high, seed, env_fn):
+        """The PA-AD director of the fixed ``q_network``, learned by DQN in ``env_fn()``'s
+        env (:func:`~neural_samm.rl.deep.director.learn_director`; about 3 min for the
+        default 20,480 CartPole frames on one core); ``seed`` is unused (the attack is
+        deterministic; ``dqn_seed`` seeds the learning)."""
+        from .deep import DQNConfig
+        from .deep.director import learn_director
+
+        frames = self.params.frames
+        cfg = DQNConfig.cartpole(frames=frames, eps_frames=max(256, round(0.16 * frames)),
+                                 init_random_frames=min(1024, 256 * (frames // 2560)),
+                                 seed=self.params.dqn_seed)
+        return learn_director(env_fn, q_network, self.params.eps, config=cfg,
+                              pgd_steps=self.params.pgd_steps, low=low, high=high).attack
