@@ -1,6 +1,11 @@
 """DQN training throughput: neural_samm's TorchRL loop, with and without an adversary in it,
 against stable-baselines3's DQN on the same frames and hyper-parameters.
 
+The loop: TorchRL's ``Collector`` running the epsilon-greedy policy as one module
+(``rl/deep/explore.py``), DQNLoss's TD loss computed on plain tensors
+(``rl/deep/td_loss.py``, bitwise DQNLoss's), fused Adam; ``docs/results.md`` ("Environments
+and DQN") has the 50k-frame comparison beside SB3 with one and eight envs.
+
 What it measures (wall time ``time.perf_counter``, process CPU time, single-threaded by
 default), each case trained from scratch with seed 0:
 

@@ -152,9 +152,14 @@ def test_train_phase_without_frames_uses_the_full_radius(monkeypatch):
             def sample(n):
                 from tensordict import TensorDict
 
-                return TensorDict({"observation": torch.zeros(n, 4)}, [n])
+                return TensorDict({"observation": torch.zeros(n, 4),
+                                   "action": torch.zeros(n, 2, dtype=torch.long),
+                                   "next": {"observation": torch.zeros(n, 4),
+                                            "reward": torch.zeros(n, 1),
+                                            "terminated": torch.zeros(n, 1, dtype=torch.bool)}},
+                                  [n])
 
-        loss = staticmethod(lambda batch: {"loss": net(batch["observation"]).sum()})
+        td_loss = staticmethod(lambda obs, *rest: net(obs).sum())
         q_network = None
         params = None
         optimizer = None

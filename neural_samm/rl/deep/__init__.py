@@ -27,9 +27,11 @@ action).
 
 Modules: ``config`` (:class:`DQNConfig` and its presets), ``networks``
 (:func:`make_q_network`), ``learner`` (the TorchRL pieces built from one seed and one
-training phase), ``records`` (counters, episode and attack histories, :class:`DQNResult`),
-``checkpoint`` (the tensors-only checkpoint: save, load, resume checks), ``loop``
-(:func:`train_dqn`), ``evaluate`` (:func:`evaluate_policy`).
+training phase), ``td_loss`` (DQNLoss's loss on plain tensors), ``explore`` (the
+collector's epsilon-greedy policy and the evaluations' greedy one, each in one module),
+``records`` (counters, episode and attack histories, :class:`DQNResult`), ``checkpoint``
+(the tensors-only checkpoint: save, load, resume checks), ``loop`` (:func:`train_dqn`),
+``evaluate`` (:func:`evaluate_policy`).
 
 TorchRL 0.15 pieces: :class:`~torchrl.collectors.Collector`,
 :class:`~torchrl.data.TensorDictReplayBuffer` over a
@@ -50,8 +52,11 @@ checkpoint interval (its transitions stay valid: a cut episode is not marked don
 last transition bootstraps).
 
 Speed (``benchmarks/dqn.py``): the gradient phase samples all its minibatches in one call,
-uses fused Adam and a fused soft target update; the collector skips trajectory ids and the
-buffer stores only the keys DQNLoss reads. TorchRL costs ~0.35 ms per environment step at
+reads them as plain tensors and computes DQNLoss's loss without its functional parameter
+swaps (``td_loss``), uses fused Adam and a fused soft target update; the collector runs the
+epsilon-greedy policy as one module (``explore``), skips trajectory ids, and the buffer
+stores only the keys DQNLoss reads. Training is bitwise what the TorchRL pieces compute
+(``tests/test_td_loss.py``). TorchRL costs ~0.35 ms per environment step at
 batch size 1, so batch the environment (a batched ``GridEnv``, or a gymnasium
 ``SyncVectorEnv`` behind ``GymWrapper`` with ``autoreset_mode=SAME_STEP``) when collection
 dominates.

@@ -2,9 +2,10 @@
 
 :func:`build_learner` makes the environment (with the adversary's transform appended; the
 training episodes' returns are summed from the batches, :mod:`.records`), the Q-network,
-the epsilon-greedy actor (:class:`~torchrl.modules.QValueActor`,
-:class:`~torchrl.modules.EGreedyModule`),
-:class:`~torchrl.objectives.DQNLoss` with its delayed target network and its updater
+the greedy actor (:class:`~torchrl.modules.QValueActor`) and the epsilon-greedy one
+(:class:`~torchrl.modules.EGreedyModule`'s epsilon; the collector runs both in one module,
+:mod:`.explore`), :class:`~torchrl.objectives.DQNLoss` with its delayed target network
+(whose loss :class:`~.td_loss.TDLoss` computes on plain tensors) and its updater
 (TorchRL's :class:`~torchrl.objectives.HardUpdate`, or :class:`FusedSoftUpdate`, which
 computes what :class:`~torchrl.objectives.SoftUpdate` does at a tenth of the cost), fused
 Adam and the replay buffer. :func:`train_phase` takes ``updates_per_batch`` gradient steps.
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer, TensorSpec
 from torchrl.envs import EnvBase, Transform
@@ -25,8 +26,10 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from .config import DQNConfig
+from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
 from .robust import ramped_eps, sa_regulariser
+from .td_loss import TDLoss
 
 __all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make_target_update",
            "train_phase"]
@@ -34,17 +37,25 @@ __all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make
 # keys a transition needs in the replay buffer (DQNLoss reads nothing else)
 _BUFFER_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
                 ("next", "done"), ("next", "terminated"), ("next", "truncated"))
+# what TDLoss reads, in its argument order
+_LOSS_KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"),
+              ("next", "terminated"))
 
 
 @dataclass
 class Learner:
     """Everything :func:`~neural_samm.rl.deep.train_dqn` trains or steps.
 
-    ``env`` has ``n_envs`` sub-envs (1 when unbatched); ``explore`` is the epsilon-greedy
-    actor (the greedy :class:`~torchrl.modules.QValueActor` over ``q_network``, then
-    ``egreedy``); ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps
-    and the gradient clipping sees); ``adversary_rngs`` are the adversary's generators,
-    whose states go into checkpoints."""
+    ``env`` has ``n_envs`` sub-envs (1 when unbatched); ``actor`` is the greedy
+    :class:`~torchrl.modules.QValueActor` over ``q_network``; ``explore`` is the
+    collector's epsilon-greedy policy, that actor followed by ``egreedy`` in one module
+    (:mod:`.explore`; ``egreedy`` holds epsilon), ``greedy`` the actor's action alone
+    (the greedy evaluations' policy); ``loss`` is TorchRL's DQNLoss, the
+    owner of the target parameters (what the target updater and checkpoints read and
+    write), whose loss ``td_loss`` computes on plain tensors (:class:`~.td_loss.TDLoss`);
+    ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps and the
+    gradient clipping sees); ``adversary_rngs`` are the adversary's generators, whose
+    states go into checkpoints."""
 
     env: EnvBase
     n_envs: int
@@ -53,8 +64,10 @@ class Learner:
     q_network: nn.Module
     actor: QValueActor
     egreedy: EGreedyModule
-    explore: TensorDictSequential
+    explore: TensorDictModule
+    greedy: TensorDictModule
     loss: DQNLoss
+    td_loss: TDLoss
     params: list[Tensor]
     optimizer: torch.optim.Optimizer
     target_update: FusedSoftUpdate | HardUpdate
@@ -108,7 +121,9 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     return Learner(env=env, n_envs=n_envs, action_spec=action_spec, device=device,
                    q_network=q_network, actor=actor, egreedy=egreedy,
-                   explore=TensorDictSequential(actor, egreedy), loss=loss, params=params,
+                   explore=explore_module(q_network, egreedy, spec),
+                   greedy=greedy_module(q_network, spec), loss=loss,
+                   td_loss=TDLoss(loss, q_network), params=params,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
                    adversary_rngs=adversary_rngs)
 
@@ -182,22 +197,24 @@ class FusedSoftUpdate:
 
 
 def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> float:
-    """``updates_per_batch`` Adam steps on DQNLoss (Mnih et al. 2015; with
-    ``cfg.robust == "sa_pgd"`` plus SA-DQN's regulariser, :mod:`.robust`, at the radius
-    :func:`~.robust.ramped_eps` gives after ``frames`` collected frames; ``None``: the full
-    ``robust_eps``), each followed by the target updater's ``step()``; returns the mean
-    loss. One sampling call draws all the minibatches (the buffer does not change in
-    between, so the distribution is that of one call per update)."""
+    """``updates_per_batch`` Adam steps on the DQN TD loss (Mnih et al. 2015; DQNLoss's,
+    computed by :class:`~.td_loss.TDLoss`; with ``cfg.robust == "sa_pgd"`` plus SA-DQN's
+    regulariser, :mod:`.robust`, at the radius :func:`~.robust.ramped_eps` gives after
+    ``frames`` collected frames; ``None``: the full ``robust_eps``), each followed by the
+    target updater's ``step()``; returns the mean loss. One sampling call draws all the
+    minibatches (the buffer does not change in between, so the distribution is that of one
+    call per update); they are read as plain tensors once, then split."""
     big = learner.buffer.sample(cfg.batch_size * cfg.updates_per_batch)
+    columns = [big.get(key).split(cfg.batch_size) for key in _LOSS_KEYS]
     total = torch.zeros(())
     robust_eps = (cfg.robust_eps if frames is None
                   else ramped_eps(cfg.robust_eps, cfg.robust_eps_frames, frames))
-    for batch in big.split(cfg.batch_size):
-        loss = learner.loss(batch)["loss"]
+    for obs, action, next_obs, reward, terminated in zip(*columns, strict=True):
+        loss = learner.td_loss(obs, action, next_obs, reward, terminated)
         if cfg.robust == "sa_pgd":  # SA-DQN: the TD loss plus kappa * the margin hinge
             loss = loss + cfg.robust_kappa * sa_regulariser(
-                learner.q_network, batch["observation"], eps=robust_eps,
-                steps=cfg.robust_pgd_steps, margin=cfg.robust_margin)
+                learner.q_network, obs, eps=robust_eps, steps=cfg.robust_pgd_steps,
+                margin=cfg.robust_margin)
         learner.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.max_grad_norm is not None:

@@ -25,6 +25,7 @@ from .checkpoint import (
     save_checkpoint,
 )
 from .config import DQNConfig, is_int
+from .explore import decay_epsilon
 from .learner import Learner, build_learner, train_phase
 from .records import DQNResult, History, attack_effect, log_batch
 from .selection import EVAL_SEED_OFFSET, Selection, pgd_judge
@@ -46,9 +47,10 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
     transitions go to the replay buffer; then ``updates_per_batch`` minibatches of
     ``batch_size`` are drawn uniformly (in one sampling call per phase, the same
     distribution as one call per update since the buffer does not change in between) and
-    each takes an Adam step on :class:`~torchrl.objectives.DQNLoss`, followed by the target
-    update (TorchRL's :class:`~torchrl.objectives.SoftUpdate` or
-    :class:`~torchrl.objectives.HardUpdate`). Epsilon decays by the frames collected
+    each takes an Adam step on :class:`~torchrl.objectives.DQNLoss`'s loss (computed on
+    plain tensors by :class:`~neural_samm.rl.deep.td_loss.TDLoss`, bitwise the same),
+    followed by the target update (TorchRL's :class:`~torchrl.objectives.SoftUpdate` rule
+    or :class:`~torchrl.objectives.HardUpdate`). Epsilon decays by the frames collected
     (``EGreedyModule.step``).
 
     Args:
@@ -154,7 +156,7 @@ def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
 
     def judge(history: History, logger) -> None:
         mean = history.selection.evaluate(
-            learner.q_network, learner.actor, env_fn, adversary,
+            learner.q_network, learner.greedy, env_fn, adversary,
             episodes=cfg.select_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
             frames=history.frames, attack=attack)
         if logger is not None:
@@ -221,7 +223,7 @@ def _learn_from_batch(learner: Learner, history: History, cfg: DQNConfig,
     n = data.numel()
     history.add_episodes(data, learner.n_envs)
     history.frames += n
-    learner.egreedy.step(n)
+    decay_epsilon(learner.egreedy, n)
     effect = attack_effect(learner.q_network, data)
     learner.remember(data)
     if history.frames >= max(cfg.init_random_frames, cfg.batch_size):
