@@ -385,6 +385,47 @@ def test_face_hessian_and_segment_series_match_finite_differences(seed):
                 assert J < pt.J, (alpha, J, pt.J)
 
 
+def test_surely_worse_uses_the_three_highest_finite_pade_approximants():
+    """surely_worse computes the Pade approximants from the highest order down and stops at
+    three finite ones: its verdict equals the rule written out in full (every [k/k], k = 1..5,
+    then the three highest-order finite ones), on the series of random segments of random
+    problems (where some approximants have poles) and on random coefficient vectors."""
+    import math
+
+    from neural_samm.rl.frank_wolfe import _Point
+    from neural_samm.rl.linear import ObservationObjective
+    from neural_samm.rl.segment_series import pade_increment, segment_series, surely_worse
+
+    def reference(c, alpha, scale):
+        taylor = sum(ck * alpha ** (k + 1) for k, ck in enumerate(c))
+        tail = abs(c[-1]) * alpha ** len(c) + abs(c[-2]) * alpha ** (len(c) - 1)
+        if tail <= 1e-3 * abs(taylor) + scale and taylor + tail + scale < 0.0:
+            return True
+        pade = [pade_increment(c, alpha, k) for k in range(1, (len(c) - 1) // 2 + 1)]
+        pade = [x for x in pade if math.isfinite(x)][-3:]
+        return len(pade) >= 2 and max(pade) + 2.0 * (max(pade) - min(pade)) + scale < 0.0
+
+    rng = np.random.default_rng(4200)
+    series = [list(rng.normal(size=11) * 10.0 ** rng.integers(-3, 3, size=11))
+              for _ in range(150)]
+    for seed in range(4):
+        P, p0, gamma, B, term = O.random_problem(rng, 7, 3, outcomes=3, max_b=3,
+                                                 terminal=seed % 2 == 1)
+        m = _build(P, p0, gamma, B, term)
+        obj = ObservationObjective(m, m.as_kernel(torch.from_numpy(O.random_kernel(rng, B))),
+                                   torch.from_numpy(rng.normal(size=7)))
+        pt = _Point(obj, torch.from_numpy(O.random_policy(rng, 7, 3)))
+        for _ in range(10):
+            target = torch.from_numpy(O.random_policy(rng, 7, 3))
+            series.append(segment_series(m, obj.kernel, pt.v, pt.d, pt.solve, target - pt.pi))
+    verdicts = []
+    for c in series:
+        for alpha in (1.0, 0.5, 0.25, 0.125, 1 / 64):
+            verdicts.append(surely_worse(c, alpha, 1e-13))
+            assert verdicts[-1] == reference(c, alpha, 1e-13), (c, alpha)
+    assert 0 < sum(verdicts) < len(verdicts)
+
+
 def test_linear_model_solver_matches_values_and_occupancy():
     """LinearModel.solver: the factorisation of values_and_occupancy, dense and sparse, for
     vector and matrix right-hand sides."""

@@ -9,12 +9,39 @@ policy for R = w . phi is found and measured) and the weight step:
 2. repeat: w^(i) from the **weight step** (step 7: the max-margin QP, or the projection
    variant of Eq. 30-31); stop when its margin falls below ``tol`` (mu~_E in the hull of
    the learners' mus: no meaningful w); ``evaluate(w^(i))`` gives pi^(i) and its mu~^(i)
-   (steps 8-9); stop when ||mu~_E - mu~^(i)|| <= ``eps`` (step 11);
+   (steps 8-9); stop when ||mu~_E - mu~^(i)|| <= ``eps`` (step 11), or when the new
+   iterate repeats the one before it (``stop_on_repeat``: a fixed point, below);
 3. the result keeps the whole history and reports the w of a **selection rule**: ``last``,
    ``closest`` (the iterate whose mu~ came closest to mu~_E) or ``mixture`` (a mixture of
    the *weights*, sum_i lambda_i w^(i) with lambda = argmin ||mu~_E - sum_i lambda_i mu~_i||
    over the simplex; Abbeel & Ng mix the *policies* with these lambda, and the optimal
    policy of the mixed reward is in general not that mixed policy).
+
+**A repeated iterate** (a stopping rule added to Algorithm 3's steps 10-11, which stop on the
+margin and on the feature distance only). Abbeel & Ng (2004, Sec. 3) assume the inner step
+returns an optimal policy for R = w . phi; with a local inner solver (the best response is
+a non-concave problem) the loop can reach a point where the weight step's w^(i) is the
+w^(i-1) it just answered and the iterate comes back the same (pi^(i) = pi^(i-1),
+mu~^(i) = mu~^(i-1)): the projection variant's theta is clipped to 0 (mu_bar does not move),
+or mu~^(i-1) was no active point of the max-margin QP's hull, so a copy of it adds nothing.
+The next weight step then sees the inputs of the last one (the same mu_bar, or the same
+hull) and returns the same w, and an ``evaluate`` that is a deterministic function of
+(w, the previous iterate) returns the same iterate again: every later iteration would be a
+copy, the margin frozen above ``tol`` and the distance above ``eps``. The loop stops there
+with ``stop_reason`` ``"iterate repeated"`` (``converged`` false); ``last`` and ``closest``
+select what the full run would have selected (a copy is never strictly closer), ``mixture``
+the same mixed point (its lambda may split differently over copies). That holds for an
+``evaluate`` without state; the exact inner solver above 400 states keeps one (its
+warm-start schedule, :mod:`neural_samm.irl.solvers`: a call after a miss runs the clean
+greedy start alone, which may answer the same w with another local maximum), so there the
+rule stops at the first repeat although the full run might have moved on. The rule needs the
+repeat to be observed (w and the margin to :data:`REPEAT_TOL`, mu~ and a tabular policy
+to :data:`REPEAT_TOL` relative), so a random ``evaluate`` (sampled expectations, DQN
+rollouts) does not trigger it in practice; it is off when ``measure`` re-reads the mus (an
+encoder trained inside the loop changes the weight step's inputs) and for a custom
+:class:`WeightStep` object (its state may move on). On the tune layouts
+of ``benchmarks/pipeline_scaling.py`` (32 x 32, critic adversary) 2 of 3 runs repeated from
+iteration 8-15 on: ``docs/results.md``.
 
 Builders of ``evaluate``: :func:`neural_samm.irl.samm_irl` / :func:`~neural_samm.irl.max_margin_irl`
 (exact or sampled occupancy on a tabular SA-MDP), :func:`~neural_samm.irl.neural.neural_samm_irl`
@@ -37,6 +64,7 @@ from .max_margin import max_margin_step, mixture_weights, projection_step
 
 __all__ = [
     "QP_KINDS",
+    "REPEAT_TOL",
     "SELECTIONS",
     "Evaluate",
     "IRLIteration",
@@ -52,6 +80,10 @@ __all__ = [
 
 QP_KINDS = ("max_margin", "projection")
 SELECTIONS = ("last", "closest", "mixture")
+#: ``stop_on_repeat``: how close two consecutive iterates must be to count as repeated (w
+#: and margin absolutely, mu~ and a tabular policy relative to their sup norm; observed
+#: repeats differ by at most 2e-16, real steps of w by at least 5e-3 on the tune layouts)
+REPEAT_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -279,8 +311,8 @@ def max_margin_loop(expert_mu: Tensor, evaluate: Evaluate, *, initial: Iterate,
                     progress: Callable[[IRLIteration], None] | None = None,
                     method: str = "samm", options: Mapping[str, Any] | None = None,
                     features: Tensor | None = None,
-                    joint_objective: Callable[[], tuple[float, ...]] | None = None
-                    ) -> IRLResult:
+                    joint_objective: Callable[[], tuple[float, ...]] | None = None,
+                    stop_on_repeat: bool = True) -> IRLResult:
     """Steps 7-12 of Algorithms 1 and 3 (see the module docs).
 
     Args:
@@ -300,6 +332,10 @@ def max_margin_loop(expert_mu: Tensor, evaluate: Evaluate, *, initial: Iterate,
         method, options: recorded in the result.
         features: the feature table the weights belong to, recorded in the result.
         joint_objective: called at the end for :attr:`IRLResult.joint_objective`.
+        stop_on_repeat: stop when the new iterate repeats the one before (a fixed point of
+            the loop, see the module docs; ignored with ``measure`` or a
+            :class:`WeightStep` object); ``False``: run on to ``iterations`` (the loop
+            before this rule).
 
     Raises:
         ValueError: bad ``select``, ``qp`` or ``iterations``.
@@ -330,6 +366,10 @@ def max_margin_loop(expert_mu: Tensor, evaluate: Evaluate, *, initial: Iterate,
         if eps is not None and it.distance <= eps:
             converged, stop_reason = True, "feature expectations matched"
             break
+        if stop_on_repeat and measure is None and isinstance(weight_step, str) and \
+                _repeats(it, history[-2]):
+            stop_reason = "iterate repeated"
+            break
     if measure is not None:
         mu_E, mus = measure(history)
     else:
@@ -341,6 +381,23 @@ def max_margin_loop(expert_mu: Tensor, evaluate: Evaluate, *, initial: Iterate,
                      history=tuple(history), converged=converged, stop_reason=stop_reason,
                      mixture=mixture_weights(mu_E, mus), select=select, features=features,
                      joint_objective=joint_objective() if joint_objective else ())
+
+
+def _close(a: Tensor, b: Tensor, scale: float) -> bool:
+    return a.shape == b.shape and float((a - b).abs().max()) <= REPEAT_TOL * scale
+
+
+def _repeats(new: IRLIteration, old: IRLIteration) -> bool:
+    """Whether ``new`` repeats ``old`` (module docs): the same w and margin, mu~ and (tabular)
+    policy, to :data:`REPEAT_TOL`. Policies that are not tensors (a DQN's) cannot be compared:
+    never a repeat."""
+    if old.w is None or not isinstance(new.policy, Tensor) or \
+            not isinstance(old.policy, Tensor):
+        return False
+    mu_scale = max(1.0, float(old.believed_mu.abs().max()))
+    return (_close(new.w, old.w, 1.0) and abs(new.margin - old.margin) <= REPEAT_TOL
+            and _close(new.believed_mu, old.believed_mu, mu_scale)
+            and _close(new.policy, old.policy, 1.0))
 
 
 def _record(index: int, w: Tensor | None, margin: float, it: Iterate,

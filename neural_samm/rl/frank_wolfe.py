@@ -48,8 +48,8 @@ from .linear import ObservationObjective, observation_gradient
 from .segment_series import segment_series, surely_worse
 
 __all__ = ["ACTIVE_MASS", "FACE_MAX", "MIN_STEP", "NEWTON_AFTER", "NEWTON_GAP",
-           "NEWTON_LATE_GAP", "NEWTON_STEPS", "PROGRESS_WINDOW", "frank_wolfe",
-           "frank_wolfe_newton"]
+           "NEWTON_LATE_GAP", "NEWTON_PROGRESS_TOL", "NEWTON_STEPS", "PROGRESS_WINDOW",
+           "frank_wolfe", "frank_wolfe_newton"]
 
 #: iterations over which the stalled-progress rule measures the gain
 PROGRESS_WINDOW = 10
@@ -67,6 +67,8 @@ FACE_MAX = 80
 ACTIVE_MASS = 0.05
 #: the fractions of the Newton step tried
 NEWTON_STEPS = (1.0, 0.25, 0.0625)
+#: :func:`frank_wolfe_newton`'s stalled-progress tolerance (:func:`frank_wolfe`: 1e-7)
+NEWTON_PROGRESS_TOL = 1e-6
 
 
 def frank_wolfe(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
@@ -196,7 +198,7 @@ class _NewtonStep:
 
 def frank_wolfe_newton(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_eff: Tensor,
                        start: Tensor, *, steps: int = 500, tol: float = 1e-10,
-                       progress_tol: float = 1e-7,
+                       progress_tol: float = NEWTON_PROGRESS_TOL,
                        objective: ObservationObjective | None = None,
                        newton_gap: float = NEWTON_GAP, late_gap: float = NEWTON_LATE_GAP,
                        newton_after: int = NEWTON_AFTER, face_max: int = FACE_MAX,
@@ -254,7 +256,15 @@ def frank_wolfe_newton(samdp: TabularSAMDP, kernel: PerturbationKernel, reward_e
     whose inner problems are mostly walks between vertices), J higher by more than 1e-6
     (relative) in 143 calls, within 1e-6 in 118 and lower in 3 (by 1.7e-5, 2.8e-6 and
     3.4e-3: the two paths end at different local maxima). The gap is no bound on the
-    suboptimality (J is not concave); the stopping rules are :func:`frank_wolfe`'s.
+    suboptimality (J is not concave); the stopping rules are :func:`frank_wolfe`'s, the
+    stalled-progress one at ``progress_tol`` = :data:`NEWTON_PROGRESS_TOL` (1e-6 of |J| over
+    :data:`PROGRESS_WINDOW` iterations; 1e-7 before, still :func:`frank_wolfe`'s). Where the
+    face stays above ``face_max`` free coordinates no Newton step is taken and Frank-Wolfe's
+    tail crawls: on a 100 x 100 tune layout under the uniform adversary (the expert's and the
+    first IRL iterations' 16 calls) the expert's starts ended with 415 and 460 free
+    coordinates after 120-136 iterations, the last 10 of which gained 9e-8 of J; at 1e-6 the
+    16 calls took 31% fewer evaluations (905 -> 623) and ended lower by at most 2.4e-6 of J
+    (on a 32 x 32 tune layout it saves 2%, J lower by at most 2e-9; ``docs/results.md``).
     Problems above
     :data:`~neural_samm.rl.linear.SPARSE_MAX_STATES` states (no factorisation to reuse)
     run :func:`frank_wolfe` itself.

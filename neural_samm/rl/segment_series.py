@@ -76,6 +76,11 @@ def surely_worse(c: list[float], alpha: float, scale: float) -> bool:
     tail = abs(c[-1]) * alpha ** len(c) + abs(c[-2]) * alpha ** (len(c) - 1)
     if tail <= 1e-3 * abs(taylor) + scale and taylor + tail + scale < 0.0:
         return True
-    pade = [pade_increment(c, alpha, k) for k in range(1, (len(c) - 1) // 2 + 1)]
-    pade = [x for x in pade if math.isfinite(x)][-3:]
+    pade: list[float] = []  # the three highest-order finite ones, from the top down
+    for k in range((len(c) - 1) // 2, 0, -1):
+        x = pade_increment(c, alpha, k)
+        if math.isfinite(x):
+            pade.append(x)
+            if len(pade) == 3:
+                break
     return len(pade) >= 2 and max(pade) + 2.0 * (max(pade) - min(pade)) + scale < 0.0
