@@ -688,12 +688,14 @@ def test_gym_returns_match_the_tabular_values_under_each_timing(timing):
     s0 = env.grid.state(1, 0)
     expected = float(v[s0]) if timing == "departure" else float((v[s0] - r[s0]) / m.gamma)
     env.reset(seed=1)
+    cdf = np.cumsum(policy.numpy(), axis=1)  # inverse-CDF draws: rng.choice(p=) costs 80 us
     returns = []
     for _ in range(3000):
         s, _ = env.reset()
         g, disc, done = 0.0, 1.0, False
         while not done:
-            s, rew, done, _, _ = env.step(int(rng.choice(4, p=policy[s].numpy())))
+            a = min(int(np.searchsorted(cdf[s], rng.random(), side="right")), 3)
+            s, rew, done, _, _ = env.step(a)
             g += disc * rew
             disc *= m.gamma
         returns.append(g)
