@@ -190,3 +190,38 @@ def test_warm_start_schedule_on_a_grid_gives_the_direct_best_responses():
     for _ in range(3):
         res = small(R5, k5, init5)
         assert torch.equal(res.policy, ref5.policy) and len(res.restarts) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [101, 102])
+def test_the_repeat_stop_on_a_32x32_grid_changes_nothing_but_the_iterations(seed, monkeypatch):
+    """On a tune layout where the critic run reaches a fixed point (32 x 32, the stop at
+    iteration 8 / 10), the whole pipeline with the stop and run on to 30 iterations without
+    it select the same w and policy (a second, independent run of the loop's copies)."""
+    import json
+
+    from neural_samm.config import parse_config
+    from neural_samm.irl import loop
+    from neural_samm.jobs import pipeline
+    from neural_samm.jobs.build import build_problem
+
+    n = 32
+    danger = [[2, 5], [n // 3, n // 2], [n - 5, n - 4]]
+    initial = [[0, 1, 0.4], [1, n - 1, 0.2], [n - 1, 1, 0.2], [n // 2 - 1, 0, 0.2]]
+    cfg = parse_config({}, ["adversary.kind=critic", f"seed={seed}", f"env.rows={n}",
+                            f"env.cols={n}", f"env.goal=[{n - 1},{n - 1}]",
+                            f"env.danger={json.dumps(danger)}",
+                            f"env.initial={json.dumps(initial)}"],
+                       default_name="paper_gridworld")
+    runs = {}
+    for stop in (True, False):
+        monkeypatch.setitem(loop.max_margin_loop.__kwdefaults__, "stop_on_repeat", stop)
+        problem = build_problem(cfg)
+        runs[stop] = pipeline.run_experiment(problem, "critic", "samm", cfg.irl, cfg.demos,
+                                             seed=seed).result
+    short, full = runs[True], runs[False]
+    assert short.stop_reason == "iterate repeated" and short.iterations < 30
+    assert full.stop_reason == "iterations" and full.iterations == 30
+    for select in ("last", "closest"):
+        assert torch.allclose(short.weights(select), full.weights(select), atol=1e-9)
+    assert torch.allclose(short.history[-1].policy, full.history[-1].policy, atol=1e-9)
