@@ -107,18 +107,15 @@ class TDLoss:
                                       keepdim=True)
         else:
             q_next = self.target_network(next_observation)
-            next_value = self._chosen_value(q_next, greedy_action(q_next, self.categorical))
+            next_value = self._select(q_next, greedy_action(q_next, self.categorical),
+                                      keepdim=True)
         not_terminated = (~terminated).int()
         return (reward + self.gamma * not_terminated * next_value).squeeze(-1)
 
-    def _chosen_value(self, q: Tensor, action: Tensor) -> Tensor:
-        """``QValueModule``'s ``chosen_action_value`` ``[B, 1]``."""
-        if self.categorical:
-            return q.gather(-1, action.unsqueeze(-1))
-        return (action * q).sum(-1, True)
-
     def _select(self, q: Tensor, action: Tensor, keepdim: bool = False) -> Tensor:
-        """TorchRL's ``_select_action_value``: the value of ``action`` in ``q``."""
+        """TorchRL's ``_select_action_value``: the value of ``action`` in ``q`` (with
+        ``keepdim`` also ``QValueModule``'s ``chosen_action_value``, the same products and
+        sums)."""
         if self.categorical:
             if action.ndim != q.ndim:
                 action = action.unsqueeze(-1)
