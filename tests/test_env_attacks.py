@@ -261,6 +261,86 @@ def test_pgd_under_inference_mode_and_targeted():
     assert float((out - obs).abs().max()) <= 0.3 + 1e-6
 
 
+class _Counting(nn.Module):
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net, self.calls = net, 0
+
+    def forward(self, x):
+        self.calls += 1
+        return self.net(x)
+
+
+def _reference_pgd(net, obs, eps, steps, targeted, target=None, start=None):
+    """PGD written out as the textbook loop: a separate clean pass for the target, a graph
+    at every iterate, the best iterate kept (the start included)."""
+    from neural_samm.adversaries.ball_attacks import project_ball
+
+    step_size = 2.5 * eps / steps
+    with torch.no_grad():
+        q0 = net(obs)
+    if target is None:
+        target = q0.argmin(-1) if targeted else q0.argmax(-1)
+    target = target.unsqueeze(-1)
+
+    def loss_of(q):
+        if targeted:
+            return -torch.log_softmax(q, -1).gather(-1, target).squeeze(-1)
+        return q.gather(-1, target).squeeze(-1)
+
+    x = obs.clone() if start is None else start
+    best, best_loss = x.clone(), None
+    for t in range(steps + 1):
+        x = x.detach().requires_grad_(True)
+        loss = loss_of(net(x))
+        if best_loss is None:
+            best_loss = loss.detach()
+        else:
+            better = loss.detach() < best_loss
+            best_loss = torch.where(better, loss.detach(), best_loss)
+            best = torch.where(better.unsqueeze(-1), x.detach(), best)
+        if t < steps:
+            (grad,) = torch.autograd.grad(loss.sum(), x)
+            x = project_ball(x.detach() - step_size * grad.sign(), obs, eps)
+    return best
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pgd_equals_the_textbook_loop_bitwise_with_one_forward_per_iterate(seed):
+    """The attack reuses its start's forward pass as the clean pass and builds no graph at
+    the last iterate; the result is the textbook loop's, bit for bit, and the network runs
+    steps + 1 times (steps + 2 with a random start, which needs the clean pass apart)."""
+    gen = torch.Generator().manual_seed(seed)
+    for dtype in (torch.float32, torch.float64):
+        net = random_qnet(actions=3, seed=10 + seed).to(dtype)
+        obs = torch.randn(9, 4, generator=gen, dtype=dtype)
+        for steps in (1, 4):
+            for targeted in (False, True):
+                counted = _Counting(net)
+                out = PGDAttack(counted, 0.1, steps=steps, targeted=targeted)(obs)
+                assert counted.calls == steps + 1
+                ref = _reference_pgd(net, obs, 0.1, steps, targeted)
+                assert torch.equal(out.observation, ref)
+                goal = torch.randint(3, (9,), generator=gen)
+                counted.calls = 0
+                out = PGDAttack(counted, 0.1, steps=steps).perturb_towards(obs, goal)
+                assert counted.calls == steps + 1
+                assert torch.equal(out.observation,
+                                   _reference_pgd(net, obs, 0.1, steps, True, target=goal))
+                counted.calls = 0
+                attack = PGDAttack(counted, 0.1, steps=steps, targeted=targeted,
+                                   random_start=True, seed=seed)
+                out = attack(obs)
+                assert counted.calls == steps + 2
+                u = torch.rand(obs.shape, generator=torch.Generator().manual_seed(seed),
+                               dtype=torch.float64)
+                from neural_samm.adversaries.ball_attacks import project_ball
+
+                start = project_ball(obs.to(torch.float64) + (2 * u - 1) * 0.1, obs, 0.1)
+                assert torch.equal(out.observation,
+                                   _reference_pgd(net, obs, 0.1, steps, targeted, start=start))
+
+
 def test_pgd_in_a_collector_reads_live_weights():
     from torchrl.collectors import Collector
 

@@ -204,42 +204,51 @@ class PGDAttack(EnvAttack):
         return self._descend(observation, torch.as_tensor(target, dtype=torch.long))
 
     def _descend(self, observation: Tensor, target: Tensor | None) -> Perturbation:
+        """The descent; one forward pass per iterate (the start's doubles as the clean
+        pass when it starts at obs) and one backward per step; the last iterate's forward
+        runs without a graph. Forward values do not depend on the grad mode, so this is the
+        textbook loop's arithmetic (separate clean pass included) to the bit."""
         _check_float(observation, "PGDAttack")
         targeted = self.targeted if target is None else True
         with torch.inference_mode(False), torch.enable_grad():
-            obs = observation.detach().clone()
-            with torch.no_grad():
-                q0 = self.q_network(obs)
-            if q0.dim() < 1:
-                raise ValueError("q_network must return Q-values [..., A]")
-            if target is None:
-                target = q0.argmin(-1) if targeted else q0.argmax(-1)
-            elif target.shape != q0.shape[:-1]:
-                raise ValueError(f"target must be one action per observation, shape "
-                                 f"{tuple(q0.shape[:-1])}; got {tuple(target.shape)}")
-            target = target.to(q0.device).unsqueeze(-1)
-            event = obs.dim() - (q0.dim() - 1)
+            obs = observation.detach().clone()  # an inference tensor cannot enter autograd
             x = obs
             if self.random_start:
                 u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64)
                 x = project_ball(obs.to(torch.float64) + (2 * u - 1).to(obs.device) * self.eps,
                                  obs, self.eps, self.low, self.high)
-            best, best_loss = x.detach().clone(), None
-            for t in range(self.steps + 1):
-                x = x.detach().requires_grad_(t < self.steps)
-                loss = self._loss(self.q_network(x), target, targeted)
-                if best_loss is None:
-                    best_loss = loss.detach().clone()
+            x = x.detach().requires_grad_(True)
+            q = self.q_network(x)
+            if q.dim() < 1:
+                raise ValueError("q_network must return Q-values [..., A]")
+            if target is None:
+                if self.random_start:  # the target comes from the clean observation
+                    with torch.no_grad():
+                        q0 = self.q_network(obs)
                 else:
-                    better = loss.detach() < best_loss
-                    best_loss = torch.where(better, loss.detach(), best_loss)
-                    best = torch.where(better.reshape(*better.shape, *([1] * event)),
-                                       x.detach(), best)
-                if t == self.steps:
-                    break
+                    q0 = q.detach()
+                target = q0.argmin(-1) if targeted else q0.argmax(-1)
+            elif target.shape != q.shape[:-1]:
+                raise ValueError(f"target must be one action per observation, shape "
+                                 f"{tuple(q.shape[:-1])}; got {tuple(target.shape)}")
+            target = target.to(q.device).unsqueeze(-1)
+            event = obs.dim() - (q.dim() - 1)
+            loss = self._loss(q, target, targeted)
+            best, best_loss = x.detach(), loss.detach()
+            for t in range(1, self.steps + 1):
                 (grad,) = torch.autograd.grad(loss.sum(), x)
                 x = project_ball(x.detach() - self.step_size * grad.sign(), obs, self.eps,
                                  self.low, self.high)
+                if t < self.steps:
+                    x.requires_grad_(True)
+                    loss = self._loss(self.q_network(x), target, targeted)
+                else:
+                    with torch.no_grad():
+                        loss = self._loss(self.q_network(x), target, targeted)
+                better = loss.detach() < best_loss
+                best_loss = torch.where(better, loss.detach(), best_loss)
+                best = torch.where(better.reshape(*better.shape, *([1] * event)),
+                                   x.detach(), best)
         best = best.detach()
         check_ball(best, observation, self.eps, "PGDAttack")
         return Perturbation(best, None)
