@@ -362,6 +362,25 @@ def test_pgd_in_a_collector_reads_live_weights():
 
 
 # ----------------------------------------------------------------------------- grid kinds
+@pytest.mark.parametrize("mode", MODES)
+def test_grid_attacks_observe_through_the_table_as_grid_observe(mode, monkeypatch):
+    """The attacks' table of every state's observation gives ``grid.observe``'s values,
+    dtype and shape; above ``OBS_TABLE_MAX`` entries they call ``grid.observe`` itself."""
+    from neural_samm.adversaries import env_attacks
+
+    grid = paper_grid()
+    states = torch.randint(grid.num_states, (3, 7), generator=torch.Generator().manual_seed(0))
+    expected = grid.observe(states, mode)
+    for limit in (env_attacks.OBS_TABLE_MAX, 1):
+        monkeypatch.setattr(env_attacks, "OBS_TABLE_MAX", limit)
+        attack = UniformSetAttack(grid, mode, seed=0)
+        got = attack.observe(states)
+        assert got.dtype == expected.dtype and torch.equal(got, expected)
+        assert (attack._cache[("observation_table", states.device)] is None) == (limit == 1)
+        out = attack.perturb(expected, states)
+        assert torch.equal(out.observation, grid.observe(out.shown_state, mode))
+
+
 def test_uniform_frequencies_match_uniform_over_B_s():
     grid = paper_grid(perturb_radius=2)
     sets = brute_sets(grid)

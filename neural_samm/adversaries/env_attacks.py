@@ -62,6 +62,10 @@ __all__ = [
 
 #: relative tie tolerance of the critic's argmin (float32 Q-networks): ties go to B(s)[0] = s
 CRITIC_TIE_TOL = 1e-6
+#: grid attacks read observations from a table of every state's observation when it holds
+#: at most this many entries (4 MiB of float32); above it (one-hot or image observations of
+#: large grids) they call ``grid.observe``
+OBS_TABLE_MAX = 2**20
 
 
 class Perturbation(NamedTuple):
@@ -175,6 +179,23 @@ class GridAttack(EnvAttack):
         """``[N]`` long: the state shown at each true state of ``state [N]``."""
         raise NotImplementedError
 
+    def observe(self, states: Tensor) -> Tensor:
+        """``grid.observe(states, obs_mode)``, looked up in a table of every state's
+        observation built once per device when it holds at most ``OBS_TABLE_MAX`` entries
+        (the same values: an observation depends only on its state; one index operation
+        instead of the few small ones of ``observe``, which an attack pays at every step)."""
+        key = ("observation_table", states.device)
+        if key not in self._cache:
+            per_state = self.grid.observe(torch.zeros((), dtype=torch.long), self.obs_mode)
+            small = self.num_states * max(1, per_state.numel()) <= OBS_TABLE_MAX
+            self._cache[key] = (self.grid.observe(
+                torch.arange(self.num_states, device=states.device), self.obs_mode)
+                if small else None)
+        table = self._cache[key]
+        if table is None:
+            return self.grid.observe(states, self.obs_mode)
+        return table[states]
+
     def state_from_observation(self, observation: Tensor) -> Tensor:
         """``[*B]`` long: the true state behind clean observations (when no ``state`` is
         given): the index itself, ``row * cols + col``, the one-hot's or the agent
@@ -199,7 +220,7 @@ class GridAttack(EnvAttack):
                              f"[0, {self.num_states}); got {flat.min()}..{flat.max()}")
         shown = self.shown_states(flat)
         self.check_in_set(flat, shown)
-        obs_hat = self.grid.observe(shown, self.obs_mode)
+        obs_hat = self.observe(shown)
         if obs_hat.numel() != observation.numel():
             raise ValueError(
                 f"{type(self).__name__}: observations of shape {tuple(observation.shape)} do "
@@ -376,7 +397,7 @@ class CriticAttack(GridAttack):
     @torch.no_grad()
     def q_values(self, states: Tensor) -> Tensor:
         """``[*states, A]`` float64: Q(obs(s), .) from the Q-network."""
-        q = self.q_network(self.grid.observe(states, self.obs_mode))
+        q = self.q_network(self.observe(states))
         if q.shape[:-1] != states.shape:
             raise ValueError(f"q_network returned shape {tuple(q.shape)} for {states.numel()} "
                              f"observations; expected [..., A]")
