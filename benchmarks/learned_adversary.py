@@ -1,26 +1,27 @@
 """The learned adversary against the exact optimal adversary on grids (issue 11; prints JSON).
 
 For each grid and seed: the victim is the epsilon-greedy (0.1) optimal clean policy of the
-grid's default reward (+1 goal, -1 danger); the adversary is learned by DQN over the B(s)
-choices in its MDP (:func:`neural_samm.rl.deep.adversary.learn_adversary`, the grid DQN
-preset at 20480 frames, coords observations of the true state: settings kept after tune
-seeds 100-102 on the paper grid, where they gave a mean value gap of 2.4% of |V_opt|;
-nothing here was chosen on the grids and seeds below).
+grid's default reward (+1 goal, -1 danger); the adversary is the one ``adversary.kind:
+learned`` builds (``make_adversary("learned", frames=F, dqn_seed=seed).attack(...)``: DQN over
+the B(s) choices in its MDP with one-hot observations of the true state and the best greedy
+snapshot kept, :meth:`neural_samm.rl.learned_adversary.LearnedAdversary.grid_config`; settings
+chosen on the family's tune layouts 20, 21, 24 with DQN seeds 100-102; nothing here was
+chosen on the grids and seeds below).
 
-Reported per run: the victim's value clean, under the learned adversary, under the exact
-optimal one (``solve_optimal_adversary``, Eq. 6) and under the uniform adversary over B(s);
-``damage`` = (V_clean - V_learned) / (V_clean - V_opt), the fraction of the optimal attack's
-harm the learned one does; ``shortfall`` = 1 - damage, the learned adversary's value gap as
-a fraction of the optimal attack's effect ("within 5%": shortfall <= 0.05). ``gap`` =
-|V_learned - V_opt| / |V_opt| is recorded too; it means little where V_opt is near 0, as on
-several family layouts.
+Reported per run: the victim's value clean, under the learned adversary (exact policy
+evaluation of its kernel, Eq. 4), under the exact optimal one (``solve_optimal_adversary``,
+Eq. 6) and under the uniform adversary over B(s); ``damage`` = (V_clean - V_learned) /
+(V_clean - V_opt), the fraction of the optimal attack's harm the learned one does;
+``shortfall`` = 1 - damage, the learned adversary's value gap as a fraction of the optimal
+attack's effect ("within 5%": shortfall <= 0.05). ``gap`` = |V_learned - V_opt| / |V_opt| is
+recorded too; it means little where V_opt is near 0, as on several family layouts.
 
 Grids: the paper's 5 x 5 (terminal goal) and paper-style family layouts 2000-2004
-(``samdp.GridFamily``, 7x7-10x10).
+(``samdp.GridFamily``, 7x7-10x10; report layouts).
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/learned_adversary.py                 # ~10 min on 1 core
+    .venv/bin/python benchmarks/learned_adversary.py                 # ~5 min on 1 core
     .venv/bin/python benchmarks/learned_adversary.py --layouts --seeds 0   # paper grid only
 """
 
@@ -35,12 +36,8 @@ import time
 
 
 def _case(name: str, grid, seed: int, frames: int) -> dict:
-    import torch
-
     from neural_samm.adversaries import make_adversary
     from neural_samm.rl import evaluate, solve_optimal_adversary, value_iteration
-    from neural_samm.rl.deep import DQNConfig
-    from neural_samm.rl.deep.adversary import learn_adversary
     from neural_samm.samdp.torch_env import default_reward
 
     m, r = grid.build(), default_reward(grid).double()
@@ -48,16 +45,17 @@ def _case(name: str, grid, seed: int, frames: int) -> dict:
     clean = evaluate(m, pi, r).value
     exact = solve_optimal_adversary(m, pi, r).value
     uniform = evaluate(m, pi, r, make_adversary("uniform").attack(m)).value
-    obs = grid.observe(torch.arange(m.num_states), "coords").float()
     t0 = time.perf_counter()
-    la = learn_adversary(m, pi, r, observations=obs,
-                         config=DQNConfig.grid(seed=seed, frames=frames))
+    kernel = make_adversary("learned", frames=frames, dqn_seed=seed).attack(m, policy=pi,
+                                                                            reward=r)
+    wall = time.perf_counter() - t0
+    learned = evaluate(m, pi, r, kernel).value
     return {"grid": name, "states": m.num_states, "seed": seed, "clean": clean,
-            "learned": la.value, "optimal": exact, "uniform": uniform,
-            "gap": abs(la.value - exact) / abs(exact),
-            "damage": (clean - la.value) / (clean - exact),
-            "shortfall": (la.value - exact) / (clean - exact),
-            "wall_seconds": round(time.perf_counter() - t0, 1)}
+            "learned": learned, "optimal": exact, "uniform": uniform,
+            "gap": abs(learned - exact) / abs(exact),
+            "damage": (clean - learned) / (clean - exact),
+            "shortfall": (learned - exact) / (clean - exact),
+            "wall_seconds": round(wall, 1)}
 
 
 def main() -> None:

@@ -96,3 +96,24 @@ def test_the_learned_kind_from_a_config():
     assert cfg.adversary.options()["frames"] == 4096
     with pytest.raises(ConfigError, match=r"adversary\.frames"):
         parse_config({}, ["adversary.kind=learned", "adversary.frames=10"])
+
+
+def test_the_learned_kind_keeps_its_best_snapshot_of_a_tenth_of_the_batches():
+    """The tabular face's DQN: the grid preset at ``frames`` with its snapshots judged by
+    greedy episodes after every tenth of the batches (one-hot observations)."""
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.rl.learned_adversary import SELECT_EPISODES
+
+    for frames, every in ((20_480, 2048), (6144, 512), (1000, 256), (256, 256)):
+        cfg = make_adversary("learned", frames=frames, dqn_seed=3).grid_config()
+        assert (cfg.frames, cfg.select_every, cfg.seed) == (frames, every, 3)
+        assert cfg.select_episodes == SELECT_EPISODES
+        assert cfg.select_every % cfg.frames_per_batch == 0
+    m, r = SMALL.build(), default_reward(SMALL).double()
+    pi = 0.9 * value_iteration(m, r).policy + 0.1 / 4
+    kind = make_adversary("learned", frames=2048, dqn_seed=1)
+    res = learn_adversary(m, pi, r, config=kind.grid_config())
+    evals = res.result.eval_frames.tolist()
+    assert evals[:8] == [256 * k for k in range(1, 9)]  # judged after every batch of 8
+    assert res.result.selected_frames in evals
+    assert torch.equal(kind.attack(m, policy=pi, reward=r).weight, res.kernel.weight)

@@ -23,7 +23,10 @@ from ..adversaries.simple import EpsParams
 from ..config.fields import NonNegInt, PosInt
 from ..samdp import PerturbationKernel
 
-__all__ = ["LearnedAdversary", "LearnedParams"]
+__all__ = ["SELECT_EPISODES", "LearnedAdversary", "LearnedParams"]
+
+#: greedy episodes of the adversary's MDP per evaluation of its snapshots (tabular face)
+SELECT_EPISODES = 32
 
 
 class LearnedParams(EpsParams):
@@ -32,8 +35,9 @@ class LearnedParams(EpsParams):
     frames: Annotated[int, Strict(), Field(ge=256, le=10_000_000)] = Field(
         20_480, description="DQN frames in the "
                            "adversary's MDP (grids: epsilon decays over 30% of them, the grid "
-                           "DQN preset's other hyper-parameters; continuous observations: the "
-                           "CartPole preset's, epsilon over 16%)")
+                           "DQN preset's other hyper-parameters, the best greedy snapshot of "
+                           "evaluations after every tenth of them kept; continuous "
+                           "observations: the CartPole preset's, epsilon over 16%)")
     dqn_seed: NonNegInt = Field(0, description="seed of the adversary's DQN and its MDP")
     pgd_steps: PosInt = Field(10, le=MAX_PGD_STEPS, json_schema_extra={"env": "continuous"},
                               description="steps of the targeted PGD that induces the "
@@ -46,7 +50,7 @@ class LearnedAdversary(Adversary):
     from the tables: the check of a learned attack against the exact one
     (``benchmarks/learned_adversary.py``). Its expert best-responds to the adversary learned
     against the clean expert (one round of ATLA's alternation). Each tabular attack trains a
-    DQN (about 15 s on the paper grid), so SAMM-IRL against it trains one per iteration."""
+    DQN (about 12 s on the paper grid), so SAMM-IRL against it trains one per iteration."""
 
     name = "learned"
     Params = LearnedParams
@@ -63,20 +67,35 @@ class LearnedAdversary(Adversary):
     #: only when the agent is paid on the true state
     reward_settings: ClassVar[frozenset[str]] = frozenset({"true_state"})
 
-    def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
+    def grid_config(self):
+        """The :class:`~neural_samm.rl.deep.DQNConfig` of the tabular face: the grid preset
+        at ``frames``, epsilon decaying over 30% of them, and the run's best greedy snapshot
+        kept (:mod:`~neural_samm.rl.deep.selection`: ``SELECT_EPISODES`` episodes of the
+        adversary's MDP after every tenth of the batches and at the end; episodes only, no
+        table). One-hot observations of the true state (``learn_adversary``'s default).
+        Chosen on the tune layouts 20, 21, 24 of the default family, DQN seeds 100-102
+        (``benchmarks/learned_adversary.py``'s case, a /tmp sweep): the shortfall from the
+        exact optimum was 0.148 mean / 0.490 max with coords observations and no selection,
+        0.016 / 0.071 one-hot without selection, 0.007 / 0.014 one-hot with it."""
         from .deep import DQNConfig
+
+        frames = self.params.frames
+        batch = DQNConfig.grid().frames_per_batch
+        batches = -(-frames // batch)
+        return DQNConfig.grid(frames=frames, eps_frames=max(256, round(0.3 * frames)),
+                              init_random_frames=min(512, 256 * (frames // 2560)),
+                              select_every=batch * max(1, batches // 10),
+                              select_episodes=SELECT_EPISODES, seed=self.params.dqn_seed)
+
+    def _attack(self, samdp, *, policy, reward, values, q, reward_on) -> PerturbationKernel:
         from .deep.adversary import learn_adversary
 
         if reward_on not in self.reward_settings:
             raise ValueError("the learned adversary is paid the agent's reward on the true "
                              "state, negated: it needs reward_on='true_state'")
-        frames = self.params.frames  # epsilon decays over 30% of them, as in the preset
-        cfg = DQNConfig.grid(frames=frames, eps_frames=max(256, round(0.3 * frames)),
-                             init_random_frames=min(512, 256 * (frames // 2560)),
-                             seed=self.params.dqn_seed)
         return learn_adversary(samdp, require(policy, "the agent's policy", "learned"),
                                require(reward, "the agent's reward", "learned"),
-                               config=cfg).kernel
+                               config=self.grid_config()).kernel
 
     def _continuous_attack(self, *, q_network, low, high, seed, env_fn):
         """The PA-AD director of the fixed ``q_network``, learned by DQN in ``env_fn()``'s
