@@ -117,3 +117,22 @@ def test_the_learned_kind_keeps_its_best_snapshot_of_a_tenth_of_the_batches():
     assert evals[:8] == [256 * k for k in range(1, 9)]  # judged after every batch of 8
     assert res.result.selected_frames in evals
     assert torch.equal(kind.attack(m, policy=pi, reward=r).weight, res.kernel.weight)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_learned_kind_at_its_defaults_is_within_5_percent_on_the_paper_grid(seed):
+    """``benchmarks/learned_adversary.py``'s paper-grid cell: the kind's kernel against the
+    exact optimal adversary (Eq. 6) of an epsilon-greedy victim; measured shortfalls 1.3% /
+    0.3% / 2.6% of the optimal attack's effect on seeds 0-2 (about 12 s each)."""
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.samdp import paper_grid
+
+    grid = paper_grid(terminal_goal=True)
+    m, r = grid.build(), default_reward(grid).double()
+    pi = 0.9 * value_iteration(m, r).policy + 0.1 / m.num_actions
+    clean, exact = evaluate(m, pi, r).value, solve_optimal_adversary(m, pi, r).value
+    kernel = make_adversary("learned", dqn_seed=seed).attack(m, policy=pi, reward=r)
+    learned = evaluate(m, pi, r, kernel).value
+    assert exact - 1e-9 <= learned
+    assert (learned - exact) / (clean - exact) <= 0.05
