@@ -86,6 +86,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=1500)
     ap.add_argument("--pgd-steps", type=int, default=1)
+    ap.add_argument("--out", help="also write the JSON to this file")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -122,8 +123,11 @@ def main() -> None:
     info = {"python": sys.version.split()[0], "cpus": os.cpu_count(),
             "loadavg": os.getloadavg(), "roots": {n: str(p) for n, p in roots.items()},
             "torch_threads": 1, "pgd_steps": args.pgd_steps}
-    print(json.dumps({"benchmark": "attack_cost", "args": vars(args), "info": info,
-                      "results": results}, indent=2))
+    text = json.dumps({"benchmark": "attack_cost", "args": vars(args), "info": info,
+                       "results": results}, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":
