@@ -21,8 +21,11 @@ Grids: the paper's 5 x 5 (terminal goal) and paper-style family layouts 2000-200
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/learned_adversary.py                 # ~5 min on 1 core
+    .venv/bin/python benchmarks/learned_adversary.py                 # ~4 min on 1 core
     .venv/bin/python benchmarks/learned_adversary.py --layouts --seeds 0   # paper grid only
+    # the tune comparison the kind's settings were chosen on (~15 min on 1 core):
+    .venv/bin/python benchmarks/learned_adversary.py --no-paper-grid --layouts 20 21 24 \
+        --seeds 100 101 102 --variants kind one_hot_last coords_last
 """
 
 from __future__ import annotations
@@ -33,9 +36,31 @@ import logging
 import statistics
 import sys
 import time
+from pathlib import Path
+
+import torch
+
+#: ``--variants``: the kind as the jobs build it, and the two ablations its settings were
+#: chosen against (the same DQN without the snapshot selection, on one-hot or coords
+#: observations of the true state)
+VARIANTS = ("kind", "one_hot_last", "coords_last")
 
 
-def _case(name: str, grid, seed: int, frames: int) -> dict:
+def _learned_kernel(variant: str, grid, m, pi, r, seed: int, frames: int):
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.rl.deep.adversary import learn_adversary
+
+    kind = make_adversary("learned", frames=frames, dqn_seed=seed)
+    if variant == "kind":
+        return kind.attack(m, policy=pi, reward=r)
+    obs = None  # learn_adversary's default: one-hot states
+    if variant == "coords_last":
+        obs = grid.observe(torch.arange(m.num_states), "coords").float()
+    cfg = kind.grid_config().replace(select_every=0)
+    return learn_adversary(m, pi, r, observations=obs, config=cfg).kernel
+
+
+def _case(name: str, grid, seed: int, frames: int, variant: str) -> dict:
     from neural_samm.adversaries import make_adversary
     from neural_samm.rl import evaluate, solve_optimal_adversary, value_iteration
     from neural_samm.samdp.torch_env import default_reward
@@ -46,16 +71,23 @@ def _case(name: str, grid, seed: int, frames: int) -> dict:
     exact = solve_optimal_adversary(m, pi, r).value
     uniform = evaluate(m, pi, r, make_adversary("uniform").attack(m)).value
     t0 = time.perf_counter()
-    kernel = make_adversary("learned", frames=frames, dqn_seed=seed).attack(m, policy=pi,
-                                                                            reward=r)
+    kernel = _learned_kernel(variant, grid, m, pi, r, seed, frames)
     wall = time.perf_counter() - t0
     learned = evaluate(m, pi, r, kernel).value
-    return {"grid": name, "states": m.num_states, "seed": seed, "clean": clean,
-            "learned": learned, "optimal": exact, "uniform": uniform,
+    return {"grid": name, "states": m.num_states, "seed": seed, "variant": variant,
+            "clean": clean, "learned": learned, "optimal": exact, "uniform": uniform,
             "gap": abs(learned - exact) / abs(exact),
             "damage": (clean - learned) / (clean - exact),
             "shortfall": (learned - exact) / (clean - exact),
             "wall_seconds": round(wall, 1)}
+
+
+def _summary(runs: list[dict]) -> dict:
+    short = [r["shortfall"] for r in runs]
+    return {"shortfall_mean": statistics.fmean(short), "shortfall_max": max(short),
+            "runs_within_5_percent": sum(x <= 0.05 for x in short), "runs": len(runs),
+            "damage_mean": statistics.fmean(r["damage"] for r in runs),
+            "damage_min": min(r["damage"] for r in runs)}
 
 
 def main() -> None:
@@ -63,9 +95,10 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--layouts", type=int, nargs="*", default=[2000, 2001, 2002, 2003, 2004])
     p.add_argument("--frames", type=int, default=20_480)
+    p.add_argument("--variants", nargs="+", choices=VARIANTS, default=["kind"])
+    p.add_argument("--no-paper-grid", action="store_true", help="family layouts only")
+    p.add_argument("--out", help="also write the JSON to this file")
     args = p.parse_args()
-    import torch
-
     torch.set_num_threads(1)
     import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
 
@@ -73,21 +106,22 @@ def main() -> None:
     from neural_samm.samdp import paper_grid
     from neural_samm.samdp.families import GridFamily
 
-    grids = [("paper_grid", paper_grid(terminal_goal=True))]
+    grids = [] if args.no_paper_grid else [("paper_grid", paper_grid(terminal_goal=True))]
     family = GridFamily()
     grids += [(f"grid_family_{i}", family.layout(i)) for i in args.layouts]
     runs = []
-    for name, grid in grids:
-        for seed in args.seeds:
-            runs.append(_case(name, grid, seed, args.frames))
-            print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-    short = [r["shortfall"] for r in runs]
-    out = {"runs": runs, "summary": {
-        "shortfall_mean": statistics.fmean(short), "shortfall_max": max(short),
-        "runs_within_5_percent": sum(x <= 0.05 for x in short), "runs": len(runs),
-        "damage_mean": statistics.fmean(r["damage"] for r in runs),
-        "damage_min": min(r["damage"] for r in runs)}}
-    print(json.dumps(out, indent=2))
+    for variant in args.variants:
+        for name, grid in grids:
+            for seed in args.seeds:
+                runs.append(_case(name, grid, seed, args.frames, variant))
+                print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
+    summary = {v: _summary([r for r in runs if r["variant"] == v]) for v in args.variants}
+    out = {"benchmark": "learned_adversary", "args": vars(args), "runs": runs,
+           "summary": summary[args.variants[0]] if len(args.variants) == 1 else summary}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

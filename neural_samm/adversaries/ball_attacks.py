@@ -206,8 +206,10 @@ class PGDAttack(EnvAttack):
     def _descend(self, observation: Tensor, target: Tensor | None) -> Perturbation:
         """The descent; one forward pass per iterate (the start's doubles as the clean
         pass when it starts at obs) and one backward per step; the last iterate's forward
-        runs without a graph. Forward values do not depend on the grad mode, so this is the
-        textbook loop's arithmetic (separate clean pass included) to the bit."""
+        runs without a graph. Forward values do not depend on the grad mode, so for a
+        network whose forward pass is deterministic and stateless (no dropout, no batch norm
+        in training mode) this is the textbook loop's arithmetic (separate clean pass
+        included) to the bit."""
         _check_float(observation, "PGDAttack")
         targeted = self.targeted if target is None else True
         with torch.inference_mode(False), torch.enable_grad():

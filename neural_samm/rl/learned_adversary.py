@@ -74,9 +74,10 @@ class LearnedAdversary(Adversary):
         adversary's MDP after every tenth of the batches and at the end; episodes only, no
         table). One-hot observations of the true state (``learn_adversary``'s default).
         Chosen on the tune layouts 20, 21, 24 of the default family, DQN seeds 100-102
-        (``benchmarks/learned_adversary.py``'s case, a /tmp sweep): the shortfall from the
-        exact optimum was 0.148 mean / 0.490 max with coords observations and no selection,
-        0.016 / 0.071 one-hot without selection, 0.007 / 0.014 one-hot with it."""
+        (``benchmarks/learned_adversary.py --no-paper-grid --layouts 20 21 24 --seeds 100
+        101 102 --variants kind one_hot_last coords_last``): the shortfall from the exact
+        optimum was 0.148 mean / 0.490 max with coords observations and no selection, 0.016
+        / 0.071 one-hot without selection, 0.007 / 0.014 one-hot with it."""
         from .deep import DQNConfig
 
         frames = self.params.frames
