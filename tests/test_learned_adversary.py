@@ -114,7 +114,7 @@ def test_the_learned_kind_keeps_its_best_snapshot_of_a_tenth_of_the_batches():
     kind = make_adversary("learned", frames=2048, dqn_seed=1)
     res = learn_adversary(m, pi, r, config=kind.grid_config())
     evals = res.result.eval_frames.tolist()
-    assert evals[:8] == [256 * k for k in range(1, 9)]  # judged after every batch of 8
+    assert evals[:8] == [256 * k for k in range(1, 9)]  # 8 batches: judged after each
     assert res.result.selected_frames in evals
     assert torch.equal(kind.attack(m, policy=pi, reward=r).weight, res.kernel.weight)
 
