@@ -38,7 +38,7 @@ CASES = ("pgd_1", "pgd_8", "critic_grid_16")
 
 
 def _attack(case: str, pgd_steps: int):
-    """``(callable, observation)`` of one case, seeded (the same in every checkout)."""
+    """One case's attack call, seeded (the same in every checkout)."""
     import torch
 
     from neural_samm.adversaries import make_adversary
@@ -49,7 +49,7 @@ def _attack(case: str, pgd_steps: int):
         net = make_q_network((4,), 2, (256, 256))
         transform = make_adversary("critic", eps=0.05, pgd_steps=pgd_steps).attack_factory()(net)
         obs = torch.randn(int(case.split("_")[1]), 4)
-        return (lambda: transform.attack.perturb(obs)), obs
+        return lambda: transform.attack.perturb(obs)
     from neural_samm.samdp import paper_grid
 
     grid = paper_grid(terminal_goal=True)
@@ -57,12 +57,12 @@ def _attack(case: str, pgd_steps: int):
     transform = make_adversary("critic").attack_factory(grid=grid, obs_mode="coords")(net)
     state = torch.randint(grid.num_states, (16,))
     obs = grid.observe(state, "coords")
-    return (lambda: transform.attack.perturb(obs, state)), obs
+    return lambda: transform.attack.perturb(obs, state)
 
 
 def _time(case: str, pgd_steps: int, calls: int) -> float:
     """Microseconds per call of one round (after a warm-up of ``calls // 10``)."""
-    fn, _ = _attack(case, pgd_steps)
+    fn = _attack(case, pgd_steps)
     for _ in range(max(1, calls // 10)):
         fn()
     t0 = time.perf_counter()

@@ -376,7 +376,7 @@ def test_grid_attacks_observe_through_the_table_as_grid_observe(mode, monkeypatc
         attack = UniformSetAttack(grid, mode, seed=0)
         got = attack.observe(states)
         assert got.dtype == expected.dtype and torch.equal(got, expected)
-        assert (attack._cache[("observation_table", states.device)] is None) == (limit == 1)
+        assert (attack.observation_table is None) == (limit == 1)
         out = attack.perturb(expected, states)
         assert torch.equal(out.observation, grid.observe(out.shown_state, mode))
 

@@ -167,6 +167,11 @@ class GridAttack(EnvAttack):
         self.perturb_set = samdp.perturb_set  # [S, J]
         self.perturb_mask = samdp.perturb_mask  # [S, J]
         self.generator = attack_generator(seed, generator)
+        per_state = grid.observe(torch.zeros((), dtype=torch.long), obs_mode).numel()
+        #: every state's observation (``None`` above ``OBS_TABLE_MAX`` entries): :meth:`observe`
+        self.observation_table = (
+            grid.observe(torch.arange(self.num_states), obs_mode)
+            if self.num_states * max(1, per_state) <= OBS_TABLE_MAX else None)
         self._cache: dict[tuple[str, torch.device], Tensor] = {}
 
     def _on(self, name: str, device: torch.device) -> Tensor:
@@ -180,21 +185,13 @@ class GridAttack(EnvAttack):
         raise NotImplementedError
 
     def observe(self, states: Tensor) -> Tensor:
-        """``grid.observe(states, obs_mode)``, looked up in a table of every state's
-        observation built once per device when it holds at most ``OBS_TABLE_MAX`` entries
-        (the same values: an observation depends only on its state; one index operation
-        instead of the few small ones of ``observe``, which an attack pays at every step)."""
-        key = ("observation_table", states.device)
-        if key not in self._cache:
-            per_state = self.grid.observe(torch.zeros((), dtype=torch.long), self.obs_mode)
-            small = self.num_states * max(1, per_state.numel()) <= OBS_TABLE_MAX
-            self._cache[key] = (self.grid.observe(
-                torch.arange(self.num_states, device=states.device), self.obs_mode)
-                if small else None)
-        table = self._cache[key]
-        if table is None:
+        """``grid.observe(states, obs_mode)``, looked up in ``observation_table`` (copied
+        once per device by :meth:`_on`) when there is one: the same values, since an
+        observation depends only on its state, in one index operation instead of the few
+        small ones of ``observe``, which an attack pays at every step."""
+        if self.observation_table is None:
             return self.grid.observe(states, self.obs_mode)
-        return table[states]
+        return self._on("observation_table", states.device)[states]
 
     def state_from_observation(self, observation: Tensor) -> Tensor:
         """``[*B]`` long: the true state behind clean observations (when no ``state`` is
