@@ -23,6 +23,7 @@ from neural_samm.samdp import GridWorld, PerturbationKernel, TabularSAMDP
 from neural_samm.samdp.operators import (
     HIGH_GAMMA,
     HIGH_GAMMA_DENSE_MAX_STATES,
+    SparsePattern,
     SparseSolve,
     feature_expectations,
     occupancy,
@@ -104,6 +105,39 @@ def test_sparse_solve_matches_a_dense_solve_with_repeated_successors():
     lu = SparseSolve(w, succ, gamma)
     assert _rel(lu.values(r), torch.linalg.solve(M, r).numpy()) < 1e-12
     assert _rel(lu.occupancy(r), torch.linalg.solve(M.T, r).numpy()) < 1e-12
+
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_an_ordered_pattern_solves_the_same_systems_with_the_same_fill(seed):
+    """``SparsePattern(ordered=True)`` fixes SuperLU's minimum-degree order once and hands it
+    permuted matrices: the solves (both transposes, one and several right-hand sides) match
+    a dense solve of the unpermuted system, for many weights on one structure (repeated
+    successors, a terminal row), and the factorisation holds exactly as many entries as
+    SuperLU's own ordering of the same matrix gives."""
+    gen = torch.Generator().manual_seed(seed)
+    S, K, gamma = 80, 4, 0.95
+    succ = torch.randint(0, S, (S, K), generator=gen)
+    succ[:, 1] = succ[:, 0]
+    plain, ordered = SparsePattern(succ), SparsePattern(succ, ordered=True)
+    assert plain.order is None and sorted(ordered.order.tolist()) == list(range(S))
+    for _ in range(3):
+        w = torch.rand(S, K, generator=gen, dtype=torch.float64)
+        w = w / w.sum(1, keepdim=True)
+        w[5] = 0.0
+        P = torch.zeros(S, S, dtype=torch.float64).scatter_add_(1, succ, w)
+        M = torch.eye(S, dtype=torch.float64) - gamma * P
+        b = torch.randn(S, 3, generator=gen, dtype=torch.float64)
+        lu = SparseSolve(w, succ, gamma, pattern=ordered)
+        assert _rel(lu.values(b[:, 0]), torch.linalg.solve(M, b[:, 0]).numpy()) < 1e-12
+        assert _rel(lu.occupancy(b[:, 0]), torch.linalg.solve(M.T, b[:, 0]).numpy()) < 1e-12
+        assert _rel(lu.values(b), torch.linalg.solve(M, b).numpy()) < 1e-12
+        assert _rel(lu.occupancy(b), torch.linalg.solve(M.T, b).numpy()) < 1e-12
+        own = SparseSolve(w, succ, gamma, pattern=plain).lu
+        assert lu.lu.L.nnz + lu.lu.U.nnz == own.L.nnz + own.U.nnz
+        q = ordered.order  # the ordered system is the plain one permuted symmetrically
+        assert np.array_equal(ordered.system(w, gamma).toarray(),
+                              plain.system(w, gamma).toarray()[np.ix_(q, q)])
 
 
 # ---------------------------------------------------------------- evaluation and occupancy

@@ -46,14 +46,16 @@ class LinearModel:
             self.P = samdp.dense_transitions() * self.live.view(-1, 1, 1)  # [S, A, S]
             self.eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
         self.flat_next, self.succ_prob = samdp.successors()  # [S, K], [S, A, K]
-        self._pattern: SparsePattern | None = None  # built on the first sparse solve
+        # built on the first sparse solve, with its fill-reducing order: the solvers here
+        # factorise the one structure thousands of times
+        self._pattern: SparsePattern | None = None
 
     def _flat_weights(self, policy_eff: Tensor) -> Tensor:
         return torch.bmm(policy_eff.unsqueeze(1), self.succ_prob).squeeze(1)
 
     def _factor(self, policy_eff: Tensor) -> SparseSolve:
         if self._pattern is None:
-            self._pattern = SparsePattern(self.flat_next)
+            self._pattern = SparsePattern(self.flat_next, ordered=True)
         return SparseSolve(self._flat_weights(policy_eff), self.flat_next, self.gamma,
                            pattern=self._pattern)
 

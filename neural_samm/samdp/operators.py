@@ -267,9 +267,15 @@ class Sweeper:
 
 
 #: keyword arguments of ``scipy.sparse.linalg.splu`` for I - gamma P (:class:`SparseSolve`):
-#: symmetric minimum-degree ordering, no pivoting off the diagonal
-SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0,
+#: symmetric minimum-degree ordering, no pivoting off the diagonal, panels of two columns
+#: (SuperLU's default is 10; chosen on tune matrices, the factorisation of the best response
+#: on 24 x 24 and 32 x 32 tune layouts, a 316 x 316 grid and 3000 states with 4 random
+#: successors: 2 was faster than the default on all four, by 8-35%; 1 was faster on the
+#: grids up to 32 x 32 but 32% slower on the random MDP)
+SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0, "panel_size": 2,
                 "options": {"SymmetricMode": True}}
+#: the same for a matrix already in its fill-reducing order (:attr:`SparsePattern.order`)
+SPLU_ORDERED_OPTIONS = {**SPLU_OPTIONS, "permc_spec": "NATURAL"}
 
 
 class SparsePattern:
@@ -278,21 +284,46 @@ class SparsePattern:
     summed): computed once per successor table, so that a solver factorising I - gamma P_pi
     for many policies (the best response's line search, policy iteration) only fills in
     the values (:meth:`system`), which is about half the cost of building the matrix anew
-    through scipy's COO/CSR conversions on a 32 x 32 grid."""
+    through scipy's COO/CSR conversions on a 32 x 32 grid.
 
-    def __init__(self, succ: Tensor):
+    With ``ordered=True`` the pattern also fixes the factorisation's fill-reducing order
+    once: :attr:`order` is the minimum-degree order SuperLU computes for it
+    (:data:`SPLU_OPTIONS`; it depends on the structure only, which every policy shares) and
+    :meth:`system` returns the matrix with rows and columns in that order, factorised
+    without reordering (:data:`SPLU_ORDERED_OPTIONS`). SuperLU otherwise recomputes the
+    same order at every factorisation, about half of its cost on a 32 x 32 grid (5.2 ->
+    2.5 ms a factorisation, the same fill; solves agree to 4e-16 relative, not bit for
+    bit). For solvers that factorise one structure many times; a single solve pays one
+    factorisation more for it.
+    """
+
+    def __init__(self, succ: Tensor, *, ordered: bool = False):
         S, K = succ.shape
         diag = np.arange(S, dtype=np.int64)
-        rows = np.concatenate([np.repeat(diag, K), diag])
-        cols = np.concatenate([succ.cpu().numpy().reshape(-1).astype(np.int64), diag])
+        self._rows = np.concatenate([np.repeat(diag, K), diag])
+        self._cols = np.concatenate([succ.cpu().numpy().reshape(-1).astype(np.int64), diag])
+        self._ones = np.ones(S)
+        self.shape = (S, K)
+        self.order: np.ndarray | None = None
+        self._layout(diag)
+        if ordered:
+            # any values on the structure do (a discount of 0.5 / K keeps the diagonal nonzero)
+            probe = self.system(torch.ones(S, K, dtype=torch.float64), 0.5 / K)
+            order = np.argsort(scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS).perm_c)
+            self._layout(np.argsort(order))
+            self.order = order
+
+    def _layout(self, position: np.ndarray) -> None:
+        # state i sits at row and column position[i] of the matrix
+        S = self.shape[0]
+        rows, cols = position[self._rows], position[self._cols]
         keys, self._where = np.unique(cols * S + rows, return_inverse=True)  # column-major
         self._indices = (keys % S).astype(np.int32)
         self._indptr = np.searchsorted(keys // S, np.arange(S + 1)).astype(np.int32)
-        self._ones = np.ones(S)
-        self.shape = (S, K)
 
     def system(self, w: Tensor, gamma: float) -> scipy.sparse.csc_matrix:
-        """I - gamma P for successor weights ``w [S, K]``, in CSC form."""
+        """I - gamma P for successor weights ``w [S, K]``, in CSC form (rows and columns in
+        :attr:`order` when there is one)."""
         if tuple(w.shape) != self.shape:
             raise ValueError(f"weights must be {list(self.shape)}, got {list(w.shape)}")
         values = np.concatenate([-gamma * w.detach().cpu().numpy().reshape(-1), self._ones])
@@ -312,7 +343,8 @@ class SparseSolve:
     growth factor is at most 2, Higham, *Accuracy and Stability of Numerical Algorithms*,
     Thm. 9.9): the factorisation keeps the diagonal (:data:`SPLU_OPTIONS`) and orders by
     minimum degree on P + P^T, which filled 27-46% less than SuperLU's default (COLAMD) and
-    factorised 22-37% faster on a 316 x 316 grid and a random MDP. Its cost depends on the
+    factorised 22-37% faster on a 316 x 316 grid and a random MDP (computed once per
+    structure with an ordered ``pattern``, :class:`SparsePattern`). Its cost depends on the
     fill of the transition graph: a grid's stays near-linear (10^5 states: 5.6 x 10^6 factor
     entries); dynamics that jump to random states fill in nearly densely (3000 states with 4
     random successors each: 1.6 x 10^6 entries, 0.8 s, where BiCGSTAB took 7 ms). Runs on
@@ -323,10 +355,18 @@ class SparseSolve:
                  pattern: SparsePattern | None = None):
         self.device = w.device
         pattern = pattern if pattern is not None else SparsePattern(succ)
-        self.lu = scipy.sparse.linalg.splu(pattern.system(w, gamma), **SPLU_OPTIONS)
+        self.order = pattern.order
+        self.lu = scipy.sparse.linalg.splu(
+            pattern.system(w, gamma),
+            **(SPLU_OPTIONS if self.order is None else SPLU_ORDERED_OPTIONS))
 
     def _solve(self, b: Tensor, trans: str) -> Tensor:
-        x = self.lu.solve(b.detach().cpu().numpy().astype(np.float64), trans=trans)
+        b = b.detach().cpu().numpy().astype(np.float64)
+        if self.order is None:
+            x = self.lu.solve(b, trans=trans)
+        else:  # the system was permuted symmetrically: solve in its order, then undo it
+            x = np.empty_like(b)
+            x[self.order] = self.lu.solve(b[self.order], trans=trans)
         return torch.from_numpy(x).to(self.device)
 
     def values(self, r: Tensor) -> Tensor:
