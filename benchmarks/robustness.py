@@ -9,6 +9,9 @@ selection as the preset does it), one model per training mode:
   ``tests/test_evaluate.py`` checks it);
 - ``under_attack``: the critic's PGD on the learner's live Q-network at the config's eps
   (0.05) while training: the agent acts on and learns from perturbed observations;
+- ``under_attack_clean_too``: the same training, each snapshot scored by the lower of its
+  return under that attack and clean (``dqn.select_clean_too``; the same network as
+  ``under_attack`` wherever the two scores keep the same snapshot);
 - ``sa_dqn``: clean training plus SA-DQN's hinge regulariser (``dqn.robust: sa_pgd``; Zhang
   et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults unless ``--overrides``
   sets them, e.g. ``dqn.robust_kappa=1 dqn.robust_margin=1 dqn.robust_eps_frames=25000
@@ -48,6 +51,7 @@ OBJECTIVES = ("clean_action_q", "target_cross_entropy")
 MODES = {
     "plain": ["adversary.eps=0.0"],
     "under_attack": [],
+    "under_attack_clean_too": ["dqn.select_clean_too=true"],
     "sa_dqn": ["adversary.eps=0.0", "dqn.robust=sa_pgd"],
 }
 

@@ -785,3 +785,17 @@ def test_yaml_nested_beyond_the_limit_is_a_config_error_naming_the_file(tmp_path
     with pytest.raises(ConfigError, match=r"override 'name=\[\[.*: value is not valid YAML "
                                           r"\(collections nested more than"):
         parse_config({}, ["name=" + "[" * 200 + "]" * 200])
+
+
+def test_select_clean_too_needs_an_adversary_and_a_selection():
+    """``dqn.select_clean_too`` compares the return under the training adversary with the
+    clean one: refused (one line naming the key) without an adversary or without a
+    selection; accepted under the critic."""
+    base = {"env": {"kind": "cartpole"}, "dqn": {"preset": "cartpole"}}
+    msg = _message({**base, "adversary": {"kind": "none"}}, ["dqn.select_clean_too=true"])
+    assert "dqn.select_clean_too" in msg and "adversary.kind is 'none'" in msg
+    msg = _message({**base, "adversary": {"kind": "critic"}},
+                   ["dqn.select_clean_too=true", "dqn.select_every=0"])
+    assert "select_clean_too" in msg and "select_every is 0" in msg
+    cfg = parse_config({**base, "adversary": {"kind": "critic"}}, ["dqn.select_clean_too=true"])
+    assert cfg.dqn.to_dqn_config(cfg.env).select_clean_too is True

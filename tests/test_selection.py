@@ -70,6 +70,65 @@ def test_resume_selects_the_same_snapshot(tmp_path):
                                                                   full.q_network)
 
 
+
+def test_select_clean_too_keeps_the_snapshot_with_the_best_lower_return(monkeypatch):
+    """``clean_too``: a snapshot's score is the lower of its return under the adversary and
+    clean, whichever is lower, and the kept snapshot is the best by that score (a network
+    that does well only under its attack loses to one that does well both ways)."""
+    from torch import nn
+
+    from neural_samm.rl.deep.selection import Selection
+
+    returns = {}  # (snapshot, attacked?) -> mean return, what the episodes would give
+
+    def play(q_network, actor, env_fn, adversary, episodes, seed):
+        return returns[(q_network.tag, adversary is not None)]
+
+    monkeypatch.setattr(Selection, "_play", staticmethod(play))
+    nets = []
+    for tag, attacked, clean in ((0, 500.0, 120.0), (1, 450.0, 480.0), (2, 90.0, 470.0)):
+        net = nn.Linear(1, 1)
+        net.tag = tag
+        returns[(tag, True)], returns[(tag, False)] = attacked, clean
+        nets.append(net)
+    for clean_too, scores, kept in ((False, [500.0, 450.0, 90.0], 0),
+                                    (True, [120.0, 450.0, 90.0], 1)):
+        sel = Selection()
+        for i, net in enumerate(nets):
+            sel.evaluate(net, None, None, lambda q: None, episodes=5, seed=0,
+                         frames=100 * (i + 1), clean_too=clean_too)
+        assert sel.returns == scores and sel.best_frames == 100 * (kept + 1)
+    sel = Selection()  # no adversary: the training conditions are clean, one play
+    sel.evaluate(nets[0], None, None, None, episodes=5, seed=0, frames=1, clean_too=True)
+    assert sel.returns == [120.0]
+
+
+def test_select_clean_too_in_training_scores_replay_and_training_is_untouched():
+    """``DQNConfig.select_clean_too`` under the critic adversary on the grid: the same
+    training, every score at most the attacked-only score of the same snapshot, and the
+    kept network's score is the lower of its replays under the critic and clean."""
+    from neural_samm.adversaries import make_adversary
+
+    factory = make_adversary("critic").attack_factory(grid=GRID, obs_mode="coords")
+    for seed in (0, 1):
+        cfg = _cfg(seed, select_clean_too=True)
+        res = train_dqn(_grid_env(seed), cfg, adversary=factory, progress=False)
+        alone = train_dqn(_grid_env(seed), cfg.replace(select_clean_too=False),
+                          adversary=factory, progress=False)
+        assert torch.equal(alone.losses, res.losses)
+        assert (res.eval_returns <= alone.eval_returns + 1e-9).all()
+        best = int(torch.argmax(res.eval_returns.flip(0)))
+        best = len(res.eval_returns) - 1 - best
+        assert res.selected_frames == int(res.eval_frames[best])
+        sd = seed + EVAL_SEED_OFFSET
+        env = _grid_env(seed)()
+        attacked = evaluate_policy(env.append_transform(factory(res.q_network)), res.policy,
+                                   episodes=16, seed=sd).mean_return
+        clean = evaluate_policy(_grid_env(seed)(), res.policy, episodes=16,
+                                seed=sd).mean_return
+        assert float(res.eval_returns[best]) == pytest.approx(min(attacked, clean), abs=1e-6)
+
+
 def test_select_every_must_be_whole_batches():
     with pytest.raises(ValueError, match="select_every"):
         DQNConfig.grid(select_every=100)

@@ -157,6 +157,11 @@ class DQNConfig(ConfigModel):
         "return in the training conditions and under a 10-step PGD towards the worst action "
         "at robust_eps on the live Q-network, instead of the former alone; needs robust "
         "sa_pgd and select_every > 0")
+    select_clean_too: Bool = Field(
+        False, description="score each selection snapshot (select_every) by the lower of its "
+        "return in the training conditions (under the adversary it trains against) and "
+        "clean (the same episodes without that adversary), instead of the former alone: for "
+        "training under an adversary; needs select_every > 0")
     seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
 
     @field_validator("init_random_frames", "checkpoint_every", "select_every")
@@ -214,9 +219,10 @@ class DQNConfig(ConfigModel):
                 if getattr(self, key) != default:
                     issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's regulariser "
                                        f"only; set robust: sa_pgd, or leave it at {default}")
-        if self.robust_select_under_attack and not self.select_every:
-            issues.add(("robust_select_under_attack",), "judges the selection's snapshots; "
-                       "select_every is 0 (no selection)")
+        for key in ("robust_select_under_attack", "select_clean_too"):
+            if getattr(self, key) and not self.select_every:
+                issues.add((key,), "judges the selection's snapshots; select_every is 0 (no "
+                                   "selection)")
         issues.raise_any()
         return self
 

@@ -181,6 +181,13 @@ class ExperimentConfig(ConfigModel):
         env = info.data.get("env")
         if env is not None:  # the preset's values with those set: a valid DQNConfig
             nested(DQNConfig, dqn.dqn_fields(env, seed=info.data.get("seed", 0)))
+        adversary = info.data.get("adversary")
+        if dqn.select_clean_too and adversary is not None and adversary.kind == "none":
+            issues = Issues(in_field=True)
+            issues.add(("dqn", "select_clean_too"), "compares the return under the training "
+                       "adversary with the clean one; adversary.kind is 'none' (training is "
+                       "clean): leave it out or set an adversary")
+            issues.raise_any()
         return dqn
 
 

@@ -148,7 +148,8 @@ def _checked_config(config: DQNConfig | None, resume: bool, checkpoint_dir,
 def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
     """``judge(history, logger)``: one greedy evaluation of the live network into
     ``history.selection`` (:mod:`.selection`; with ``cfg.robust_select_under_attack`` also
-    under :func:`~.selection.pgd_judge`'s attack at ``cfg.robust_eps``), or ``None`` when
+    under :func:`~.selection.pgd_judge`'s attack at ``cfg.robust_eps``, with
+    ``cfg.select_clean_too`` also without the adversary), or ``None`` when
     ``cfg.select_every`` is 0."""
     if not cfg.select_every:
         return None
@@ -158,7 +159,7 @@ def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
         mean = history.selection.evaluate(
             learner.q_network, learner.greedy, env_fn, adversary,
             episodes=cfg.select_episodes, seed=cfg.seed + EVAL_SEED_OFFSET,
-            frames=history.frames, attack=attack)
+            frames=history.frames, attack=attack, clean_too=cfg.select_clean_too)
         if logger is not None:
             logger.log_scalar("eval/return", mean, step=history.frames)
     return judge

@@ -21,6 +21,10 @@ made exact and resumable:
   network that co-adapts with the attack, as ``benchmarks/robustness.py``'s
   ``under_attack`` mode does). The paper reports its final networks; this is rl-zoo's
   best-snapshot rule applied to the robustness SA-DQN trains for;
+- with ``DQNConfig.select_clean_too`` (training under an adversary) the snapshot also plays
+  the same episodes clean, in ``env_fn()`` without the adversary, and its score is the lower
+  of the two means: a network that co-adapts with the attack it trains against (high
+  return under it, low clean) is not kept. Chosen on tune seeds (``docs/results.md``);
 - the snapshot with the highest mean return (score) is kept (ties: the later one, which has had
   more training) and is what the run returns;
 - the evaluation runs inside :func:`neural_samm.rng.isolated` (a fork of torch's RNG), in
@@ -88,13 +92,17 @@ class Selection:
     def evaluate(self, q_network: nn.Module, actor, env_fn: Callable[[], EnvBase],
                  adversary: Callable[[nn.Module], Transform] | None, *, episodes: int,
                  seed: int, frames: int,
-                 attack: Callable[[nn.Module], Transform] | None = None) -> float:
+                 attack: Callable[[nn.Module], Transform] | None = None,
+                 clean_too: bool = False) -> float:
         """Play ``episodes`` greedy episodes with ``actor`` (over ``q_network``) in
-        ``env_fn()`` under ``adversary`` and, when ``attack`` is given, the same episodes
-        (same seed) in ``env_fn()`` under ``attack`` instead; record the mean return (with
-        ``attack``: the lower of the two means) at ``frames`` and keep a copy of
-        ``q_network`` when it is the best so far; returns what it recorded."""
+        ``env_fn()`` under ``adversary``, the same episodes (same seed) in ``env_fn()``
+        clean when ``clean_too`` (and there is an ``adversary``), and under ``attack``
+        instead when it is given; record the lowest of these mean returns at ``frames`` and
+        keep a copy of ``q_network`` when it is the best so far; returns what it
+        recorded."""
         mean = self._play(q_network, actor, env_fn, adversary, episodes, seed)
+        if clean_too and adversary is not None:
+            mean = min(mean, self._play(q_network, actor, env_fn, None, episodes, seed))
         if attack is not None:
             mean = min(mean, self._play(q_network, actor, env_fn, attack, episodes, seed))
         self.frames.append(int(frames))
