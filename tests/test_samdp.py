@@ -6,6 +6,8 @@ a Monte-Carlo simulation or a hand-written construction.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import oracles as O
 import pytest
@@ -438,6 +440,39 @@ def test_successor_form_equals_dense_transitions(spec):
         assert len(listed) == len(set(listed))
         assert set(listed) == set(ref[s].nonzero()[:, 1].tolist())
 
+
+
+@pytest.mark.parametrize("spec", [dict(slip=0.1), dict(slip=0.2, terminal_goal=True),
+                                  dict(slip=0.1, perturb_radius=2)])
+def test_expected_next_value_of_a_large_problem_is_the_dense_sum(spec):
+    """Above DENSE_MAX_STATES the backup's sum_s' P(s'|s,a) V(s') is one sparse product
+    (``successor_matrix``): the same numbers as the dense sum over P(s' | s, a) and the
+    batched path's (to 1e-15 relative), on 21 x 21 grids with slips, a terminal goal and
+    radius-2 perturbation sets; an autograd ``v`` keeps the batched path."""
+    from neural_samm.samdp import expected_next_value
+    from neural_samm.samdp.operators import DENSE_MAX_STATES
+
+    m = random_grid(21, 21, 12, seed=5, **spec).build()
+    assert m.num_states > DENSE_MAX_STATES
+    gen = torch.Generator().manual_seed(1)
+    v = torch.randn(m.num_states, generator=gen, dtype=torch.float64)
+    live = (~m.terminal).view(-1, 1).to(torch.float64)
+    dense = torch.einsum("sat,t->sa", m.dense_transitions(), v) * live
+    succ, P = m.successors()
+    batched = torch.bmm(P, v[succ].unsqueeze(2)).squeeze(2)
+    got = expected_next_value(m, v)
+    assert got.shape == (m.num_states, m.num_actions) and got.dtype == torch.float64
+    assert torch.allclose(got, dense, rtol=1e-15, atol=1e-15)
+    assert torch.allclose(got, batched, rtol=1e-15, atol=1e-15)
+    w = v.clone().requires_grad_(True)
+    expected_next_value(m, w).sum().backward()  # the batched path: differentiable
+    assert torch.allclose(w.grad, (m.dense_transitions() * live.unsqueeze(2)).sum((0, 1)))
+    OPS = importlib.import_module("neural_samm.samdp.operators")
+    with pytest.MonkeyPatch.context() as mp:  # above the size bound: the batched product
+        mp.setattr(OPS, "SUCCESSOR_MATRIX_MAX_ENTRIES", P.numel() - 1)
+        fresh = random_grid(21, 21, 12, seed=5, **spec).build()
+        assert torch.equal(expected_next_value(fresh, v), batched)
+        assert fresh._successor_matrix is None
 
 def test_the_old_reward_on_spelling_warns_and_means_true_state():
     """``reward_on="true"`` (renamed ``true_state``: YAML reads an unquoted true as a

@@ -87,6 +87,7 @@ __all__ = [
     "IMPROVEMENT_BACKUPS",
     "REWARD_ON",
     "REWARD_ON_RENAMED",
+    "SUCCESSOR_MATRIX_MAX_ENTRIES",
     "FeatureExpectations",
     "PolicyValues",
     "SparsePattern",
@@ -210,9 +211,27 @@ def effective_reward(samdp: TabularSAMDP, reward: Tensor, kernel: PerturbationKe
     return kernel.believe(reward) if reward_on == "believed" else reward
 
 
+#: the largest successor table ``[S, A, K]`` whose backups go through one cached sparse
+#: matrix (:func:`expected_next_value`; about 200 MB at this size); larger problems (the
+#: 10^6- and 10^7-state benchmarks) keep the batched product and its memory
+SUCCESSOR_MATRIX_MAX_ENTRIES = 1 << 24
+
+
 def expected_next_value(samdp: TabularSAMDP, v: Tensor) -> Tensor:
-    """``[S, A]``: sum_{s'} P(s' | s, a) V(s'), zero from terminal states."""
+    """``[S, A]``: sum_{s'} P(s' | s, a) V(s'), zero from terminal states.
+
+    Above :data:`DENSE_MAX_STATES` states and up to :data:`SUCCESSOR_MATRIX_MAX_ENTRIES`
+    table entries, for a float64 ``v [S]`` on the CPU outside autograd, one product with
+    :meth:`~neural_samm.samdp.TabularSAMDP.successor_matrix` (scipy's CSR kernel): on a
+    100 x 100 grid 0.28-0.34 ms where torch's batched product of K-vectors took 1.75-1.9 ms
+    (the sweeps of value iteration and every Q of the inner solvers call this). Otherwise,
+    and on other devices, that batched product."""
     succ, P = samdp.successors()
+    if (DENSE_MAX_STATES < samdp.num_states and P.numel() <= SUCCESSOR_MATRIX_MAX_ENTRIES
+            and v.dim() == 1 and v.device.type == "cpu" and v.dtype == torch.float64
+            and not v.requires_grad):
+        out = samdp.successor_matrix() @ v.numpy()
+        return torch.from_numpy(out).view(samdp.num_states, samdp.num_actions)
     return torch.bmm(P, v[succ].unsqueeze(2)).squeeze(2)
 
 

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
 import torch
 from torch import Tensor
 
@@ -83,6 +84,8 @@ class TabularSAMDP:
     perturb_mask: Tensor
     terminal: Tensor = field(default=None)  # type: ignore[assignment]
     _successors: tuple[Tensor, Tensor] | None = field(default=None, init=False, repr=False)
+    _successor_matrix: scipy.sparse.csr_matrix | None = field(default=None, init=False,
+                                                              repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "prob", _as_float64(self.prob, "prob"))
@@ -236,6 +239,21 @@ class TabularSAMDP:
             P.scatter_add_(2, rank.view(S, A, M), self.prob * live)
             object.__setattr__(self, "_successors", (succ, P))
         return self._successors
+
+    def successor_matrix(self) -> scipy.sparse.csr_matrix:
+        """:meth:`successors` as one sparse matrix ``[S * A, S]`` on the CPU (cached): row
+        ``s * A + a`` holds P(. | s, a), zero from terminal states, its entries in the order
+        of ``succ[s]``. A product with it is the backup's sum_s' P(s' | s, a) V(s') for every
+        (s, a) at once (:func:`~neural_samm.samdp.operators.expected_next_value`)."""
+        if self._successor_matrix is None:
+            succ, P = (t.cpu() for t in self.successors())
+            S, A, K = P.shape
+            cols = succ.unsqueeze(1).expand(S, A, K).reshape(-1).numpy().astype(np.int32)
+            indptr = np.arange(0, S * A * K + 1, K, dtype=np.int32)
+            matrix = scipy.sparse.csr_matrix((P.reshape(-1).numpy(), cols, indptr),
+                                             shape=(S * A, S))
+            object.__setattr__(self, "_successor_matrix", matrix)
+        return self._successor_matrix
 
     def dense_transitions(self) -> Tensor:
         """``[S, A, S]`` dense P(s' | s, a) (small S only; used by test oracles)."""
