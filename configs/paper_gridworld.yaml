@@ -140,3 +140,4 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   robust_margin: null
   robust_eps_frames: null
   robust_select_under_attack: null
+  select_clean_too: null

@@ -43,6 +43,7 @@ dqn:
   robust_margin: 0.0
   robust_eps_frames: 0
   robust_select_under_attack: false
+  select_clean_too: false
   seed: 0
 metrics:
   frames: 50176

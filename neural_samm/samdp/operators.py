@@ -289,7 +289,7 @@ class Sweeper:
 #: symmetric minimum-degree ordering, no pivoting off the diagonal, panels of two columns
 #: (SuperLU's default is 10; chosen on tune matrices, the factorisation of the best response
 #: on 24 x 24 and 32 x 32 tune layouts, a 316 x 316 grid and 3000 states with 4 random
-#: successors: 2 was faster than the default on all four, by 8-35%; 1 was faster on the
+#: successors: 2 was faster than the default on all four, by 6-27%; 1 was faster on the
 #: grids up to 32 x 32 but 32% slower on the random MDP)
 SPLU_OPTIONS = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0, "panel_size": 2,
                 "options": {"SymmetricMode": True}}

@@ -24,7 +24,8 @@ made exact and resumable:
 - with ``DQNConfig.select_clean_too`` (training under an adversary) the snapshot also plays
   the same episodes clean, in ``env_fn()`` without the adversary, and its score is the lower
   of the two means: a network that co-adapts with the attack it trains against (high
-  return under it, low clean) is not kept. Chosen on tune seeds (``docs/results.md``);
+  return under it, low clean) is not kept. Off by default: on CartPole it raised the clean
+  return and lowered the return under the attack (``docs/results.md``);
 - the snapshot with the highest mean return (score) is kept (ties: the later one, which has had
   more training) and is what the run returns;
 - the evaluation runs inside :func:`neural_samm.rng.isolated` (a fork of torch's RNG), in
