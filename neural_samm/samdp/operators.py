@@ -319,23 +319,22 @@ class SparsePattern:
     def __init__(self, succ: Tensor, *, ordered: bool = False):
         S, K = succ.shape
         diag = np.arange(S, dtype=np.int64)
-        self._rows = np.concatenate([np.repeat(diag, K), diag])
-        self._cols = np.concatenate([succ.cpu().numpy().reshape(-1).astype(np.int64), diag])
+        rows = np.concatenate([np.repeat(diag, K), diag])
+        cols = np.concatenate([succ.cpu().numpy().reshape(-1).astype(np.int64), diag])
         self._ones = np.ones(S)
         self.shape = (S, K)
         self.order: np.ndarray | None = None
-        self._layout(diag)
+        self._layout(rows, cols)
         if ordered:
             # any values on the structure do (a discount of 0.5 / K keeps the diagonal nonzero)
             probe = self.system(torch.ones(S, K, dtype=torch.float64), 0.5 / K)
             order = np.argsort(scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS).perm_c)
-            self._layout(np.argsort(order))
+            position = np.argsort(order)  # state i sits at row and column position[i]
+            self._layout(position[rows], position[cols])
             self.order = order
 
-    def _layout(self, position: np.ndarray) -> None:
-        # state i sits at row and column position[i] of the matrix
+    def _layout(self, rows: np.ndarray, cols: np.ndarray) -> None:
         S = self.shape[0]
-        rows, cols = position[self._rows], position[self._cols]
         keys, self._where = np.unique(cols * S + rows, return_inverse=True)  # column-major
         self._indices = (keys % S).astype(np.int32)
         self._indptr = np.searchsorted(keys // S, np.arange(S + 1)).astype(np.int32)
