@@ -43,6 +43,7 @@ Run from the repository root (one JSON object on stdout, progress on stderr)::
 
     .venv/bin/python benchmarks/dqn.py            # ~5 min on 2 cores
     .venv/bin/python benchmarks/dqn.py --quick    # 5k CartPole frames, 5k grid frames
+    .venv/bin/python benchmarks/dqn.py --skip-sb3 --cases grid_torchrl,grid_torchrl_critic
 """
 
 from __future__ import annotations
@@ -177,6 +178,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--skip-sb3", action="store_true")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--cases", help="comma-separated case names to run (default: all; "
+                        "e.g. grid_torchrl,grid_torchrl_critic)")
     parser.add_argument("--out", help="also write the JSON to this file")
     args = parser.parse_args()
     if args.quick:
@@ -216,6 +219,13 @@ def main() -> None:
         cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(args.frames, 1)
         if not args.quick:
             cases[f"cartpole_sb3_{n}env"] = lambda: run_sb3_cartpole(args.frames, n)
+    if args.cases:
+        wanted = [c for c in args.cases.split(",") if c]
+        unknown = [c for c in wanted if c not in cases]
+        if unknown:
+            parser.error(f"--cases: unknown {', '.join(unknown)}; allowed: "
+                         f"{', '.join(cases)}")
+        cases = {k: cases[k] for k in wanted}
     runs: dict[str, list[dict]] = {k: [] for k in cases}
     for rep in range(args.repeats):
         for name, fn in cases.items():

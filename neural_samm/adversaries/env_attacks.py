@@ -46,6 +46,7 @@ from ..devices import module_device
 from ..rng import resolve
 from ..samdp import OBSERVATION_MODES, GridWorld, PerturbationKernel
 from ._select import first_best
+from ._snapshot import ParameterSnapshot
 
 __all__ = [
     "CRITIC_TIE_TOL",
@@ -215,8 +216,7 @@ class GridAttack(EnvAttack):
         if flat.numel() and (flat.min() < 0 or flat.max() >= self.num_states):
             raise ValueError(f"{type(self).__name__}: state indices must be in "
                              f"[0, {self.num_states}); got {flat.min()}..{flat.max()}")
-        shown = self.shown_states(flat)
-        self.check_in_set(flat, shown)
+        shown = self.checked_shown_states(flat)
         obs_hat = self.observe(shown)
         if obs_hat.numel() != observation.numel():
             raise ValueError(
@@ -225,6 +225,14 @@ class GridAttack(EnvAttack):
                 f"{tuple(state.shape)}; is the environment's obs_mode {self.obs_mode!r}?")
         obs_hat = obs_hat.reshape(observation.shape).to(observation.dtype)
         return Perturbation(obs_hat, shown.reshape(state.shape))
+
+    def checked_shown_states(self, state: Tensor) -> Tensor:
+        """:meth:`shown_states`, each checked to lie in B(s) (:meth:`check_in_set`);
+        subclasses that look shown states up in a table checked when it was built skip the
+        per-call check."""
+        shown = self.shown_states(state)
+        self.check_in_set(state, shown)
+        return shown
 
     def check_in_set(self, state: Tensor, shown: Tensor) -> None:
         """Raise :class:`RuntimeError` unless ``shown[i]`` is in B(``state[i]``)."""
@@ -364,10 +372,20 @@ class CriticAttack(GridAttack):
       a*(s_hat) = argmax_a Q(obs(s_hat), a), the value at the true state of the action the
       shown state makes the greedy agent take.
 
-    The Q-network is called at every perturbation, so it reads the live weights of a
-    learner (a DQN attacked by its own critic). Scores are compared in float64 with a
-    relative tie tolerance ``CRITIC_TIE_TOL``; ties go to the first entry of B(s), which is
-    s itself (no perturbation unless it lowers the score).
+    It reads the live weights of a learner (a DQN attacked by its own critic). Scores are
+    compared in float64 with a relative tie tolerance ``CRITIC_TIE_TOL``; ties go to the
+    first entry of B(s), which is s itself (no perturbation unless it lowers the score).
+
+    When a call scores all S states anyway (S <= N * |B(s)| for a batch of N: the grid's
+    case) and ``q_network`` is an ``nn.Module``, the choice at every state is kept with a
+    copy of the network's parameters (:class:`~._snapshot.ParameterSnapshot`, compared
+    value for value) and looked up while they stay equal (``cache``). The shown states are
+    bit for bit those of scoring again (a state's choice is a function of the one forward
+    pass over all S states, which the same weights repeat exactly), and DQN's network is
+    fixed between training phases, so one forward pass serves a whole collection batch
+    instead of one per step (on the grid preset one call went from ~0.9 ms to ~0.24 ms;
+    ``docs/results.md``). ``cache=False`` scores at every call: for a network whose output
+    is random by itself (dropout in training mode).
 
     Args:
         q_network: callable ``[..., *obs] -> [..., A]`` (an ``nn.Module``).
@@ -375,6 +393,7 @@ class CriticAttack(GridAttack):
         mode: ``"value"`` or ``"q"``.
         seed, generator: see :class:`GridAttack` (critic ties are broken deterministically;
             the generator is kept for the interface).
+        cache: reuse the choices while the network's parameters are unchanged (above).
 
     Cost: one forward pass over ``min(S, N * J)`` observations per call (all S states when
     that is smaller than the N * J candidates of a batch of N).
@@ -384,12 +403,17 @@ class CriticAttack(GridAttack):
 
     def __init__(self, q_network: nn.Module, grid: GridWorld, obs_mode: str, *,
                  mode: str = "value", seed: int | None = None,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, cache: bool = True):
         super().__init__(grid, obs_mode, seed=seed, generator=generator)
         if mode not in ("value", "q"):
             raise ValueError(f"CriticAttack mode must be value or q; got {mode!r}")
+        if not isinstance(cache, bool):
+            raise ValueError(f"CriticAttack cache must be a bool; got {cache!r}")
         self.q_network = check_q_network(q_network)
         self.mode = mode
+        self.cache = cache
+        #: (snapshot of the network, device, shown state at every state) of the last table
+        self._table: tuple[ParameterSnapshot, torch.device, Tensor] | None = None
 
     @torch.no_grad()
     def q_values(self, states: Tensor) -> Tensor:
@@ -405,9 +429,39 @@ class CriticAttack(GridAttack):
         return self.q_values(states).max(-1).values
 
     def shown_states(self, state: Tensor) -> Tensor:
+        return self._shown(state)[0]
+
+    def checked_shown_states(self, state: Tensor) -> Tensor:
+        shown, checked = self._shown(state)
+        if not checked:
+            self.check_in_set(state, shown)
+        return shown
+
+    def _shown(self, state: Tensor) -> tuple[Tensor, bool]:
+        """``(shown [N], whether it was looked up in a table checked in B(s))``."""
+        table = self.num_states <= state.numel() * self.perturb_set.shape[1]
+        if table and self.cache and isinstance(self.q_network, _OnItsDevice):
+            return self._cached_table(self.q_network.module, state.device)[state], True
+        return self._choose(state, table), False
+
+    def _cached_table(self, module: nn.Module, device: torch.device) -> Tensor:
+        """``[S]``: the state shown at every state under ``module``'s current parameters,
+        checked in B(s); recomputed only when they differ from the last table's."""
+        if self._table is not None:
+            snapshot, where, shown = self._table
+            if where == device and snapshot.matches(module):
+                return shown
+        states = torch.arange(self.num_states, device=device)
+        shown = self._choose(states, True)
+        self.check_in_set(states, shown)
+        self._table = (ParameterSnapshot(module), device, shown)
+        return shown
+
+    def _choose(self, state: Tensor, table: bool) -> Tensor:
+        """``[N]``: the lowest-scoring entry of B(s) at each state, scoring all S states in
+        one forward pass (``table``) or only the candidates."""
         ps = self._on("perturb_set", state.device)[state]  # [N, J]
         pm = self._on("perturb_mask", state.device)[state]
-        table = self.num_states <= ps.numel()  # score all S states once, then gather
         if self.mode == "value":
             if table:
                 score = self.values(torch.arange(self.num_states, device=state.device))[ps]
