@@ -37,7 +37,7 @@ __all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "MAX_BUFFER_BYTES",
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
 LOSS_FUNCTIONS: tuple[str, ...] = get_args(LossFunction)
-Robust = Literal["none", "sa_pgd"]
+Robust = Literal["none", "sa_pgd", "sa_set"]
 ROBUST_KINDS: tuple[str, ...] = get_args(Robust)
 TargetUpdate = Literal["hard", "soft"]
 TARGET_UPDATES: tuple[str, ...] = get_args(TargetUpdate)
@@ -139,7 +139,9 @@ class DQNConfig(ConfigModel):
                                                            "(select_every)")
     robust: Robust = Field("none", description="robust training: sa_pgd adds SA-DQN's hinge "
                            "on the greedy action's Q-margin over the eps-ball (Zhang et al. "
-                           "2020), maximised by PGD (continuous observations)")
+                           "2020), maximised by PGD (continuous observations); sa_set the same "
+                           "hinge over a grid's perturbation sets B(s), maximised exactly "
+                           "(grids; robust_eps and robust_pgd_steps unused)")
     robust_kappa: Float = Field(0.1, ge=0, description="weight of the SA-DQN regulariser")
     robust_eps: Float = Field(0.05, ge=0, description="L-inf radius of the regulariser's ball "
                                                       "(raw observation units)")
@@ -214,11 +216,12 @@ class DQNConfig(ConfigModel):
             issues.add(("frames",), f"{self.frames} frames train on {work:,} minibatch samples "
                        f"(updates_per_batch x batch_size per batch); at most "
                        f"{MAX_TRAINED_SAMPLES:,} (about a day)")
-        if self.robust == "none":
+        if self.robust != "sa_pgd":
             for key, default in (("robust_eps_frames", 0), ("robust_select_under_attack", False)):
                 if getattr(self, key) != default:
-                    issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's regulariser "
-                                       f"only; set robust: sa_pgd, or leave it at {default}")
+                    issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's PGD "
+                                       f"regulariser only (robust: sa_pgd; robust is "
+                                       f"{self.robust}); leave it at {default}")
         for key in ("robust_select_under_attack", "select_clean_too"):
             if getattr(self, key) and not self.select_every:
                 issues.add((key,), "judges the selection's snapshots; select_every is 0 (no "

@@ -353,10 +353,15 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
                            "state (GridEnv pays R(s_t)); set env.reward_on: true_state so the "
                            "tabular IRL that starts from it models the same reward"], cfg.name)
     dqn_cfg = _dqn_config(cfg)
-    if cfg.env.kind != "cartpole" and dqn_cfg.robust != "none":
-        raise ConfigError([f"dqn.robust: {dqn_cfg.robust} perturbs continuous observations "
-                           "inside an L-inf ball; a grid's attacks choose within B(s) "
-                           f"(env.kind {cfg.env.kind}: use robust: none)"], cfg.name)
+    if cfg.env.kind != "cartpole" and dqn_cfg.robust == "sa_pgd":
+        raise ConfigError(["dqn.robust: sa_pgd perturbs continuous observations inside an "
+                           "L-inf ball; a grid's attacks choose within B(s) (env.kind "
+                           f"{cfg.env.kind}: use robust: sa_set, the hinge over B(s), or "
+                           "none)"], cfg.name)
+    if cfg.env.kind == "cartpole" and dqn_cfg.robust == "sa_set":
+        raise ConfigError(["dqn.robust: sa_set takes the hinge over a grid's perturbation "
+                           "sets B(s); CartPole's observations are continuous (use robust: "
+                           "sa_pgd)"], cfg.name)
     device = run_device(cfg)  # the networks and replay buffer; the envs step on the CPU
     problem = None if cfg.env.kind == "cartpole" else build_problem(cfg, device="cpu")
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:

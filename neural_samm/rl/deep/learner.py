@@ -28,7 +28,7 @@ from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
-from .robust import ramped_eps, sa_regulariser
+from .robust import ramped_eps, sa_regulariser, set_regulariser
 from .td_loss import TDLoss
 
 __all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make_target_update",
@@ -55,7 +55,8 @@ class Learner:
     write), whose loss ``td_loss`` computes on plain tensors (:class:`~.td_loss.TDLoss`);
     ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps and the
     gradient clipping sees); ``adversary_rngs`` are the adversary's generators, whose
-    states go into checkpoints."""
+    states go into checkpoints; ``robust_sets`` are the grid's tables the ``sa_set``
+    regulariser reads (every state's observation, B(s) and its mask; ``None`` otherwise)."""
 
     env: EnvBase
     n_envs: int
@@ -73,10 +74,13 @@ class Learner:
     target_update: FusedSoftUpdate | HardUpdate
     buffer: TensorDictReplayBuffer
     adversary_rngs: list[torch.Generator]
+    robust_sets: tuple[Tensor, Tensor, Tensor] | None = None
 
     def remember(self, data: TensorDictBase) -> None:
-        """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads)."""
-        self.buffer.extend(data.select(*_BUFFER_KEYS).reshape(-1))
+        """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads,
+        and the true state for the ``sa_set`` regulariser)."""
+        keys = _BUFFER_KEYS if self.robust_sets is None else (*_BUFFER_KEYS, "state")
+        self.buffer.extend(data.select(*keys).reshape(-1))
 
 
 def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
@@ -119,13 +123,31 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
     optimizer = torch.optim.Adam(params, lr=cfg.lr, fused=device.type in ("cpu", "cuda"))
     target_update = make_target_update(loss, cfg)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
+    robust_sets = _grid_sets(env, device) if cfg.robust == "sa_set" else None
     return Learner(env=env, n_envs=n_envs, action_spec=action_spec, device=device,
                    q_network=q_network, actor=actor, egreedy=egreedy,
                    explore=explore_module(q_network, egreedy, spec),
                    greedy=greedy_module(q_network, spec), loss=loss,
                    td_loss=TDLoss(loss, q_network), params=params,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
-                   adversary_rngs=adversary_rngs)
+                   adversary_rngs=adversary_rngs, robust_sets=robust_sets)
+
+
+def _grid_sets(env: EnvBase, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """Every state's observation ``[S, *obs]`` (the env's ``obs_mode``), B(s) ``[S, J]`` and
+    its mask, on ``device``: what :func:`~.robust.set_regulariser` reads. The env (or the
+    env under its transforms) must be a grid env with ``grid`` and ``obs_mode``."""
+    base = getattr(env, "base_env", env)
+    grid, obs_mode = getattr(base, "grid", None), getattr(base, "obs_mode", None)
+    if grid is None or obs_mode is None or "state" not in env.observation_spec.keys():
+        raise ValueError("robust='sa_set' takes SA-DQN's hinge over a grid's perturbation "
+                         "sets B(s): it needs a grid env (GridEnv, which reports 'state'); "
+                         f"got {type(base).__name__} (use robust='sa_pgd' for continuous "
+                         "observations)")
+    samdp = grid.build()
+    observations = grid.observe(torch.arange(samdp.num_states), obs_mode)
+    return (observations.to(device), samdp.perturb_set.to(device),
+            samdp.perturb_mask.to(device))
 
 
 def _checked_env(env: object, cfg: DQNConfig) -> EnvBase:
@@ -200,7 +222,8 @@ def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> 
     """``updates_per_batch`` Adam steps on the DQN TD loss (Mnih et al. 2015; DQNLoss's,
     computed by :class:`~.td_loss.TDLoss`; with ``cfg.robust == "sa_pgd"`` plus SA-DQN's
     regulariser, :mod:`.robust`, at the radius :func:`~.robust.ramped_eps` gives after
-    ``frames`` collected frames; ``None``: the full ``robust_eps``), each followed by the
+    ``frames`` collected frames; ``None``: the full ``robust_eps``; with ``"sa_set"`` plus
+    the same hinge over the grid's B(s), :func:`~.robust.set_regulariser`), each followed by the
     target updater's ``step()``; returns the mean loss. One sampling call draws all the
     minibatches (the buffer does not change in between, so the distribution is that of one
     call per update); they are read as plain tensors once, then split."""
@@ -209,11 +232,18 @@ def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> 
     total = torch.zeros(())
     robust_eps = (cfg.robust_eps if frames is None
                   else ramped_eps(cfg.robust_eps, cfg.robust_eps_frames, frames))
-    for obs, action, next_obs, reward, terminated in zip(*columns, strict=True):
+    states = (big.get("state").split(cfg.batch_size) if cfg.robust == "sa_set"
+              else [None] * len(columns[0]))
+    for obs, action, next_obs, reward, terminated, state in zip(*columns, states,
+                                                                strict=True):
         loss = learner.td_loss(obs, action, next_obs, reward, terminated)
         if cfg.robust == "sa_pgd":  # SA-DQN: the TD loss plus kappa * the margin hinge
             loss = loss + cfg.robust_kappa * sa_regulariser(
                 learner.q_network, obs, eps=robust_eps, steps=cfg.robust_pgd_steps,
+                margin=cfg.robust_margin)
+        elif cfg.robust == "sa_set":  # the same hinge, maximised exactly over B(s)
+            loss = loss + cfg.robust_kappa * set_regulariser(
+                learner.q_network, state.reshape(-1), *learner.robust_sets,
                 margin=cfg.robust_margin)
         learner.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -20,6 +20,10 @@ greedy action's Q-margin up to ``c`` rather than only penalising flips. That is
 its reference code) also grows the radius linearly from 0 to the target over part of
 training; :func:`ramped_eps` is that schedule (``DQNConfig.robust_eps_frames``).
 
+On a grid the adversary chooses within the perturbation sets B(s) instead of a ball, and
+:func:`set_regulariser` (``DQNConfig.robust == "sa_set"``) takes the same hinge with the
+inner maximum over B(s) computed exactly by enumeration.
+
 Why hand-written: TorchRL has no adversarial regulariser for value losses; the PGD here is
 the ten lines it needs, on the Q-network directly.
 """
@@ -29,7 +33,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-__all__ = ["margin_gap", "margin_violation", "ramped_eps", "sa_regulariser"]
+__all__ = ["margin_gap", "margin_violation", "ramped_eps", "sa_regulariser",
+           "set_regulariser"]
 
 
 def margin_gap(q: Tensor, greedy: Tensor) -> Tensor:
@@ -74,3 +79,34 @@ def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int 
         with torch.no_grad():
             x = torch.clamp(x + step * grad.sign(), obs - eps, obs + eps)
     return margin_violation(q_network(x.detach()), greedy, margin).mean()
+
+
+def set_regulariser(q_network: nn.Module, state: Tensor, observations: Tensor,
+                    perturb_set: Tensor, perturb_mask: Tensor, *, margin: float = 0.0
+                    ) -> Tensor:
+    """The SA-DQN hinge over a grid's perturbation sets B(s) instead of an eps-ball
+    (``DQNConfig.robust == "sa_set"``), with the inner maximum taken exactly:
+
+        R(theta) = mean_s max_{s_hat in B(s)} relu(max_{a != a*} Q(o(s_hat), a)
+                                                    - Q(o(s_hat), a*) + margin),
+
+    a*(s) = argmax_a Q(o(s), a) at the clean observation o(s). On a grid the adversary
+    chooses within B(s) (the paper's set-up, Appendix B.2), so B(s) is the set SA-DQN's
+    robustness certificate has to cover; its few candidates are enumerated (one forward
+    pass over ``[B, |B(s)|]`` observations), where the ball needs PGD. The gradient flows
+    through the worst candidate's Q-values (the maximiser is held fixed, as in the paper).
+
+    Args:
+        q_network: ``[..., *obs] -> [..., A]``.
+        state: ``[B]`` long true states of the minibatch.
+        observations: ``[S, *obs]`` every state's observation (the env's ``obs_mode``).
+        perturb_set, perturb_mask: ``[S, J]`` B(s) padded, and which entries are real.
+        margin: the hinge constant c (module docs).
+    """
+    cand = perturb_set[state]  # [B, J]
+    with torch.no_grad():
+        greedy = q_network(observations[state]).argmax(-1)  # [B]
+    q = q_network(observations[cand])  # [B, J, A]
+    violation = margin_violation(q, greedy.unsqueeze(1).expand(cand.shape), margin)
+    # relu >= 0, and B(s) always holds s itself: padding entries at 0 leave the max alone
+    return violation.masked_fill(~perturb_mask[state], 0.0).max(1).values.mean()
