@@ -15,11 +15,12 @@ class ParameterSnapshot:
     module has changed since.
 
     Compared value for value (``torch.equal``), not by the tensors' version counters: fused
-    optimizers (``torch.optim.Adam(fused=True)``, what the DQN loop runs) and writes through
-    ``.data`` change parameters without bumping ``Tensor._version``, so a version-keyed cache
-    would go stale. An equal snapshot means the same function for any module whose output
-    depends only on its input, parameters, buffers and modes (not, e.g., dropout in training
-    mode: such a module has to be called every time).
+    optimizers (``torch.optim.Adam(fused=True)``, what the DQN loop runs; measured on torch
+    2.13, CPU) and writes through ``.data`` change parameters without bumping
+    ``Tensor._version``, so a version-keyed cache would go stale. An equal snapshot means
+    the same function for any module whose output depends only on its input, parameters,
+    buffers and modes (not, e.g., dropout in training mode: such a module has to be called
+    every time).
 
     Args:
         module: the module to copy.
