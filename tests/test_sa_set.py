@@ -31,8 +31,8 @@ def test_the_set_hinge_is_the_brute_force_maximum_over_b_of_s(seed, margin):
     with torch.no_grad():
         net.weight.copy_(q_table.T)
     state = torch.randint(samdp.num_states, (40,), generator=g)
-    got = set_regulariser(net, state, obs, samdp.perturb_set, samdp.perturb_mask,
-                          margin=margin)
+    got = set_regulariser(net, state, obs.__getitem__, samdp.perturb_set,
+                          samdp.perturb_mask, margin=margin)
     q = q_table.double().tolist()
     total = 0.0
     for s in state.tolist():
@@ -54,7 +54,7 @@ def test_the_set_hinge_is_zero_when_no_shown_state_flips_the_action_and_has_a_gr
         net.weight.zero_()
         net.weight[2] = 1.0
     state = torch.arange(S)
-    args = (state, obs, samdp.perturb_set, samdp.perturb_mask)
+    args = (state, obs.__getitem__, samdp.perturb_set, samdp.perturb_mask)
     assert float(set_regulariser(net, *args)) == 0.0
     # with margin 2 every member falls short by 1: the hinge is 1 and pushes the gap
     r = set_regulariser(net, *args, margin=2.0)
@@ -99,7 +99,31 @@ def test_sa_set_changes_training_and_lowers_the_hinge(seed):
 
     def hinge(net):
         with torch.no_grad():
-            return float(set_regulariser(net, torch.arange(samdp.num_states), obs,
-                                         samdp.perturb_set, samdp.perturb_mask))
+            return float(set_regulariser(net, torch.arange(samdp.num_states),
+                                         obs.__getitem__, samdp.perturb_set,
+                                         samdp.perturb_mask))
 
     assert hinge(robust.q_network) < hinge(plain.q_network)
+
+
+@pytest.mark.parametrize("mode", ["coords", "one_hot", "image"])
+def test_the_regulariser_observes_states_as_the_grid_does_with_and_without_a_table(
+        monkeypatch, mode):
+    from neural_samm.rl.deep import learner
+
+    grid = paper_grid()
+    env = GridEnv(grid, batch_size=(4,), obs_mode=mode)
+    states = torch.randint(grid.num_states, (7, 5), generator=torch.Generator().manual_seed(3))
+    with_table, ps, pm = learner._grid_sets(env, torch.device("cpu"))
+    monkeypatch.setattr(learner, "OBS_TABLE_MAX", 1)  # every grid above it: no table
+    without, ps2, pm2 = learner._grid_sets(env, torch.device("cpu"))
+    expected = grid.observe(states, mode)
+    assert torch.equal(with_table(states), expected)
+    assert torch.equal(without(states), expected)
+    samdp = grid.build()
+    for got in (ps, ps2):
+        assert torch.equal(got, samdp.perturb_set)
+    for got in (pm, pm2):
+        assert torch.equal(got, samdp.perturb_mask)
+    assert grid.observation_table(mode, limit=1) is None
+    assert torch.equal(grid.observation_table(mode), grid.observe(torch.arange(25), mode))

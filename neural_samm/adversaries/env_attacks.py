@@ -168,11 +168,8 @@ class GridAttack(EnvAttack):
         self.perturb_set = samdp.perturb_set  # [S, J]
         self.perturb_mask = samdp.perturb_mask  # [S, J]
         self.generator = attack_generator(seed, generator)
-        per_state = grid.observe(torch.zeros((), dtype=torch.long), obs_mode).numel()
         #: every state's observation (``None`` above ``OBS_TABLE_MAX`` entries): :meth:`observe`
-        self.observation_table = (
-            grid.observe(torch.arange(self.num_states), obs_mode)
-            if self.num_states * max(1, per_state) <= OBS_TABLE_MAX else None)
+        self.observation_table = grid.observation_table(obs_mode, limit=OBS_TABLE_MAX)
         self._cache: dict[tuple[str, torch.device], Tensor] = {}
 
     def _on(self, name: str, device: torch.device) -> Tensor:

@@ -182,6 +182,16 @@ class GridWorld:
         raise ValueError(f"observation mode must be one of {', '.join(OBSERVATION_MODES)}; "
                          f"got {mode!r}")
 
+    def observation_table(self, mode: str = "coords", *, limit: int | None = None
+                          ) -> Tensor | None:
+        """Every state's observation, ``observe(arange(S), mode)`` (``[S, *obs]``), or
+        ``None`` when it would hold more than ``limit`` entries (one-hot or image
+        observations of a large grid: the caller then observes the states it needs)."""
+        per_state = self.observe(torch.zeros((), dtype=torch.long), mode).numel()
+        if limit is not None and self.num_states * max(1, per_state) > limit:
+            return None
+        return self.observe(torch.arange(self.num_states), mode)
+
     # ---------------------------------------------------------------- build
     def _shift(self, rc: Tensor, dr: int, dc: int) -> Tensor:
         r = (rc[:, 0] + dr).clamp(0, self.rows - 1)

@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase, Transform
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
+from ...adversaries.env_attacks import OBS_TABLE_MAX
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
@@ -55,8 +56,8 @@ class Learner:
     write), whose loss ``td_loss`` computes on plain tensors (:class:`~.td_loss.TDLoss`);
     ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps and the
     gradient clipping sees); ``adversary_rngs`` are the adversary's generators, whose
-    states go into checkpoints; ``robust_sets`` are the grid's tables the ``sa_set``
-    regulariser reads (every state's observation, B(s) and its mask; ``None`` otherwise)."""
+    states go into checkpoints; ``robust_sets`` is what the ``sa_set`` regulariser reads
+    (the grid's observation of states, B(s) and its mask; ``None`` otherwise)."""
 
     env: EnvBase
     n_envs: int
@@ -74,7 +75,7 @@ class Learner:
     target_update: FusedSoftUpdate | HardUpdate
     buffer: TensorDictReplayBuffer
     adversary_rngs: list[torch.Generator]
-    robust_sets: tuple[Tensor, Tensor, Tensor] | None = None
+    robust_sets: tuple[Callable[[Tensor], Tensor], Tensor, Tensor] | None = None
 
     def remember(self, data: TensorDictBase) -> None:
         """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads,
@@ -133,10 +134,13 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                    adversary_rngs=adversary_rngs, robust_sets=robust_sets)
 
 
-def _grid_sets(env: EnvBase, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-    """Every state's observation ``[S, *obs]`` (the env's ``obs_mode``), B(s) ``[S, J]`` and
-    its mask, on ``device``: what :func:`~.robust.set_regulariser` reads. The env (or the
-    env under its transforms) must be a grid env with ``grid`` and ``obs_mode``."""
+def _grid_sets(env: EnvBase, device: torch.device
+               ) -> tuple[Callable[[Tensor], Tensor], Tensor, Tensor]:
+    """The observation of states (the env's ``obs_mode``, looked up in the grid's
+    observation table where it holds at most ``OBS_TABLE_MAX`` entries, as the grid attacks
+    do), B(s) ``[S, J]`` and its mask, on ``device``: what :func:`~.robust.set_regulariser`
+    reads. The env (or the env under its transforms) must be a grid env with ``grid`` and
+    ``obs_mode``."""
     base = getattr(env, "base_env", env)
     grid, obs_mode = getattr(base, "grid", None), getattr(base, "obs_mode", None)
     if grid is None or obs_mode is None or "state" not in env.observation_spec.keys():
@@ -145,9 +149,13 @@ def _grid_sets(env: EnvBase, device: torch.device) -> tuple[Tensor, Tensor, Tens
                          f"got {type(base).__name__} (use robust='sa_pgd' for continuous "
                          "observations)")
     samdp = grid.build()
-    observations = grid.observe(torch.arange(samdp.num_states), obs_mode)
-    return (observations.to(device), samdp.perturb_set.to(device),
-            samdp.perturb_mask.to(device))
+    table = grid.observation_table(obs_mode, limit=OBS_TABLE_MAX)
+    if table is not None:
+        observe = table.to(device).__getitem__
+    else:
+        def observe(states: Tensor) -> Tensor:
+            return grid.observe(states, obs_mode).to(device)
+    return observe, samdp.perturb_set.to(device), samdp.perturb_mask.to(device)
 
 
 def _checked_env(env: object, cfg: DQNConfig) -> EnvBase:

@@ -30,6 +30,8 @@ the ten lines it needs, on the Q-network directly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 
@@ -81,7 +83,7 @@ def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int 
     return margin_violation(q_network(x.detach()), greedy, margin).mean()
 
 
-def set_regulariser(q_network: nn.Module, state: Tensor, observations: Tensor,
+def set_regulariser(q_network: nn.Module, state: Tensor, observe: Callable[[Tensor], Tensor],
                     perturb_set: Tensor, perturb_mask: Tensor, *, margin: float = 0.0
                     ) -> Tensor:
     """The SA-DQN hinge over a grid's perturbation sets B(s) instead of an eps-ball
@@ -99,14 +101,15 @@ def set_regulariser(q_network: nn.Module, state: Tensor, observations: Tensor,
     Args:
         q_network: ``[..., *obs] -> [..., A]``.
         state: ``[B]`` long true states of the minibatch.
-        observations: ``[S, *obs]`` every state's observation (the env's ``obs_mode``).
+        observe: ``[...] long -> [..., *obs]``, the observation of states (the env's
+            ``obs_mode``; a table lookup on small grids).
         perturb_set, perturb_mask: ``[S, J]`` B(s) padded, and which entries are real.
         margin: the hinge constant c (module docs).
     """
     cand = perturb_set[state]  # [B, J]
     with torch.no_grad():
-        greedy = q_network(observations[state]).argmax(-1)  # [B]
-    q = q_network(observations[cand])  # [B, J, A]
+        greedy = q_network(observe(state)).argmax(-1)  # [B]
+    q = q_network(observe(cand))  # [B, J, A]
     violation = margin_violation(q, greedy.unsqueeze(1).expand(cand.shape), margin)
     # relu >= 0, and B(s) always holds s itself: padding entries at 0 leave the max alone
     return violation.masked_fill(~perturb_mask[state], 0.0).max(1).values.mean()
