@@ -12,6 +12,11 @@ selection as the preset does it), one model per training mode:
 - ``under_attack_clean_too``: the same training, each snapshot scored by the lower of its
   return under that attack and clean (``dqn.select_clean_too``; the same network as
   ``under_attack`` wherever the two scores keep the same snapshot);
+- ``under_attack_half``: the same attack on half of the observations, chosen at random
+  (``dqn.attack_fraction: 0.5``), the others clean: a mix of clean and attacked inputs;
+- ``under_attack_ce``: training under the one-step PGD towards the worst clean action
+  (``adversary.pgd_objective: target_cross_entropy``, the attack that breaks plain DQN here)
+  instead of the one on the clean action's Q;
 - ``sa_dqn``: clean training plus SA-DQN's hinge regulariser (``dqn.robust: sa_pgd``; Zhang
   et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults unless ``--overrides``
   sets them, e.g. ``dqn.robust_kappa=1 dqn.robust_margin=1 dqn.robust_eps_frames=25000
@@ -52,6 +57,8 @@ MODES = {
     "plain": ["adversary.eps=0.0"],
     "under_attack": [],
     "under_attack_clean_too": ["dqn.select_clean_too=true"],
+    "under_attack_half": ["dqn.attack_fraction=0.5"],
+    "under_attack_ce": ["adversary.pgd_objective=target_cross_entropy"],
     "sa_dqn": ["adversary.eps=0.0", "dqn.robust=sa_pgd"],
 }
 

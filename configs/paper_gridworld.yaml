@@ -141,3 +141,4 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   robust_eps_frames: null
   robust_select_under_attack: null
   select_clean_too: null
+  attack_fraction: null     # share of training observations the adversary attacks (1: all)

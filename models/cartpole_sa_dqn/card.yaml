@@ -44,6 +44,7 @@ dqn:
   robust_eps_frames: 0
   robust_select_under_attack: false
   select_clean_too: false
+  attack_fraction: 1.0
   seed: 0
 metrics:
   frames: 50176

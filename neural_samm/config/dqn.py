@@ -164,6 +164,10 @@ class DQNConfig(ConfigModel):
         "return in the training conditions (under the adversary it trains against) and "
         "clean (the same episodes without that adversary), instead of the former alone: for "
         "training under an adversary; needs select_every > 0")
+    attack_fraction: Float = Field(
+        1.0, gt=0, le=1, description="training under an adversary: the probability that each "
+        "observation is attacked (the rest are shown clean), a mix of clean and attacked "
+        "inputs; 1: every observation attacked")
     seed: NonNegInt = Field(0, description="seed of torch's RNG and of the environment")
 
     @field_validator("init_random_frames", "checkpoint_every", "select_every")

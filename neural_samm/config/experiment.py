@@ -188,6 +188,13 @@ class ExperimentConfig(ConfigModel):
                        "adversary with the clean one; adversary.kind is 'none' (training is "
                        "clean): leave it out or set an adversary")
             issues.raise_any()
+        if dqn.attack_fraction not in (None, 1.0) and adversary is not None \
+                and adversary.kind == "none":
+            issues = Issues(in_field=True)
+            issues.add(("dqn", "attack_fraction"), "is the share of observations the training "
+                       "adversary attacks; adversary.kind is 'none' (training is clean): leave "
+                       "it out or set an adversary")
+            issues.raise_any()
         return dqn
 
 

@@ -173,14 +173,18 @@ def _checked_env(env: object, cfg: DQNConfig) -> EnvBase:
 
 def generators_of(transform: Transform) -> list[torch.Generator]:
     """The ``torch.Generator`` attributes of an adversary transform, of the transforms of a
-    ``Compose`` and of their ``attack`` objects, in a fixed order: their states go into the
-    checkpoint so a stochastic adversary resumes exactly too."""
+    ``Compose`` and of their ``attack`` objects (and of the attacks those wrap, e.g.
+    :class:`~neural_samm.adversaries.intermittent.IntermittentAttack`'s), in a fixed
+    order: their states go into the checkpoint so a stochastic adversary resumes exactly
+    too."""
     found: list[torch.Generator] = []
     stack = list(getattr(transform, "transforms", [])) or [transform]
     for t in stack:
-        for obj in (t, getattr(t, "attack", None)):
-            if obj is None:
-                continue
+        chain, obj = [], t
+        while obj is not None and all(obj is not seen for seen in chain):
+            chain.append(obj)  # the transform, its attack, an attack that one wraps, ...
+            obj = getattr(obj, "attack", None)
+        for obj in chain:
             for name in sorted(vars(obj)):
                 value = vars(obj)[name]
                 if isinstance(value, torch.Generator) and value.device.type == "cpu":

@@ -16,6 +16,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, Transform
 from torchrl.modules import QValueActor
 
+from ...adversaries.intermittent import with_attack_fraction
 from ...rng import isolated
 from .checkpoint import (
     CHECKPOINT_NAME,
@@ -30,7 +31,11 @@ from .learner import Learner, build_learner, train_phase
 from .records import DQNResult, History, attack_effect, log_batch
 from .selection import EVAL_SEED_OFFSET, Selection, pgd_judge
 
-__all__ = ["train_dqn"]
+__all__ = ["ATTACK_FRACTION_SEED_OFFSET", "train_dqn"]
+
+#: the generator choosing which observations are attacked (``attack_fraction < 1``) is
+#: seeded ``config.seed + ATTACK_FRACTION_SEED_OFFSET`` (a generator of its own)
+ATTACK_FRACTION_SEED_OFFSET = 20_000_000
 
 
 def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
@@ -62,7 +67,9 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
             boundary (a seed passed to the env itself is overridden).
         config: hyper-parameters (default ``DQNConfig()``).
         adversary: ``q_network -> Transform``; the transform is appended to the env, so the
-            agent acts on, stores and learns from the perturbed ``"observation"``. A
+            agent acts on, stores and learns from the perturbed ``"observation"`` (with
+            ``config.attack_fraction < 1``, on that share of the observations only:
+            :func:`~neural_samm.adversaries.intermittent.with_attack_fraction`). A
             transform that keeps ``"clean_observation"`` enables the attack-effect logs.
         log_dir: TensorBoard folder (an experiment ``dqn`` inside it), or ``None``.
             Scalars: ``train/loss``, ``train/epsilon``, ``train/fps``,
@@ -94,6 +101,12 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
             a growing ``frames``.
     """
     cfg = _checked_config(config, resume, checkpoint_dir, stop_after_frames)
+    if cfg.attack_fraction < 1:
+        if adversary is None:
+            raise ValueError(f"attack_fraction {cfg.attack_fraction} is the share of "
+                             f"observations the adversary attacks; there is no adversary")
+        adversary = with_attack_fraction(adversary, cfg.attack_fraction,
+                                         seed=cfg.seed + ATTACK_FRACTION_SEED_OFFSET)
     device = torch.device(device)
     ckpt_path = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT_NAME
     saved = read_for_resume(ckpt_path, cfg, device) if resume else None
