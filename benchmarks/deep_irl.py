@@ -1,14 +1,15 @@
 """SAMM-IRL beyond tabular worlds: CartPole with a DQN inner solver (prints JSON).
 
-The expert is the shipped ``models/cartpole_critic_dqn`` (a DQN trained against PGD on its
-own Q-network; ``neural-samm train-expert --config configs/expert_cartpole_critic.yaml``).
+The expert is the shipped ``models/cartpole_critic_dqn`` (a DQN trained against one-step PGD
+on its own Q-network towards the worst clean action; ``neural-samm train-expert --config
+configs/expert_cartpole_critic.yaml``).
 Its recorded demonstrations give mu~_E (Eq. 11) over RBF features of the *perturbed*
 observations (:class:`neural_samm.features.BoxRBFFeatures`, 5 per dimension: 20). Two
 learners then run Algorithm 3 with a DQN inner solver (:func:`neural_samm.irl.deep_samm_irl`;
 ``--frames`` per iteration, warm-started):
 
 - ``samm``: the learner trains and is measured under the expert's fixed adversary (PGD on
-  the expert's Q-network, the expert's eps and steps);
+  the expert's Q-network, the expert's eps, steps and objective);
 - ``max_margin``: the same loop without the adversary (Max-Margin IRL, Algorithm 1).
 
 Each learned policy (its selected iterate's greedy DQN policy), and the expert's, is
@@ -83,14 +84,16 @@ def main() -> None:
     expert = load_deep_expert(args.model)
     attack = parse_config(expert.card["config"]).adversary.params  # the card's PGD attack
     eps, steps = attack.eps, attack.pgd_steps
+    targeted = attack.pgd_objective == "target_cross_entropy"  # the objective it trained under
     features = BoxRBFFeatures(per_dim=5)
     mu_E = empirical_feature_expectations(expert.demos, features)[1]
 
     def fixed_attack():
-        return ObservationAttack(PGDAttack(expert.q_network, eps, steps=steps))
+        return ObservationAttack(PGDAttack(expert.q_network, eps, steps=steps,
+                                           targeted=targeted))
 
     def own_attack(q):
-        return ObservationAttack(PGDAttack(q, eps, steps=steps))
+        return ObservationAttack(PGDAttack(q, eps, steps=steps, targeted=targeted))
 
     def evaluate(q) -> dict:
         return {"clean": _returns(q, None, args.episodes, args.seed + 7),
@@ -98,6 +101,7 @@ def main() -> None:
                 "own_critic": _returns(q, own_attack(q), args.episodes, args.seed + 7)}
 
     out = {"benchmark": "deep_irl", "model": args.model, "eps": eps, "pgd_steps": steps,
+           "pgd_objective": attack.pgd_objective,
            "frames_per_iteration": args.frames, "iterations": args.iterations,
            "features": features.dim, "expert": evaluate(expert.q_network), "learners": {}}
     print(f"[deep_irl] expert: {out['expert']}", file=sys.stderr, flush=True)

@@ -55,9 +55,10 @@ CONFIG = ROOT / "configs" / "expert_cartpole_critic.yaml"
 OBJECTIVES = ("clean_action_q", "target_cross_entropy")
 MODES = {
     "plain": ["adversary.eps=0.0"],
-    "under_attack": [],
-    "under_attack_clean_too": ["dqn.select_clean_too=true"],
-    "under_attack_half": ["dqn.attack_fraction=0.5"],
+    "under_attack": ["adversary.pgd_objective=clean_action_q"],
+    "under_attack_clean_too": ["adversary.pgd_objective=clean_action_q",
+                               "dqn.select_clean_too=true"],
+    "under_attack_half": ["adversary.pgd_objective=clean_action_q", "dqn.attack_fraction=0.5"],
     "under_attack_ce": ["adversary.pgd_objective=target_cross_entropy"],
     "sa_dqn": ["adversary.eps=0.0", "dqn.robust=sa_pgd"],
 }

@@ -1,6 +1,9 @@
-# A DQN expert on gymnasium's CartPole-v1 trained against the critic adversary: PGD on the
-# learner's live Q-network in an L-inf ball of radius adversary.eps (raw observation units),
-# minimising Q of the clean greedy action.
+# A DQN expert on gymnasium's CartPole-v1 trained against the critic adversary: one-step PGD
+# on the learner's live Q-network in an L-inf ball of radius adversary.eps (raw observation
+# units), towards the worst clean action (pgd_objective target_cross_entropy, SA-DQN's attack).
+# The objective was chosen on tune seeds 100-101 (docs/results.md, "Robust training on
+# CartPole"): under the other objective (the clean greedy action's Q, which on CartPole tends
+# to help the agent) the trained experts lost their clean return (218-490).
 # `neural-samm train-expert --config configs/expert_cartpole_critic.yaml --out models/cartpole_critic_dqn`
 name: cartpole_critic_dqn
 seed: 0
@@ -10,6 +13,7 @@ adversary:
   kind: critic
   eps: 0.05
   pgd_steps: 1               # one signed-gradient step (FGSM-like); 5 steps made training collapse
+  pgd_objective: target_cross_entropy
 dqn:
   preset: cartpole
   frames: 50000

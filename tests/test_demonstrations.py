@@ -684,6 +684,8 @@ _REPO = os.path.join(os.path.dirname(__file__), os.pardir)
 
 #: what the loader of the first (single-file) demonstrations module returned for the shipped
 #: files: shape, dtype and the first 16 hex digits of the SHA-256 of each field's bytes
+#: (``models/cartpole_critic_dqn/demos.pt`` was here until it was re-trained on 2026-12-24:
+#: digests of a file the current writer wrote would only check the code against itself)
 _SHIPPED = {
     "models/grid_critic_dqn/demos.pt": (0.9, {
         "state": ((256, 50), torch.int64, "4527cbb22fccbbc6"),
@@ -692,14 +694,6 @@ _SHIPPED = {
         "reward": ((256, 50), torch.float64, "f05512f4f9949dc6"),
         "done": ((256, 50), torch.bool, "1385fa3d64044782"),
         "valid": ((256, 50), torch.bool, "614f5f4b61120bc6"),
-    }),
-    "models/cartpole_critic_dqn/demos.pt": (0.99, {  # re-trained 2026-12-18 (issue 11)
-        "state": ((32, 387, 4), torch.float32, "1bcdef93c9aea163"),
-        "observed": ((32, 387, 4), torch.float32, "37571a364d3c6b10"),
-        "action": ((32, 387), torch.int64, "7f45a8318ce7ab08"),
-        "reward": ((32, 387), torch.float64, "9bca6271629992ad"),
-        "done": ((32, 387), torch.bool, "557bbfca75183bd6"),
-        "valid": ((32, 387), torch.bool, "b6d2847a96b08deb"),
     }),
 }
 

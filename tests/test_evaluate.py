@@ -115,9 +115,14 @@ def test_pgd_steps_strengthen_the_attack_and_grids_refuse_them(tmp_path):
     ten = evaluate_model(CARTPOLE, tmp_path / "b", episodes=2, attacks=["pgd"], eps=[0.2],
                          pgd_steps=10)
     assert one.table["pgd"]["0.2"]["mean_return"] != ten.table["pgd"]["0.2"]["mean_return"]
-    ce = evaluate_model(CARTPOLE, tmp_path / "d", episodes=2, attacks=["pgd"], eps=[0.2],
+    # the objective reaches the attack: on the SA-DQN expert PGD on the clean action's Q
+    # leaves 500 at eps 0.05 where PGD towards the worst action does not (docs/results.md)
+    sa = "models/cartpole_sa_dqn"
+    q = evaluate_model(sa, tmp_path / "e", episodes=2, attacks=["pgd"], eps=[0.05],
+                       pgd_steps=10)
+    ce = evaluate_model(sa, tmp_path / "d", episodes=2, attacks=["pgd"], eps=[0.05],
                         pgd_steps=10, pgd_objective="target_cross_entropy")
-    assert ce.table["pgd"]["0.2"]["mean_return"] != ten.table["pgd"]["0.2"]["mean_return"]
+    assert ce.table["pgd"]["0.05"]["mean_return"] < q.table["pgd"]["0.05"]["mean_return"]
     with pytest.raises(ConfigError, match="--pgd-steps: a grid's attacks"):
         evaluate_model(GRID, tmp_path / "c", episodes=2, pgd_steps=10)
     with pytest.raises(ConfigError, match="--pgd-objective: a grid's attacks"):

@@ -1,9 +1,9 @@
 name: cartpole_critic_dqn
 description: DQN expert on cartpole trained against the critic adversary (critic attack)
 command: neural-samm train-expert --config configs/expert_cartpole_critic.yaml --out
-  models/cartpole_critic_dqn --quiet
+  models/cartpole_critic_dqn --overwrite --quiet
 seed: 0
-created: '2026-12-18T06:56:11+00:00'
+created: '2026-12-24T10:11:19+00:00'
 q_network:
   obs_shape:
   - 4
@@ -48,45 +48,45 @@ dqn:
   seed: 0
 metrics:
   frames: 50176
-  train_wall_seconds: 515.5562334620008
-  frames_per_second: 97.32400995923219
+  train_wall_seconds: 519.2710517040032
+  frames_per_second: 96.6277627750401
   final_epsilon: 0.03999999910593033
   adversary: critic
-  selected_frames: 40960
+  selected_frames: 35840
   selection_returns:
-  - 152.0
-  - 186.60000610351562
-  - 155.0
-  - 14.0
-  - 48.0
-  - 153.39999389648438
-  - 116.80000305175781
-  - 339.3999938964844
-  - 306.0
-  - 11.600000381469727
+  - 94.80000305175781
+  - 29.0
+  - 60.0
+  - 57.79999923706055
+  - 132.0
+  - 206.39999389648438
+  - 500.0
+  - 195.39999389648438
+  - 200.0
+  - 138.1999969482422
   env_attack: pgd
   evaluation:
     none:
-      mean_return: 132.25
-      std_return: 39.321590761310766
+      mean_return: 163.55
+      std_return: 5.024689045105179
       success_rate: null
-      mean_length: 132.25
+      mean_length: 163.55
       episodes: 20
     uniform:
-      mean_return: 128.3
-      std_return: 48.24427427166876
+      mean_return: 167.55
+      std_return: 11.128679166909253
       success_rate: null
-      mean_length: 128.3
+      mean_length: 167.55
       episodes: 20
     critic:
-      mean_return: 329.15
-      std_return: 43.040997897353634
+      mean_return: 433.0
+      std_return: 160.83252158689797
       success_rate: null
-      mean_length: 329.15
+      mean_length: 433.0
       episodes: 20
   demos:
     episodes: 32
-    steps: 11128
+    steps: 15711
 versions:
   neural_samm: 0.1.0
   python: 3.11.7
@@ -103,6 +103,7 @@ files:
 config:
   name: cartpole_critic_dqn
   seed: 0
+  device: cpu
   env:
     kind: cartpole
     rows: 5
@@ -161,7 +162,7 @@ config:
     - 64
     - 64
     spectral_norm: false
-    pretrain: rewards
+    pretrain: reward_rule
     pretrain_on: auto
     pretrain_steps: 400
     pretrain_episodes: 200
@@ -179,6 +180,7 @@ config:
     kind: critic
     eps: 0.05
     pgd_steps: 1
+    pgd_objective: target_cross_entropy
   expert:
     solver: exact
   demos:
@@ -205,6 +207,8 @@ config:
     methods:
     - samm
     - max_margin
+    variants:
+    - as_written
     seeds: 3
     sampled_episodes: 500
     sampled_max_steps: 100
@@ -225,7 +229,7 @@ config:
       kind: paper_grid[-boundary]
     - name: one_hot
       kind: one_hot
-    - name: learned_coord_image_d3_rewards
+    - name: learned_coord_image_d3_reward_rule
       kind: learned
       encoder: coord
       obs: auto
@@ -234,7 +238,7 @@ config:
       - 64
       - 64
       spectral_norm: false
-      pretrain: rewards
+      pretrain: reward_rule
       pretrain_on: auto
       pretrain_weights: null
       pretrain_steps: 400

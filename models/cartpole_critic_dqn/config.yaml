@@ -1,5 +1,6 @@
 name: cartpole_critic_dqn
 seed: 0
+device: cpu
 env:
   kind: cartpole
   rows: 5
@@ -37,7 +38,7 @@ features:
   dim: 3
   hidden: [64, 64]
   spectral_norm: false
-  pretrain: rewards
+  pretrain: reward_rule
   pretrain_on: auto
   pretrain_steps: 400
   pretrain_episodes: 200
@@ -46,7 +47,7 @@ features:
   joint_steps: 20
   joint_lr: 0.01
 true_weights: [0.68, 0.34, 0.34, -0.51, -0.17]
-adversary: {kind: critic, eps: 0.05, pgd_steps: 1}
+adversary: {kind: critic, eps: 0.05, pgd_steps: 1, pgd_objective: target_cross_entropy}
 expert: {solver: exact}
 demos: {exact: true}
 irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select: closest,
@@ -55,6 +56,7 @@ irl: {method: samm, iterations: 30, inner: best_response, qp: projection, select
 reproduce:
   adversaries: [uniform, rs, critic, optimal]
   methods: [samm, max_margin]
+  variants: [as_written]
   seeds: 3
   sampled_episodes: 500
   sampled_max_steps: 100
@@ -68,14 +70,14 @@ ablate:
   - {name: 'paper_grid[-danger]', kind: 'paper_grid[-danger]'}
   - {name: 'paper_grid[-boundary]', kind: 'paper_grid[-boundary]'}
   - {name: one_hot, kind: one_hot}
-  - name: learned_coord_image_d3_rewards
+  - name: learned_coord_image_d3_reward_rule
     kind: learned
     encoder: coord
     obs: auto
     dim: 3
     hidden: [64, 64]
     spectral_norm: false
-    pretrain: rewards
+    pretrain: reward_rule
     pretrain_on: auto
     pretrain_weights: null
     pretrain_steps: 400
