@@ -12,12 +12,14 @@ with the normaliser's statistics).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
 from torch import Tensor, nn
 
 from .env_attacks import EnvAttack, Perturbation, attack_generator, check_q_network
+from .mlp_gradient import objective_grad, relu_mlp
 
 __all__ = ["BALL_TOLERANCE", "PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
            "project_ball"]
@@ -62,8 +64,7 @@ def project_ball(x: Tensor, observation: Tensor, eps: float, low=None, high=None
         xd = torch.maximum(xd, lo)
     if hi is not None:
         xd = torch.minimum(xd, hi)
-    xd = torch.minimum(torch.maximum(xd, od - eps), od + eps)
-    out = xd.to(observation.dtype)
+    out = torch.clamp(xd, od - eps, od + eps).to(observation.dtype)
     target = observation.detach()
     for _ in range(8):
         bad = (out.to(torch.float64) - od).abs() > eps
@@ -209,18 +210,29 @@ class PGDAttack(EnvAttack):
         runs without a graph. Forward values do not depend on the grad mode, so for a
         network whose forward pass is deterministic and stateless (no dropout, no batch norm
         in training mode) this is the textbook loop's arithmetic (separate clean pass
-        included) to the bit."""
+        included) to the bit. For a plain ReLU MLP the gradients come from
+        :mod:`.mlp_gradient` (autograd's own kernels without its per-call machinery, the
+        same bits); for any other network from autograd."""
         _check_float(observation, "PGDAttack")
         targeted = self.targeted if target is None else True
-        with torch.inference_mode(False), torch.enable_grad():
-            obs = observation.detach().clone()  # an inference tensor cannot enter autograd
+        mlp = relu_mlp(self.q_network, observation)
+        with contextlib.ExitStack() as stack:
+            if mlp is None:
+                stack.enter_context(torch.inference_mode(False))
+                stack.enter_context(torch.enable_grad())
+                # an inference tensor cannot enter autograd
+                obs = observation.detach().clone()
+                forward, gradient = self._autograd_pass, self._autograd_gradient
+            else:
+                stack.enter_context(torch.no_grad())
+                obs = observation.detach()
+                forward, gradient = mlp.forward, mlp.input_grad
             x = obs
             if self.random_start:
                 u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64)
                 x = project_ball(obs.to(torch.float64) + (2 * u - 1).to(obs.device) * self.eps,
                                  obs, self.eps, self.low, self.high)
-            x = x.detach().requires_grad_(True)
-            q = self.q_network(x)
+            q, saved = forward(x)
             if q.dim() < 1:
                 raise ValueError("q_network must return Q-values [..., A]")
             if target is None:
@@ -238,15 +250,18 @@ class PGDAttack(EnvAttack):
             loss = self._loss(q, target, targeted)
             best, best_loss = x.detach(), loss.detach()
             for t in range(1, self.steps + 1):
-                (grad,) = torch.autograd.grad(loss.sum(), x)
+                if mlp is None:
+                    grad = gradient(loss, saved)
+                else:
+                    grad = gradient(objective_grad(q, target, targeted), saved, x.shape)
                 x = project_ball(x.detach() - self.step_size * grad.sign(), obs, self.eps,
                                  self.low, self.high)
                 if t < self.steps:
-                    x.requires_grad_(True)
-                    loss = self._loss(self.q_network(x), target, targeted)
+                    q, saved = forward(x)
                 else:
                     with torch.no_grad():
-                        loss = self._loss(self.q_network(x), target, targeted)
+                        q = self.q_network(x) if mlp is None else mlp.forward(x)[0]
+                loss = self._loss(q, target, targeted)
                 better = loss.detach() < best_loss
                 best_loss = torch.where(better, loss.detach(), best_loss)
                 best = torch.where(better.reshape(*better.shape, *([1] * event)),
@@ -254,6 +269,15 @@ class PGDAttack(EnvAttack):
         best = best.detach()
         check_ball(best, observation, self.eps, "PGDAttack")
         return Perturbation(best, None)
+
+    def _autograd_pass(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        x = x.detach().requires_grad_(True)
+        return self.q_network(x), x
+
+    @staticmethod
+    def _autograd_gradient(loss: Tensor, x: Tensor) -> Tensor:
+        (grad,) = torch.autograd.grad(loss.sum(), x)
+        return grad
 
     def __repr__(self) -> str:
         return (f"PGDAttack(eps={self.eps}, steps={self.steps}, step_size={self.step_size}, "

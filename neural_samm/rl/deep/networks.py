@@ -18,6 +18,10 @@ OBS_KINDS = ("auto", "vector", "image")
 class _MLPQNetwork(nn.Module):
     """``[..., D] -> [..., A]`` Q-values; integer inputs are cast to float."""
 
+    #: for floating inputs ``forward`` is ``self.net``: PGD may take the gradient through it
+    #: without autograd (:mod:`neural_samm.adversaries.mlp_gradient`)
+    relu_mlp_body = "net"
+
     def __init__(self, in_dim: int, num_actions: int, hidden: Sequence[int]):
         super().__init__()
         layers, width = [], in_dim
