@@ -25,13 +25,14 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _report import add_out, emit
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = ("pgd_1", "pgd_8", "critic_grid_16")
@@ -86,7 +87,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--calls", type=int, default=1500)
     ap.add_argument("--pgd-steps", type=int, default=1)
-    ap.add_argument("--out", help="also write the JSON to this file")
+    add_out(ap)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -123,11 +124,8 @@ def main() -> None:
     info = {"python": sys.version.split()[0], "cpus": os.cpu_count(),
             "loadavg": os.getloadavg(), "roots": {n: str(p) for n, p in roots.items()},
             "torch_threads": 1, "pgd_steps": args.pgd_steps}
-    text = json.dumps({"benchmark": "attack_cost", "args": vars(args), "info": info,
-                       "results": results}, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit({"benchmark": "attack_cost", "args": vars(args), "info": info,
+                       "results": results}, args.out)
 
 
 if __name__ == "__main__":

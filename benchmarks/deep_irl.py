@@ -24,12 +24,12 @@ Run: ``.venv/bin/python benchmarks/deep_irl.py [--frames 10240] [--iterations 5]
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import torch
+from _report import add_out, emit
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -66,7 +66,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=32)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="2 iterations of 4096 frames")
-    parser.add_argument("--out", default=None)
+    add_out(parser)
     args = parser.parse_args()
     if args.quick:
         args.frames, args.iterations, args.episodes = 4096, 2, 16
@@ -127,10 +127,7 @@ def main() -> None:
         print(f"[deep_irl] {name}: {out['learners'][name]['evaluation']}", file=sys.stderr,
               flush=True)
     out["total_seconds"] = time.perf_counter() - t0
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

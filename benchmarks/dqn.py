@@ -49,7 +49,6 @@ Run from the repository root (one JSON object on stdout, progress on stderr)::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -57,6 +56,7 @@ import sys
 import time
 
 import torch
+from _report import add_out, emit
 
 
 def _log(msg: str) -> None:
@@ -180,7 +180,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--cases", help="comma-separated case names to run (default: all; "
                         "e.g. grid_torchrl,grid_torchrl_critic)")
-    parser.add_argument("--out", help="also write the JSON to this file")
+    add_out(parser)
     args = parser.parse_args()
     if args.quick:
         args.frames, args.grid_frames = 5_000, 5_120
@@ -257,12 +257,7 @@ def main() -> None:
     report = {"benchmark": "dqn", "args": vars(args), "info": info, "results": results,
               "ratios": ratios,
               "targets": {"attacked_over_clean": "<= 1.3", "torchrl_over_sb3": "<= 1.0"}}
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        from neural_samm.atomic import atomic_write
-
-        atomic_write(args.out, lambda fh: fh.write(text + "\n"))
+    emit(report, args.out)
 
 
 if __name__ == "__main__":

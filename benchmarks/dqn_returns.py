@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import torch
+from _report import quiet_torchrl
 
 
 def _run(seed: int, double: bool, extra: dict, episodes: int) -> dict:
@@ -85,9 +85,7 @@ def main() -> None:
         default = Path(__file__).resolve().parents[1] / "peers" / ".venv-sb3" / "bin" / "python"
         peer = str(default) if default.exists() else "none"
     torch.set_num_threads(1)
-    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     extra = json.loads(args.set)
     doubles = {"both": (True, False), "on": (True,), "off": (False,)}[args.double]
     from neural_samm.rl.deep.config import DQNConfig

@@ -28,8 +28,6 @@ progress on stderr::
 from __future__ import annotations
 
 import argparse
-import json
-import logging
 import platform
 import sys
 import time
@@ -39,6 +37,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _report import add_out, emit, quiet_torchrl
 from tabular_scaling import make_grid, random_inputs
 
 from neural_samm.devices import resolve_device
@@ -168,11 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--irl-iterations", type=int, default=30)
     p.add_argument("--quick", action="store_true",
                    help="small sizes (sides 100, batch 4096, 2048 DQN frames, 5 iterations)")
-    p.add_argument("--out", help="also write the JSON here")
+    add_out(p)
     args = p.parse_args(argv)
-    import torchrl  # noqa: F401  (its logger prints to stdout: keep stdout for the JSON)
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     device = resolve_device(args.device, key="--device")
     if args.quick:
         args.sides, args.batch, args.env_steps = "100", 4096, 50
@@ -197,10 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     _log(f"grid env: {report['grid_env']['env_steps_per_s']:.3g} steps/s")
     report["dqn"] = dqn(device, args.dqn_frames)
     report["total_s"] = time.perf_counter() - t0
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    emit(report, args.out)
     return 0
 
 

@@ -32,13 +32,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
+from _report import add_out, emit, quiet_torchrl
 
 #: ``--variants``: the kind as the jobs build it, and the two ablations its settings were
 #: chosen against (the same DQN without the snapshot selection, on one-hot or coords
@@ -97,12 +96,10 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=20_480)
     p.add_argument("--variants", nargs="+", choices=VARIANTS, default=["kind"])
     p.add_argument("--no-paper-grid", action="store_true", help="family layouts only")
-    p.add_argument("--out", help="also write the JSON to this file")
+    add_out(p)
     args = p.parse_args()
     torch.set_num_threads(1)
-    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
-
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     from neural_samm.samdp import paper_grid
     from neural_samm.samdp.families import GridFamily
 
@@ -118,10 +115,7 @@ def main() -> None:
     summary = {v: _summary([r for r in runs if r["variant"] == v]) for v in args.variants}
     out = {"benchmark": "learned_adversary", "args": vars(args), "runs": runs,
            "summary": summary[args.variants[0]] if len(args.variants) == 1 else summary}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

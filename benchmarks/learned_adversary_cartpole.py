@@ -25,12 +25,12 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
-import logging
 import statistics
 import sys
 import time
 from pathlib import Path
+
+from _report import add_out, emit, quiet_torchrl
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -101,13 +101,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=20_480)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--rollout-seed", type=int, default=20_000)
-    ap.add_argument("--out", help="also write the JSON here")
+    add_out(ap)
     args = ap.parse_args(argv)
     for name in args.models:
         if not (ROOT / "models" / name).is_dir():
             raise SystemExit(f"benchmarks/learned_adversary_cartpole.py: --models: no "
                              f"models/{name}")
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     import torch
 
     torch.set_num_threads(1)
@@ -117,10 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     result = {"benchmark": "learned_adversary_cartpole", "frames": args.frames,
               "episodes": args.episodes, "rollout_seed": args.rollout_seed,
               "seconds": time.perf_counter() - start, "rows": rows}
-    text = json.dumps(result, indent=2)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
-    print(text)
+    emit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -88,6 +88,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _report import add_out, emit
 
 ROOT = Path(__file__).resolve().parent.parent
 ADVERSARIES = ["none", "uniform", "rs", "critic", "optimal"]
@@ -253,7 +254,7 @@ def main() -> None:
     p.add_argument("--algorithms", nargs="*", default=["airl", "gail"],
                    choices=["airl", "gail"])
     p.add_argument("--methods", nargs="*", default=METHODS, choices=METHODS)
-    p.add_argument("--out", help="also write the JSON here")
+    add_out(p)
     args = p.parse_args()
     if args.algorithms and not Path(args.peer).exists():
         sys.exit(f"--peer {args.peer}: not found; run `bash peers/make_venv.sh imitation` first")
@@ -275,10 +276,7 @@ def main() -> None:
            "versions": next((r["versions"] for r in rows if r["peer"]), None),
            "total_wall_s": time.perf_counter() - start,
            "summary": summarise(rows), "runs": rows}
-    text = json.dumps(out, indent=2)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
-    print(text)
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

@@ -53,6 +53,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _report import add_out, emit
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -104,7 +106,7 @@ def main() -> None:
     ap.add_argument("--root", default=str(ROOT),
                     help="the checkout whose CLI runs (default: this one)")
     ap.add_argument("--timeout", type=float, default=1200.0, help="seconds per run")
-    ap.add_argument("--out", default=None, help="also write the JSON here")
+    add_out(ap)
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     adversaries = args.adversaries.split(",")
@@ -126,10 +128,7 @@ def main() -> None:
     result = {"benchmark": "pipeline_scaling", "python": platform.python_version(),
               "cpus": os.cpu_count(), "root": str(Path(args.root).resolve()),
               "load_average": os.getloadavg(), "runs": rows}
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ selection as the preset does it), one model per training mode:
 - ``under_attack_ce``: training under the one-step PGD towards the worst clean action
   (``adversary.pgd_objective: target_cross_entropy``, the attack that breaks plain DQN here)
   instead of the one on the clean action's Q;
+- ``under_attack_ce_clean_too``: that training, each snapshot scored by the lower of its
+  return under its attack and clean (``dqn.select_clean_too``);
 - ``sa_dqn``: clean training plus SA-DQN's hinge regulariser (``dqn.robust: sa_pgd``; Zhang
   et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults unless ``--overrides``
   sets them, e.g. ``dqn.robust_kappa=1 dqn.robust_margin=1 dqn.robust_eps_frames=25000
@@ -43,12 +45,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import add_out, emit, quiet_torchrl
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "expert_cartpole_critic.yaml"
@@ -60,6 +63,8 @@ MODES = {
                                "dqn.select_clean_too=true"],
     "under_attack_half": ["adversary.pgd_objective=clean_action_q", "dqn.attack_fraction=0.5"],
     "under_attack_ce": ["adversary.pgd_objective=target_cross_entropy"],
+    "under_attack_ce_clean_too": ["adversary.pgd_objective=target_cross_entropy",
+                                  "dqn.select_clean_too=true"],
     "sa_dqn": ["adversary.eps=0.0", "dqn.robust=sa_pgd"],
 }
 
@@ -120,13 +125,12 @@ def main() -> None:
                    help="what the evaluation's PGD minimises (adversary.pgd_objective)")
     p.add_argument("--overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="config overrides of the sa_dqn mode (e.g. dqn.robust_kappa=1)")
-    p.add_argument("--out", default=None, help="also write the JSON here")
+    add_out(p)
     args = p.parse_args()
     import torch
-    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
 
     torch.set_num_threads(1)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     runs = []
     with tempfile.TemporaryDirectory(prefix="robustness-") as tmp:
         for seed in args.seeds:
@@ -141,10 +145,7 @@ def main() -> None:
            "frames": args.frames or "preset", "sa_dqn_overrides": list(args.overrides),
            "runs": runs,
            "summary": _summary(runs, args.eps, args.objectives)}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

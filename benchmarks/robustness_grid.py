@@ -34,12 +34,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import add_out, emit, quiet_torchrl
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "configs" / "expert_grid_critic.yaml"
@@ -100,13 +101,12 @@ def main() -> None:
                    help="config overrides of every mode (e.g. dqn.frames=40960)")
     p.add_argument("--sa-overrides", nargs="*", default=[], metavar="KEY=VALUE",
                    help="config overrides of the sa_set mode only (e.g. dqn.robust_kappa=1)")
-    p.add_argument("--out", default=None, help="also write the JSON here")
+    add_out(p)
     args = p.parse_args()
     import torch
-    import torchrl  # noqa: F401  (its logger prints INFO lines on stdout; keep stdout JSON)
 
     torch.set_num_threads(1)
-    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    quiet_torchrl()
     runs = []
     with tempfile.TemporaryDirectory(prefix="robustness-grid-") as tmp:
         for seed in args.seeds:
@@ -120,10 +120,7 @@ def main() -> None:
            "config": str(CONFIG.relative_to(ROOT)), "episodes": args.episodes,
            "overrides": list(args.overrides), "sa_overrides": list(args.sa_overrides),
            "runs": runs, "summary": _summary(runs)}
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit(out, args.out)
 
 
 if __name__ == "__main__":

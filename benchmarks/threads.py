@@ -26,7 +26,6 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import statistics
@@ -34,6 +33,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _report import add_out, emit
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -85,7 +86,7 @@ def main() -> None:
     p.add_argument("--competitors", type=int, default=os.cpu_count() or 2,
                    help="busy processes of the busy condition (default: one per core)")
     p.add_argument("--conditions", default="quiet,busy")
-    p.add_argument("--out", default=None, help="also write the JSON here")
+    add_out(p)
     args = p.parse_args()
     import torch
 
@@ -124,10 +125,7 @@ def main() -> None:
             result["conditions"][condition] = entry
     finally:
         tour.unlink(missing_ok=True)
-    text = json.dumps(result, indent=1)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    emit(result, args.out, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,38 @@
+"""The end of every benchmark: its JSON on stdout (nothing else goes there) and, with
+``--out``, the same text in a file; and the TorchRL logger kept off stdout.
+
+Run as scripts (``python benchmarks/NAME.py``), the benchmarks find this module beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+__all__ = ["add_out", "emit", "quiet_torchrl"]
+
+
+def add_out(parser: argparse.ArgumentParser) -> None:
+    """The ``--out FILE`` option :func:`emit` reads."""
+    parser.add_argument("--out", default=None, help="also write the JSON to this file")
+
+
+def emit(result: dict, out: str | Path | None, *, indent: int = 2) -> None:
+    """Print ``result`` as JSON on stdout and, when ``out`` is given, write the same text
+    (and a final newline) to that file, atomically (a reader never sees half of it)."""
+    text = json.dumps(result, indent=indent)
+    print(text, flush=True)
+    if out:
+        from neural_samm.atomic import atomic_write
+
+        atomic_write(out, lambda fh: fh.write(text + "\n"))
+
+
+def quiet_torchrl() -> None:
+    """Import TorchRL and raise its logger to WARNING: its INFO lines go to stdout, where a
+    benchmark's JSON must stand alone."""
+    import torchrl  # noqa: F401  (importing it installs the handler)
+
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
