@@ -265,10 +265,11 @@ def test_old_spellings_load_with_a_deprecation_and_give_the_same_config(tmp_path
     shipped = load_config(ROOT / "models" / model / "config.yaml")
     # the shipped file records the ablation grid of its time (0.1's default feature sets,
     # written out); it plays no part in the model, and its defaults have changed since
-    if model == "cartpole_critic_dqn":  # re-trained (2026-12-24) under a key the old
+    if model == "cartpole_critic_dqn":  # re-trained (2026-12-24) under keys the old
         assert shipped.adversary.params.pgd_objective == "target_cross_entropy"  # lacks
+        assert shipped.dqn.select_clean_too is True
         shipped = shipped.replace(adversary=shipped.adversary.replace(
-            pgd_objective="clean_action_q"))
+            pgd_objective="clean_action_q"), dqn=shipped.dqn.replace(select_clean_too=None))
     assert cfg == shipped.replace(ablate=cfg.ablate)
     texts = [str(w.message) for w in record]
     for key in moved:

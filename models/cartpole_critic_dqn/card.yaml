@@ -3,7 +3,7 @@ description: DQN expert on cartpole trained against the critic adversary (critic
 command: neural-samm train-expert --config configs/expert_cartpole_critic.yaml --out
   models/cartpole_critic_dqn --overwrite --quiet
 seed: 0
-created: '2026-12-24T10:11:19+00:00'
+created: '2026-12-24T12:27:01+00:00'
 q_network:
   obs_shape:
   - 4
@@ -43,16 +43,16 @@ dqn:
   robust_margin: 0.0
   robust_eps_frames: 0
   robust_select_under_attack: false
-  select_clean_too: false
+  select_clean_too: true
   attack_fraction: 1.0
   seed: 0
 metrics:
   frames: 50176
-  train_wall_seconds: 519.2710517040032
-  frames_per_second: 96.6277627750401
+  train_wall_seconds: 429.0371786100004
+  frames_per_second: 116.95023765203935
   final_epsilon: 0.03999999910593033
   adversary: critic
-  selected_frames: 35840
+  selected_frames: 30720
   selection_returns:
   - 94.80000305175781
   - 29.0
@@ -60,33 +60,33 @@ metrics:
   - 57.79999923706055
   - 132.0
   - 206.39999389648438
-  - 500.0
+  - 164.60000610351562
   - 195.39999389648438
-  - 200.0
+  - 171.39999389648438
   - 138.1999969482422
   env_attack: pgd
   evaluation:
     none:
-      mean_return: 163.55
-      std_return: 5.024689045105179
+      mean_return: 324.5
+      std_return: 66.48270451779169
       success_rate: null
-      mean_length: 163.55
+      mean_length: 324.5
       episodes: 20
     uniform:
-      mean_return: 167.55
-      std_return: 11.128679166909253
+      mean_return: 294.45
+      std_return: 62.09788643746259
       success_rate: null
-      mean_length: 167.55
+      mean_length: 294.45
       episodes: 20
     critic:
-      mean_return: 433.0
-      std_return: 160.83252158689797
+      mean_return: 147.35
+      std_return: 86.32223062456157
       success_rate: null
-      mean_length: 433.0
+      mean_length: 147.35
       episodes: 20
   demos:
     episodes: 32
-    steps: 15711
+    steps: 4361
 versions:
   neural_samm: 0.1.0
   python: 3.11.7
@@ -337,3 +337,4 @@ config:
     demo_max_steps: 500
     demo_epsilon: 0.05
     frames: 50000
+    select_clean_too: true

@@ -154,4 +154,4 @@ ablate:
   methods: [samm, max_margin]
   seeds: 3
 dqn: {preset: cartpole, num_envs: 16, obs: coords, max_steps: 100, eval_episodes: 20,
-  demo_episodes: 32, demo_max_steps: 500, demo_epsilon: 0.05, frames: 50000}
+  demo_episodes: 32, demo_max_steps: 500, demo_epsilon: 0.05, frames: 50000, select_clean_too: true}
