@@ -165,3 +165,16 @@ def test_only_the_declaring_class_is_taken_for_a_plain_mlp():
     net = _Doubled(4, 2, (16,))
     got = PGDAttack(net, 0.1, steps=3, targeted=True).perturb(obs).observation
     assert torch.equal(got, _textbook_pgd(net, obs, 0.1, 3, True))
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_under_inference_mode_the_attack_returns_a_plain_new_tensor(fast, monkeypatch):
+    if not fast:
+        monkeypatch.setattr(ball_attacks, "relu_mlp", lambda *a: None)
+    net = _net(0)
+    with torch.inference_mode():
+        obs = torch.randn(3, 4)
+        out = PGDAttack(net, 0.1, steps=2, targeted=True).perturb(obs).observation
+    assert not out.is_inference()
+    assert out.data_ptr() != obs.data_ptr()
+    assert torch.equal(out, _textbook_pgd(net, obs.clone(), 0.1, 2, True))

@@ -217,15 +217,14 @@ class PGDAttack(EnvAttack):
         targeted = self.targeted if target is None else True
         mlp = relu_mlp(self.q_network, observation)
         with contextlib.ExitStack() as stack:
+            stack.enter_context(torch.inference_mode(False))  # a plain tensor comes back
+            # an inference tensor cannot enter autograd
+            obs = observation.detach().clone()
             if mlp is None:
-                stack.enter_context(torch.inference_mode(False))
                 stack.enter_context(torch.enable_grad())
-                # an inference tensor cannot enter autograd
-                obs = observation.detach().clone()
                 forward, gradient = self._autograd_pass, self._autograd_gradient
             else:
                 stack.enter_context(torch.no_grad())
-                obs = observation.detach()
                 forward, gradient = mlp.forward, mlp.input_grad
             x = obs
             if self.random_start:
