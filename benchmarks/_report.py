@@ -1,5 +1,6 @@
 """The end of every benchmark: its JSON on stdout (nothing else goes there) and, with
-``--out``, the same text in a file; and the TorchRL logger kept off stdout.
+``--out``, the same text in a file; and the TorchRL logger kept off stdout (silenced, or
+sent to stderr beside the progress lines).
 
 Run as scripts (``python benchmarks/NAME.py``), the benchmarks find this module beside them.
 """
@@ -11,7 +12,7 @@ import json
 import logging
 from pathlib import Path
 
-__all__ = ["add_out", "emit", "quiet_torchrl"]
+__all__ = ["add_out", "emit", "quiet_torchrl", "torchrl_logs_to_stderr"]
 
 
 def add_out(parser: argparse.ArgumentParser) -> None:
@@ -36,3 +37,15 @@ def quiet_torchrl() -> None:
     import torchrl  # noqa: F401  (importing it installs the handler)
 
     logging.getLogger("torchrl").setLevel(logging.WARNING)
+
+
+def torchrl_logs_to_stderr() -> None:
+    """Import TorchRL and point its log handlers at stderr, keeping its INFO lines as
+    progress while stdout carries only the JSON."""
+    import sys
+
+    import torchrl  # noqa: F401  (its logger exists once it is imported)
+
+    for handler in logging.getLogger("torchrl").handlers:
+        if isinstance(handler, logging.StreamHandler):
+            handler.setStream(sys.stderr)

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 import torch
-from _report import add_out, emit
+from _report import add_out, emit, torchrl_logs_to_stderr
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -71,13 +71,7 @@ def main() -> None:
     if args.quick:
         args.frames, args.iterations, args.episodes = 4096, 2, 16
     torch.set_num_threads(1)
-    import logging
-
-    import torchrl  # noqa: F401  (its logger exists once it is imported)
-
-    for handler in logging.getLogger("torchrl").handlers:  # keep stdout for the JSON only
-        if isinstance(handler, logging.StreamHandler):
-            handler.setStream(sys.stderr)
+    torchrl_logs_to_stderr()
 
     from neural_samm.adversaries import ObservationAttack, PGDAttack
     from neural_samm.config import parse_config

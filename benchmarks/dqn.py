@@ -56,7 +56,7 @@ import sys
 import time
 
 import torch
-from _report import add_out, emit
+from _report import add_out, emit, torchrl_logs_to_stderr
 
 
 def _log(msg: str) -> None:
@@ -191,13 +191,8 @@ def main() -> None:
     except ImportError:
         sb3_version = None
     use_sb3 = sb3_version is not None and not args.skip_sb3
-    import logging
-
+    torchrl_logs_to_stderr()
     import torchrl
-
-    for handler in logging.getLogger("torchrl").handlers:  # keep stdout for the JSON only
-        if isinstance(handler, logging.StreamHandler):
-            handler.setStream(sys.stderr)
 
     info = {"python": platform.python_version(), "torch": torch.__version__,
             "torchrl": torchrl.__version__, "stable_baselines3": sb3_version,
