@@ -426,6 +426,60 @@ def test_surely_worse_uses_the_three_highest_finite_pade_approximants():
     assert 0 < sum(verdicts) < len(verdicts)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_dense_objective_matches_the_oracle_and_the_broadcast_spelling(seed):
+    """ObservationObjective's fused dense path over R = 1-4 starts: J, V and the ascent
+    direction against the numpy oracle (1e-10), and bit for bit against the same formulas
+    written with torch.matmul's broadcasting and einsum (the spelling before the batched
+    bmm / mm calls and :func:`action_average`, which must not change a result)."""
+    from neural_samm.rl.linear import ObservationObjective
+    from neural_samm.samdp.operators import action_average
+
+    rng = np.random.default_rng(4300 + seed)
+    S, A = int(rng.integers(5, 30)), int(rng.integers(2, 5))
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=3, max_b=4,
+                                             terminal=seed % 2 == 1)
+    m = _build(P, p0, gamma, B, term)
+    K = O.random_kernel(rng, B)
+    R = rng.normal(size=S)
+    obj = ObservationObjective(m, m.as_kernel(torch.from_numpy(K)), torch.from_numpy(R))
+    assert obj.model.dense
+    N, NT, Pd = obj.N, obj.NT, obj.model.P
+    for n_starts in (1, 2, 3, 4):
+        theta = torch.from_numpy(rng.normal(size=(n_starts, S, A)) * 2.0)
+        J, direction, V = obj(theta)
+        for r in range(n_starts):  # the oracle, start by start
+            pi = torch.softmax(theta[r], 1).numpy()
+            v = O.evaluate(P, pi, K, R, gamma, term)
+            d = O.occupancy(P, pi, K, p0, gamma, term)
+            q = O.q_values(P, v, R, gamma, term)
+            grad = K.T @ (d[:, None] * q)
+            d_obs = K.T @ d
+            adv = grad - (pi * grad).sum(1, keepdims=True)
+            want = np.where(d_obs[:, None] > 0, adv / np.maximum(d_obs, 1e-300)[:, None], 0.0)
+            np.testing.assert_allclose(V[r].numpy(), v, rtol=1e-10, atol=1e-10)
+            assert float(J[r]) == pytest.approx(float(p0 @ v), rel=1e-10, abs=1e-10)
+            np.testing.assert_allclose(direction[r].numpy(), want, rtol=1e-9, atol=1e-9)
+        # the broadcast spelling, op for op
+        g = m.gamma
+        pi = torch.softmax(theta, 2)
+        P_pi = torch.bmm(torch.matmul(N, pi).transpose(0, 1), Pd).transpose(0, 1)
+        lu, piv = torch.linalg.lu_factor(obj.model.eye - g * P_pi)
+        v = torch.linalg.lu_solve(lu, piv, obj.r_col.expand(n_starts, S, 1))
+        d = torch.linalg.lu_solve(lu, piv, obj.p0_col.expand(n_starts, S, 1), adjoint=True)
+        q = obj.r_col + g * torch.matmul(obj.P_next, v).view(n_starts, S, A)
+        grad = torch.matmul(NT, d * q)
+        d_obs = torch.matmul(NT, d)[..., 0].unsqueeze(-1)
+        adv = grad - (pi * grad).sum(-1, keepdim=True)
+        old = torch.where(d_obs > 0, adv / d_obs.clamp_min(1e-300), torch.zeros_like(adv))
+        assert torch.equal(V, v[..., 0]) and torch.equal(direction, old)
+        assert torch.equal(J, v[..., 0] @ m.initial)
+    for shape in ((S, A, S), (S, A, 3), (2 * S + 1, A + 1, 7)):  # dense P, successors
+        table = torch.from_numpy(rng.random(shape))
+        pol = torch.from_numpy(O.random_policy(rng, shape[0], shape[1]))
+        assert torch.equal(action_average(pol, table), torch.einsum("sa,sat->st", pol, table))
+
+
 def test_linear_model_solver_matches_values_and_occupancy():
     """LinearModel.solver: the factorisation of values_and_occupancy, dense and sparse, for
     vector and matrix right-hand sides."""

@@ -35,6 +35,7 @@ from ..samdp.operators import (
     _check_policy,
     _check_reward,
     _tolerance_reached,
+    action_average,
     check_reward_on,
 )
 from ..samdp.threads import small_problem_single_threaded
@@ -79,7 +80,7 @@ SOLVERS = ("auto", "value_iteration", "policy_iteration")
 @small_problem_single_threaded
 def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor, *,
                             reward_on: str = "true_state", tol: float = 1e-10,
-                            max_iter: int = 100_000, solver: str = "auto"
+                            max_iter: int = 100_000, solver: str = "auto", check: bool = True
                             ) -> OptimalAdversaryResult:
     """The optimal adversary nu*(pi) via the optimal-adversary Bellman operator (Eq. 6).
 
@@ -98,6 +99,11 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
         reward_on: ``"true_state"`` (R(s), Eq. 6) or ``"believed"`` (R(s_hat)).
         tol: sup-norm accuracy of the values (value iteration).
         solver: ``"auto"``, ``"value_iteration"`` or ``"policy_iteration"``.
+        check: validate ``policy`` and ``reward``. ``False`` is for solvers that call this
+            thousands of times on tables they built themselves (the RSO ascent, on softmax
+            policies): the caller guarantees a float64 ``[S, A]`` table of distributions and
+            a finite float64 ``[S]`` reward on the problem's device, and the result is the
+            same without the dozen checking operations per call.
 
     Returns:
         :class:`OptimalAdversaryResult`; ties between shown states go to the first entry
@@ -106,8 +112,9 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     Cost: ``O(S * (A * M + J * A))`` per backup, ``O(S * J * A)`` memory.
     """
     reward_on = check_reward_on(reward_on)
-    policy = _check_policy(samdp, policy)
-    reward = _check_reward(samdp, reward)
+    if check:
+        policy = _check_policy(samdp, policy)
+        reward = _check_reward(samdp, reward)
     if reward_on == "true_state":
         r = reward.unsqueeze(1).expand(samdp.perturb_set.shape)
     else:
@@ -125,7 +132,7 @@ def solve_optimal_adversary(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
 
         def backup(v: Tensor) -> Tensor:
             ev = expected_next_value(samdp, v)  # [S, A]
-            return r + gamma * torch.einsum("sja,sa->sj", pi_shown, ev)
+            return r + gamma * torch.bmm(pi_shown, ev.unsqueeze(2)).squeeze(2)  # "sja,sa->sj"
 
         return _policy_iteration(samdp, policy, r, backup, max_iter=max_iter)
     v, it, sweeps, totals = _value_iteration(samdp, policy, r, v, tol=tol, max_iter=max_iter)
@@ -244,7 +251,7 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
             v = SparseSolve(W[rows, j], succ, samdp.gamma).values(r[rows, j])
         else:
             shown = samdp.perturb_set[rows, j]
-            P_pi = torch.einsum("sa,sat->st", policy[shown], P)
+            P_pi = action_average(policy[shown], P)
             v = torch.linalg.solve(eye - samdp.gamma * P_pi, r[rows, j])
         totals = backup(v)
         sweeps += 1

@@ -15,7 +15,13 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
-from ..samdp.operators import DENSE_MAX_STATES, SparsePattern, SparseSolve, Sweeper
+from ..samdp.operators import (
+    DENSE_MAX_STATES,
+    SparsePattern,
+    SparseSolve,
+    Sweeper,
+    action_average,
+)
 
 #: largest problem whose solves are sparse LU factorisations (above: sweeps, whose memory
 #: stays linear in S; a factorisation's fill grows faster on dynamics that jump far)
@@ -51,7 +57,7 @@ class LinearModel:
         self._pattern: SparsePattern | None = None
 
     def _flat_weights(self, policy_eff: Tensor) -> Tensor:
-        return torch.bmm(policy_eff.unsqueeze(1), self.succ_prob).squeeze(1)
+        return action_average(policy_eff, self.succ_prob)
 
     def _factor(self, policy_eff: Tensor) -> SparseSolve:
         if self._pattern is None:
@@ -62,7 +68,7 @@ class LinearModel:
     def values(self, policy_eff: Tensor, reward_eff: Tensor, v0: Tensor | None = None) -> Tensor:
         """``[S]`` V solving V = R + gamma P_pi V."""
         if self.dense:
-            P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+            P_pi = action_average(policy_eff, self.P)
             return torch.linalg.solve(self.eye - self.gamma * P_pi, reward_eff)
         if self.sparse:
             return self._factor(policy_eff).values(reward_eff)
@@ -84,7 +90,7 @@ class LinearModel:
             return lu.values(reward_eff), lu.occupancy(self.samdp.initial)
         if not self.dense:
             return self.values(policy_eff, reward_eff), self.occupancy(policy_eff)
-        P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+        P_pi = action_average(policy_eff, self.P)
         lu, pivots = torch.linalg.lu_factor(self.eye - self.gamma * P_pi)
         v = torch.linalg.lu_solve(lu, pivots, reward_eff.unsqueeze(1))[:, 0]
         d = torch.linalg.lu_solve(lu, pivots, self.samdp.initial.unsqueeze(1), adjoint=True)
@@ -101,7 +107,7 @@ class LinearModel:
         if not self.dense:
             raise NotImplementedError("no factorisation on the sweep path "
                                       f"(more than {SPARSE_MAX_STATES} states)")
-        P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+        P_pi = action_average(policy_eff, self.P)
         return DenseSolve(self.eye - self.gamma * P_pi)
 
     def q_values(self, v: Tensor, reward_eff: Tensor) -> Tensor:
@@ -112,7 +118,7 @@ class LinearModel:
         """``[S]`` discounted occupancy from P0."""
         p0 = self.samdp.initial
         if self.dense:
-            P_pi = torch.einsum("sa,sat->st", policy_eff, self.P)
+            P_pi = action_average(policy_eff, self.P)
             return torch.linalg.solve(self.eye - self.gamma * P_pi.T, p0)
         if self.sparse:
             return self._factor(policy_eff).occupancy(p0)
@@ -173,7 +179,7 @@ def ascent_direction(policy: Tensor, grad: Tensor, d_obs: Tensor) -> Tensor:
     """
     adv = grad - (policy * grad).sum(-1, keepdim=True)
     d = d_obs.unsqueeze(-1)
-    return torch.where(d > 0, adv / d.clamp_min(1e-300), torch.zeros_like(adv))
+    return torch.where(d > 0, adv / d.clamp_min(1e-300), 0.0)
 
 
 class ObservationObjective:
@@ -207,24 +213,39 @@ class ObservationObjective:
             self.P_next = self.model.P.reshape(S * A, S)  # Q's successor term
             self.r_col = reward_eff.reshape(S, 1)
             self.p0_col = samdp.initial.reshape(S, 1)
+            self._expanded: dict[int, tuple[Tensor, Tensor, Tensor]] = {}
 
     def __call__(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         if not self.model.dense:
             return self._loop(theta)
         R, S, A = theta.shape
         g = self.samdp.gamma
+        N, NT, P_next = self._batched(R)
         pi = torch.softmax(theta, 2)
-        pi_eff = torch.matmul(self.N, pi)  # [R, S, A]
+        pi_eff = torch.bmm(N, pi)  # [R, S, A]
         # P_pi[r, s, t] = sum_a pi_eff[r, s, a] P[s, a, t], as a batch over s
         P_pi = torch.bmm(pi_eff.transpose(0, 1), self.model.P).transpose(0, 1)
         lu, pivots = torch.linalg.lu_factor(self.model.eye - g * P_pi)
         v = torch.linalg.lu_solve(lu, pivots, self.r_col.expand(R, S, 1))
         d = torch.linalg.lu_solve(lu, pivots, self.p0_col.expand(R, S, 1), adjoint=True)
-        q = self.r_col + g * torch.matmul(self.P_next, v).view(R, S, A)
-        grad = torch.matmul(self.NT, d * q)
-        d_obs = torch.matmul(self.NT, d)[..., 0]
+        q = self.r_col + g * torch.bmm(P_next, v).view(R, S, A)
+        grad = torch.bmm(NT, d * q)
+        d_obs = torch.bmm(NT, d)[..., 0]
         v = v[..., 0]
         return v @ self.samdp.initial, ascent_direction(pi, grad, d_obs), v
+
+    def _batched(self, R: int) -> tuple[Tensor, Tensor, Tensor]:
+        """nu ``[R, S, S]``, nu^T ``[R, S, S]`` and the successor term ``[R, S * A, S]``
+        expanded over the R starts (views, kept per R): the products above are ``bmm`` calls
+        on them rather than ``torch.matmul``'s broadcasting of the ``[S, S]`` matrices,
+        which gives the same bits (``tests/test_rl.py``) through less dispatch (the three
+        products 1.3-3x faster on the paper grid). A plain ``mm`` of the stacked starts
+        would be faster still but rounds differently on most shapes."""
+        if R not in self._expanded:
+            S = self.N.shape[0]
+            self._expanded[R] = (self.N.expand(R, S, S), self.NT.expand(R, S, S),
+                                 self.P_next.expand(R, *self.P_next.shape))
+        return self._expanded[R]
 
     def gradient(self, pi: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """``(J, dJ/dpi [S, A], d_obs [S], V [S])`` of one observation policy ``pi [S, A]``

@@ -106,9 +106,9 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
     while any(active):
         idx = [i for i in range(R) if active[i]]
         every = len(idx) == R
-        step = torch.tensor([eta[i] for i in idx], dtype=theta.dtype, device=theta.device)
-        cand = ((theta if every else theta[idx])
-                + step.view(-1, 1, 1) * (direction if every else direction[idx]))
+        step = torch.tensor([[[eta[i]]] for i in idx], dtype=theta.dtype, device=theta.device)
+        rows = _rows(idx)
+        cand = theta[rows] + step * direction[rows]
         Jc, dc, vc = objective(cand)
         kept = []  # (row of cand, start) of the accepted candidates
         for k, (i, jc, scale) in enumerate(zip(idx, Jc.tolist(), _scales(dc), strict=True)):
@@ -130,10 +130,15 @@ def softmax_ascent(objective: Objective, theta: Tensor, *, steps: int, tol: floa
                 begin_step(i, scale)
         if every and len(kept) == R:
             theta, direction, values = cand, dc, vc
-        elif kept:
-            rows, starts = [k for k, _ in kept], [i for _, i in kept]
-            theta[starts], direction[starts], values[starts] = cand[rows], dc[rows], vc[rows]
+        else:
+            for k, i in kept:  # row by row: R is a handful of starts
+                theta[i], direction[i], values[i] = cand[k], dc[k], vc[k]
     return theta, J, values, history
+
+
+def _rows(idx: list[int]) -> slice | list[int]:
+    """The rows ``idx`` (ascending) as a slice when they are consecutive (a view: no copy)."""
+    return slice(idx[0], idx[-1] + 1) if idx[-1] - idx[0] + 1 == len(idx) else idx
 
 
 def initial_logits(samdp: TabularSAMDP, reward: Tensor, restarts: int, seed: int = 0, *,

@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP
+from ..samdp.operators import action_average
 
 __all__ = ["pade_increment", "segment_series", "surely_worse"]
 
@@ -33,7 +34,7 @@ def segment_series(samdp: TabularSAMDP, kernel: PerturbationKernel, v: Tensor, d
     y_i = (M^{-T} B^T)^i d, c_k = y_i^T B x_j for any i + j = k - 1 (c_1 is the directional
     derivative, the Frank-Wolfe gap for D = greedy - pi)."""
     succ, P = samdp.successors()
-    w = samdp.gamma * torch.bmm(kernel.believe(direction).unsqueeze(1), P).squeeze(1)  # [S, K]
+    w = samdp.gamma * action_average(kernel.believe(direction), P)  # [S, K]
     flat = succ.reshape(-1)
     Bx, ys = [(w * v[succ]).sum(1)], [d]
     for _ in range(order):

@@ -92,6 +92,7 @@ __all__ = [
     "PolicyValues",
     "SparsePattern",
     "SparseSolve",
+    "action_average",
     "check_reward_on",
     "effective_reward",
     "expected_next_value",
@@ -235,11 +236,22 @@ def expected_next_value(samdp: TabularSAMDP, v: Tensor) -> Tensor:
     return torch.bmm(P, v[succ].unsqueeze(2)).squeeze(2)
 
 
+def action_average(policy: Tensor, table: Tensor) -> Tensor:
+    """``[S, X]``: sum_a policy[s, a] table[s, a, x], for ``policy [S, A]`` and ``table
+    [S, A, X]`` (the dense P_pi of a true-state policy from ``[S, A, S]`` transitions, or its
+    successor weights from the ``[S, A, K]`` table of :meth:`TabularSAMDP.successors`).
+
+    One batched product over s: the same bits as ``torch.einsum("sa,sax->sx", ...)``, which
+    reaches the same product through more dispatch (2-3x the time on 25-81 states, where
+    the exact solvers call this thousands of times)."""
+    return torch.bmm(policy.unsqueeze(1), table).squeeze(1)
+
+
 def _flat_dynamics(samdp: TabularSAMDP, policy_eff: Tensor) -> tuple[Tensor, Tensor]:
     """Successor weights under a true-state policy: ``(w [S, K], succ [S, K])`` with
     w[s, k] = sum_a pi(a|s) P(succ[s, k] | s, a) (zero from terminal states)."""
     succ, P = samdp.successors()
-    return torch.bmm(policy_eff.unsqueeze(1), P).squeeze(1), succ
+    return action_average(policy_eff, P), succ
 
 
 #: rows per chunk of an iterative sweep: temporaries stay small and cache-friendly (and
@@ -465,7 +477,7 @@ def policy_evaluation_dense(samdp: TabularSAMDP, policy: Tensor, reward: Tensor,
     policy = _check_policy(samdp, policy)
     r = effective_reward(samdp, reward, kernel, reward_on)
     P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
-    P_pi = torch.einsum("sa,sat->st", kernel.believe(policy), P)
+    P_pi = action_average(kernel.believe(policy), P)
     S = samdp.num_states
     eye = torch.eye(S, dtype=torch.float64, device=samdp.device)
     v = torch.linalg.solve(eye - samdp.gamma * P_pi, r)
@@ -520,7 +532,7 @@ def occupancy_dense(samdp: TabularSAMDP, policy: Tensor, adversary_kernel=None) 
     kernel = samdp.as_kernel(adversary_kernel)
     policy = _check_policy(samdp, policy)
     P = samdp.dense_transitions() * (~samdp.terminal).view(-1, 1, 1)
-    P_pi = torch.einsum("sa,sat->st", kernel.believe(policy), P)
+    P_pi = action_average(kernel.believe(policy), P)
     eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
     return torch.linalg.solve(eye - samdp.gamma * P_pi.T, samdp.initial)
 
