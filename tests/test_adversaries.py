@@ -71,6 +71,10 @@ def test_optimal_adversary_matches_brute_force(seed, terminal):
             # evaluating its kernel independently gives its values in every state
             V_own = O.evaluate(P, pi, K, R, gamma, term, reward_on)
             np.testing.assert_allclose(V_own, V_min, atol=ATOL, rtol=0)
+            # without the input checks (the RSO ascent's calls): the same result, bit for bit
+            quick = solve_optimal_adversary(m, torch.from_numpy(pi), torch.from_numpy(R),
+                                            reward_on=reward_on, solver=solver, check=False)
+            assert torch.equal(quick.values, res.values) and torch.equal(quick.shown, res.shown)
         # the wrappers agree
         k = OptimalAdversary().attack(m, policy=torch.from_numpy(pi),
                                       reward=torch.from_numpy(R), reward_on=reward_on)

@@ -23,6 +23,7 @@ from torch import Tensor
 
 from ..adversaries import solve_optimal_adversary
 from ..samdp import TabularSAMDP, effective_reward
+from ..samdp.operators import _check_reward
 from ..samdp.threads import small_problem_single_threaded
 from .linear import LinearModel, observation_gradient
 from .policy_gradient import (
@@ -67,10 +68,11 @@ def rso_optimize(samdp: TabularSAMDP, reward: Tensor, *, method: str = "danskin"
         return _alternating(samdp, reward, reward_on=reward_on, restarts=restarts, steps=steps,
                             rounds=rounds, tol=tol, seed=seed, init=init, generator=generator)
     model = LinearModel(samdp)
+    reward = _check_reward(samdp, reward)  # once: the objective's calls skip the checks
 
     def objective(theta: Tensor):
         pi = torch.softmax(theta, 1)
-        adv = solve_optimal_adversary(samdp, pi, reward, reward_on=reward_on)
+        adv = solve_optimal_adversary(samdp, pi, reward, reward_on=reward_on, check=False)
         kernel = adv.sparse
         r = effective_reward(samdp, reward, kernel, reward_on)
         d = model.occupancy(kernel.believe(pi))
