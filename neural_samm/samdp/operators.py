@@ -242,8 +242,8 @@ def action_average(policy: Tensor, table: Tensor) -> Tensor:
     successor weights from the ``[S, A, K]`` table of :meth:`TabularSAMDP.successors`).
 
     One batched product over s: the same bits as ``torch.einsum("sa,sax->sx", ...)``, which
-    reaches the same product through more dispatch (2-3x the time on 25-81 states, where
-    the exact solvers call this thousands of times)."""
+    reaches the same product through more dispatch (1.2-2.4x the time on 25-81 states,
+    where the exact solvers call this thousands of times)."""
     return torch.bmm(policy.unsqueeze(1), table).squeeze(1)
 
 
