@@ -27,6 +27,7 @@ from neural_samm.samdp.operators import (
     SparseSolve,
     feature_expectations,
     occupancy,
+    occupancy_dense,
     policy_evaluation,
 )
 
@@ -235,6 +236,55 @@ def test_value_iteration_matches_dense_policy_iteration(sparse_from_101, gamma, 
     assert _rel(bellman, V) < 1e-9
     V_pi = O.evaluate(P, vi.policy.numpy(), np.eye(m.num_states), R, gamma, term)
     assert _rel(V_pi, V) < 1e-9
+
+
+@pytest.mark.parametrize("slip", [0.0, 0.1])
+@pytest.mark.parametrize("terminal_goal", [False, True])
+def test_factorised_sizes_at_a_low_discount_match_the_dense_oracle_and_the_sweeps(
+        slip, terminal_goal):
+    """21 x 21 = 441 states at gamma 0.9 (:func:`OPS.factorised`; no patching): value
+    iteration is sparse policy iteration there and the feature expectations a sparse LU
+    solve; both against the dense oracles (Howard's policy iteration, the dense occupancy)
+    to 1e-12 and the sweeps they replace (to their tolerance, the same greedy policy)."""
+    _, m, R, pi, K = _grid(21, 0.9, slip=slip, terminal_goal=terminal_goal, seed=7)
+    assert OPS.factorised(m) and not OPS.use_sparse(m) and m.gamma < HIGH_GAMMA
+    r = torch.from_numpy(R)
+    vi = value_iteration(m, r)
+    v_dense = VI._policy_iteration(m, r, 1000)
+    assert _rel(vi.values, v_dense.numpy()) < 1e-12
+    assert torch.equal(vi.policy, VI._greedy(m, v_dense))
+    v = r.clone()  # the sweeps of value iteration, to its tolerance
+    for _ in range(2000):
+        v = r + m.gamma * OPS.expected_next_value(m, v).max(1).values
+    assert _rel(vi.values, v.numpy()) < 1e-9
+    assert torch.equal(vi.policy, VI._greedy(m, v))
+    phi = torch.from_numpy(np.random.default_rng(8).random((m.num_states, 3)))
+    kernel = torch.from_numpy(K)
+    fe = feature_expectations(m, torch.from_numpy(pi), phi, kernel)
+    d_dense = occupancy_dense(m, torch.from_numpy(pi), kernel)
+    assert _rel(fe.occupancy, d_dense.numpy()) < 1e-12
+    d_sweeps = occupancy(m, torch.from_numpy(pi), kernel)
+    assert _rel(fe.occupancy, d_sweeps.numpy()) < 1e-8
+    np.testing.assert_allclose(fe.believed.numpy(),
+                               d_dense.numpy() @ (K @ phi.numpy()), rtol=1e-11, atol=0)
+
+
+def test_factorised_refuses_a_structure_that_fills_in():
+    """Random dynamics (500 states, 8 random successors) fill their LU factors far beyond
+    FILL_PER_STATE_MAX entries a state, so below HIGH_GAMMA they are swept, not factorised;
+    a grid of the same size is factorised."""
+    rng = np.random.default_rng(9)
+    P, p0, gamma, B, _ = O.random_problem(rng, 500, 3, outcomes=8, gamma=0.9)
+    m = TabularSAMDP.from_dense(torch.from_numpy(P), torch.from_numpy(p0), gamma, B)
+    assert not OPS.factorised(m)
+    assert OPS._fill_per_state(m.successors()[0]) > OPS.FILL_PER_STATE_MAX
+    r = torch.from_numpy(rng.normal(size=500))
+    v_dense = VI._policy_iteration(m, r, 1000)  # the sweeps still reach V*
+    assert _rel(value_iteration(m, r).values, v_dense.numpy()) < 1e-9
+    grid = GridWorld(rows=23, cols=23, goal=(22, 22), initial=((0, 0, 1.0),), slip=0.1,
+                     gamma=0.9).build()
+    assert OPS.factorised(grid)
+    assert 10 < OPS._fill_per_state(grid.successors()[0]) <= OPS.FILL_PER_STATE_MAX
 
 
 # ---------------------------------------------------------------- the optimal adversary

@@ -17,15 +17,12 @@ from torch import Tensor
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
 from ..samdp.operators import (
     DENSE_MAX_STATES,
+    SPARSE_MAX_STATES,
     SparsePattern,
     SparseSolve,
     Sweeper,
     action_average,
 )
-
-#: largest problem whose solves are sparse LU factorisations (above: sweeps, whose memory
-#: stays linear in S; a factorisation's fill grows faster on dynamics that jump far)
-SPARSE_MAX_STATES = 200_000
 
 
 class LinearModel:

@@ -58,6 +58,7 @@ from torch import Tensor
 
 from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value, policy_evaluation
 from ..samdp.operators import (
+    FILL_PER_STATE_MAX,
     HIGH_GAMMA,
     SparsePattern,
     SparseSolve,
@@ -81,10 +82,9 @@ NEWTON_MAX_STATES = 400
 #: largest problem ``solver="auto"`` solves by Newton steps below HIGH_GAMMA (sweeps beyond)
 NEWTON_AUTO_MAX_STATES = 100_000
 #: below HIGH_GAMMA, ``auto`` hands over to the sweeps when a sparse factorisation holds more
-#: than this many entries (L and U) per state: grids fill 29 (2,500 states) to 56 (10^5)
-#: and Newton wins; 8 random successors a state fill 200 (500 states) to 770 (2,000) and
-#: the sweeps win (module docs)
-NEWTON_FILL_PER_STATE = 100
+#: than this many entries (L and U) per state (module docs): the operators' threshold,
+#: :data:`~neural_samm.samdp.operators.FILL_PER_STATE_MAX`, where its measurements are
+NEWTON_FILL_PER_STATE = FILL_PER_STATE_MAX
 #: a factorisation is reused while each step shrinks the residual at least this much
 CHORD_CONTRACTION = 0.25
 

@@ -10,6 +10,7 @@ from ..samdp.operators import (
     IMPROVEMENT_BACKUPS,
     _check_reward,
     _tolerance_reached,
+    factorised,
     policy_evaluation_dense,
     sparse_solve,
     use_dense,
@@ -42,8 +43,15 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
     improvements, at most ``max_iter``), which reaches the same optimal values: a handful of
     small solves instead of hundreds of sweeps (the exact solvers call this for every start
     of every inner solve). Larger problems at such a discount
-    (:func:`~neural_samm.samdp.operators.use_sparse`) run policy iteration with sparse LU
-    evaluations and a lookahead improvement (:func:`_sparse_policy_iteration`).
+    (:func:`~neural_samm.samdp.operators.use_sparse`), and at any discount those of more
+    than :data:`~neural_samm.samdp.operators.DENSE_MAX_STATES` and at most
+    :data:`~neural_samm.samdp.operators.SPARSE_MAX_STATES` states
+    whose LU factors stay sparse (:func:`~neural_samm.samdp.operators.factorised`: about
+    1.7x faster than the sweeps on 24 x 24 and 32 x 32 grids at gamma 0.9), run policy
+    iteration with sparse LU evaluations and a lookahead improvement
+    (:func:`_sparse_policy_iteration`); the sweeps remain between
+    :data:`POLICY_ITERATION_MAX_STATES` and ``DENSE_MAX_STATES`` states, above
+    ``SPARSE_MAX_STATES`` and on structures that fill in.
 
     Args:
         samdp: the problem (its perturbation sets are ignored).
@@ -55,7 +63,7 @@ def value_iteration(samdp: TabularSAMDP, reward: Tensor, *, tol: float = 1e-10,
     r = _check_reward(samdp, reward)
     if use_dense(samdp) or samdp.num_states <= POLICY_ITERATION_MAX_STATES:
         v = _policy_iteration(samdp, r, max_iter)
-    elif use_sparse(samdp):
+    elif use_sparse(samdp) or factorised(samdp):
         v = _sparse_policy_iteration(samdp, r, max_iter)
     else:
         v = r.clone()

@@ -33,13 +33,17 @@ all), and V agrees with a dense solve, and with one more step of iterative refin
 1e-12: 0.3 s and 35 s; GMRES(50) did not converge in 10^5 iterations at 10^4 states). The
 solvers that optimise over policies (value iteration, the optimal adversary, soft value
 iteration) become policy iteration / Newton steps over these solves at such discounts (see
-their modules). The direct solves run on the CPU: tensors on another device are copied there
-and back.
+their modules). At lower discounts the sweeps stay the operators' default, but value
+iteration and :func:`feature_expectations` factorise mid-sized problems whose LU factors
+stay sparse (:func:`factorised`: more than :data:`DENSE_MAX_STATES` and at most
+:data:`SPARSE_MAX_STATES` states), as the best response's model does. The direct solves run
+on the CPU: tensors on another device are copied there and back.
 """
 
 from __future__ import annotations
 
 import warnings
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,11 +86,13 @@ def use_sparse(samdp: TabularSAMDP) -> bool:
 
 __all__ = [
     "DENSE_MAX_STATES",
+    "FILL_PER_STATE_MAX",
     "HIGH_GAMMA",
     "HIGH_GAMMA_DENSE_MAX_STATES",
     "IMPROVEMENT_BACKUPS",
     "REWARD_ON",
     "REWARD_ON_RENAMED",
+    "SPARSE_MAX_STATES",
     "SUCCESSOR_MATRIX_MAX_ENTRIES",
     "FeatureExpectations",
     "PolicyValues",
@@ -96,6 +102,7 @@ __all__ = [
     "check_reward_on",
     "effective_reward",
     "expected_next_value",
+    "factorised",
     "feature_expectations",
     "occupancy",
     "occupancy_dense",
@@ -113,6 +120,48 @@ REWARD_ON = ("believed", "true_state")
 REWARD_ON_RENAMED = {"true": "true_state"}
 #: problems with at most this many states use dense direct solves where ``dense=None``
 DENSE_MAX_STATES = 400
+#: largest problem the exact solvers factorise by sparse LU at any discount (above
+#: DENSE_MAX_STATES; :func:`factorised`); above it they sweep, whose memory stays linear in
+#: S (a factorisation's fill grows faster on dynamics that jump far)
+SPARSE_MAX_STATES = 200_000
+#: below HIGH_GAMMA, a structure whose LU factors hold more than this many entries (L and
+#: U) per state is swept rather than factorised: grids fill 29 (2,500 states) to 56
+#: (10^5), and factorising wins; 8 random successors a state fill 200 (500 states) to 770
+#: (2,000) and the sweeps win (measured for soft value iteration, ``rl/soft.py``)
+FILL_PER_STATE_MAX = 100
+#: id of a successor table -> (a weak reference to it, its fill per state)
+_FILL: dict[int, tuple[weakref.ref, float]] = {}
+
+
+def factorised(samdp: TabularSAMDP) -> bool:
+    """Whether value iteration (sparse policy iteration) and :func:`feature_expectations`
+    solve ``samdp`` by sparse LU instead of sweeping below :data:`HIGH_GAMMA`: more than
+    :data:`DENSE_MAX_STATES` and at most :data:`SPARSE_MAX_STATES` states, and a
+    transition structure whose factorisation holds at most :data:`FILL_PER_STATE_MAX`
+    entries per state (one probe factorisation per successor table, cached: 9 ms on a
+    32 x 32 grid, 0.19 s on 100 x 100, 1.5 s on 2,000 states with 4 random successors, whose
+    720 entries a state then send it to the sweeps). On 24 x 24 and 32 x 32 grids at gamma
+    0.9 (the pipeline-scaling tune layouts) value iteration took 18-22 ms instead of 34-37
+    ms (the same greedy policy on five rewards, values closer to V* by up to 1e-10) and an
+    occupancy 3-4 ms instead of 25-27 ms."""
+    if not DENSE_MAX_STATES < samdp.num_states <= SPARSE_MAX_STATES:
+        return False
+    return _fill_per_state(samdp.successors()[0]) <= FILL_PER_STATE_MAX
+
+
+def _fill_per_state(succ: Tensor) -> float:
+    """Entries of the LU factors of I - gamma P per state for the successor table ``succ``
+    (:data:`SPLU_OPTIONS`; the fill depends on the structure only), cached per table."""
+    key = id(succ)
+    known = _FILL.get(key)
+    if known is None or known[0]() is not succ:
+        S, K = succ.shape
+        probe = SparsePattern(succ).system(torch.ones(S, K, dtype=torch.float64), 0.5 / K)
+        lu = scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS)
+        known = (weakref.ref(succ, lambda _ref: _FILL.pop(key, None)),
+                 (lu.L.nnz + lu.U.nnz) / S)
+        _FILL[key] = known
+    return known[1]
 
 
 @dataclass(frozen=True)
@@ -559,9 +608,11 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
         policy: ``[S, A]`` observation policy.
         features: ``[S, k]`` phi of every state (the observation of state s is phi[s]).
         adversary_kernel: the adversary nu (``None`` for no attack).
-        dense: dense direct solve (True) or :func:`occupancy` (False: iteration, or at a
-            discount of :data:`HIGH_GAMMA` or more a dense or sparse direct solve); default:
-            dense up to ``DENSE_MAX_STATES`` states.
+        dense: dense direct solve (True) or not (False); default: dense up to
+            ``DENSE_MAX_STATES`` states. Not dense: a sparse LU solve
+            (:func:`occupancy_sparse`) at the sizes of :func:`factorised`, above them
+            :func:`occupancy` (iteration, or at a discount of :data:`HIGH_GAMMA` or more a
+            direct solve).
     """
     kernel = samdp.as_kernel(adversary_kernel)
     features = check_features(samdp, features)
@@ -569,6 +620,8 @@ def feature_expectations(samdp: TabularSAMDP, policy: Tensor, features: Tensor,
         dense = samdp.num_states <= DENSE_MAX_STATES
     if dense:
         d = occupancy_dense(samdp, policy, kernel)
+    elif factorised(samdp):
+        d = occupancy_sparse(samdp, policy, kernel)
     else:
         d = occupancy(samdp, policy, kernel, tol=tol)
     return FeatureExpectations(actual=d @ features, believed=d @ kernel.believe(features),
