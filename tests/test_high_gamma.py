@@ -277,14 +277,14 @@ def test_factorised_refuses_a_structure_that_fills_in():
     P, p0, gamma, B, _ = O.random_problem(rng, 500, 3, outcomes=8, gamma=0.9)
     m = TabularSAMDP.from_dense(torch.from_numpy(P), torch.from_numpy(p0), gamma, B)
     assert not OPS.factorised(m)
-    assert OPS._fill_per_state(m.successors()[0]) > OPS.FILL_PER_STATE_MAX
+    assert OPS.ordered_pattern(m.successors()[0]).fill > OPS.FILL_PER_STATE_MAX
     r = torch.from_numpy(rng.normal(size=500))
     v_dense = VI._policy_iteration(m, r, 1000)  # the sweeps still reach V*
     assert _rel(value_iteration(m, r).values, v_dense.numpy()) < 1e-9
     grid = GridWorld(rows=23, cols=23, goal=(22, 22), initial=((0, 0, 1.0),), slip=0.1,
                      gamma=0.9).build()
     assert OPS.factorised(grid)
-    assert 10 < OPS._fill_per_state(grid.successors()[0]) <= OPS.FILL_PER_STATE_MAX
+    assert 10 < OPS.ordered_pattern(grid.successors()[0]).fill <= OPS.FILL_PER_STATE_MAX
 
 
 # ---------------------------------------------------------------- the optimal adversary

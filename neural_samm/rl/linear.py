@@ -18,10 +18,10 @@ from ..samdp import PerturbationKernel, TabularSAMDP, expected_next_value
 from ..samdp.operators import (
     DENSE_MAX_STATES,
     SPARSE_MAX_STATES,
-    SparsePattern,
     SparseSolve,
     Sweeper,
     action_average,
+    ordered_pattern,
 )
 
 
@@ -49,18 +49,15 @@ class LinearModel:
             self.P = samdp.dense_transitions() * self.live.view(-1, 1, 1)  # [S, A, S]
             self.eye = torch.eye(samdp.num_states, dtype=torch.float64, device=samdp.device)
         self.flat_next, self.succ_prob = samdp.successors()  # [S, K], [S, A, K]
-        # built on the first sparse solve, with its fill-reducing order: the solvers here
-        # factorise the one structure thousands of times
-        self._pattern: SparsePattern | None = None
 
     def _flat_weights(self, policy_eff: Tensor) -> Tensor:
         return action_average(policy_eff, self.succ_prob)
 
     def _factor(self, policy_eff: Tensor) -> SparseSolve:
-        if self._pattern is None:
-            self._pattern = SparsePattern(self.flat_next, ordered=True)
+        # the structure's fill-reducing order, computed once per problem (not per model):
+        # the solvers here factorise the one structure thousands of times
         return SparseSolve(self._flat_weights(policy_eff), self.flat_next, self.gamma,
-                           pattern=self._pattern)
+                           pattern=ordered_pattern(self.flat_next))
 
     def values(self, policy_eff: Tensor, reward_eff: Tensor, v0: Tensor | None = None) -> Tensor:
         """``[S]`` V solving V = R + gamma P_pi V."""

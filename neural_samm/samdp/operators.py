@@ -107,6 +107,7 @@ __all__ = [
     "occupancy",
     "occupancy_dense",
     "occupancy_sparse",
+    "ordered_pattern",
     "policy_evaluation",
     "policy_evaluation_dense",
     "policy_evaluation_sparse",
@@ -129,8 +130,8 @@ SPARSE_MAX_STATES = 200_000
 #: (10^5), and factorising wins; 8 random successors a state fill 200 (500 states) to 770
 #: (2,000) and the sweeps win (measured for soft value iteration, ``rl/soft.py``)
 FILL_PER_STATE_MAX = 100
-#: id of a successor table -> (a weak reference to it, its fill per state)
-_FILL: dict[int, tuple[weakref.ref, float]] = {}
+#: id of a successor table -> (a weak reference to it, its ordered SparsePattern)
+_PATTERNS: dict[int, tuple[weakref.ref, SparsePattern]] = {}
 
 
 def factorised(samdp: TabularSAMDP) -> bool:
@@ -138,29 +139,28 @@ def factorised(samdp: TabularSAMDP) -> bool:
     solve ``samdp`` by sparse LU instead of sweeping below :data:`HIGH_GAMMA`: more than
     :data:`DENSE_MAX_STATES` and at most :data:`SPARSE_MAX_STATES` states, and a
     transition structure whose factorisation holds at most :data:`FILL_PER_STATE_MAX`
-    entries per state (one probe factorisation per successor table, cached: 9 ms on a
-    32 x 32 grid, 0.19 s on 100 x 100, 1.5 s on 2,000 states with 4 random successors, whose
-    720 entries a state then send it to the sweeps). On 24 x 24 and 32 x 32 grids at gamma
-    0.9 (the pipeline-scaling tune layouts) value iteration took 18-22 ms instead of 34-37
-    ms (the same greedy policy on five rewards, values closer to V* by up to 1e-10) and an
-    occupancy 3-4 ms instead of 25-27 ms."""
+    entries per state (:attr:`SparsePattern.fill` of :func:`ordered_pattern`, whose probe
+    factorisation costs 9 ms on a 32 x 32 grid, 0.19 s on 100 x 100, 1.5 s on 2,000 states
+    with 4 random successors, whose 720 entries a state then send it to the sweeps). On
+    24 x 24 and 32 x 32 grids at gamma 0.9 (the pipeline-scaling tune layouts) value
+    iteration took 18-22 ms instead of 34-37 ms (the same greedy policy on five rewards,
+    values closer to V* by up to 1e-10) and an occupancy 3-4 ms instead of 25-27 ms."""
     if not DENSE_MAX_STATES < samdp.num_states <= SPARSE_MAX_STATES:
         return False
-    return _fill_per_state(samdp.successors()[0]) <= FILL_PER_STATE_MAX
+    return ordered_pattern(samdp.successors()[0]).fill <= FILL_PER_STATE_MAX
 
 
-def _fill_per_state(succ: Tensor) -> float:
-    """Entries of the LU factors of I - gamma P per state for the successor table ``succ``
-    (:data:`SPLU_OPTIONS`; the fill depends on the structure only), cached per table."""
+def ordered_pattern(succ: Tensor) -> SparsePattern:
+    """``SparsePattern(succ, ordered=True)``, built once per successor table (cached while
+    the table lives): its order and fill depend on the structure only, so every solver on
+    one problem (each best response's model, :func:`factorised`) shares one probe
+    factorisation instead of computing its own."""
     key = id(succ)
-    known = _FILL.get(key)
+    known = _PATTERNS.get(key)
     if known is None or known[0]() is not succ:
-        S, K = succ.shape
-        probe = SparsePattern(succ).system(torch.ones(S, K, dtype=torch.float64), 0.5 / K)
-        lu = scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS)
-        known = (weakref.ref(succ, lambda _ref: _FILL.pop(key, None)),
-                 (lu.L.nnz + lu.U.nnz) / S)
-        _FILL[key] = known
+        known = (weakref.ref(succ, lambda _ref: _PATTERNS.pop(key, None)),
+                 SparsePattern(succ, ordered=True))
+        _PATTERNS[key] = known
     return known[1]
 
 
@@ -385,11 +385,15 @@ class SparsePattern:
         self._ones = np.ones(S)
         self.shape = (S, K)
         self.order: np.ndarray | None = None
+        #: entries of the LU factors (L and U) per state, from the probe (``ordered`` only)
+        self.fill: float | None = None
         self._layout(rows, cols)
         if ordered:
             # any values on the structure do (a discount of 0.5 / K keeps the diagonal nonzero)
             probe = self.system(torch.ones(S, K, dtype=torch.float64), 0.5 / K)
-            order = np.argsort(scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS).perm_c)
+            lu = scipy.sparse.linalg.splu(probe, **SPLU_OPTIONS)
+            order = np.argsort(lu.perm_c)
+            self.fill = (lu.L.nnz + lu.U.nnz) / S
             position = np.argsort(order)  # state i sits at row and column position[i]
             self._layout(position[rows], position[cols])
             self.order = order
