@@ -16,16 +16,23 @@ preset, 20,480 frames), one model per training mode:
   snapshot is kept (settings fixed before any run, not tuned);
 - ``sa_set``: clean training plus SA-DQN's hinge on the greedy action's Q-margin, maximised
   exactly over B(s) (``dqn.robust: sa_set``, :func:`neural_samm.rl.deep.robust.set_regulariser`;
-  ``--sa-overrides`` sets its keys, e.g. ``dqn.robust_kappa=1``).
+  ``--sa-overrides`` sets its keys, e.g. ``dqn.robust_kappa=1``);
+- ``atla``: ATLA's alternation (``adversary.kind=learned``,
+  :mod:`neural_samm.rl.deep.alternation`): the first 5,120 frames clean, then at every
+  checkpoint boundary (every 5,120 frames) the optimal adversary of the network's greedy
+  policy learned by DQN over B(s) (the kind's defaults) and trained against; the settings
+  are the presets', not tuned.
 
 Each model is then scored by ``neural-samm evaluate``'s code (``evaluate_model``, rollout seed
 20000 + seed, ``--episodes`` episodes) without an attack and under each attack of
-``--attacks`` (default uniform and critic: on a grid every attack chooses within B(s), the
+``--attacks`` (default uniform, critic and optimal, the exact optimal adversary of the
+model's greedy policy, Eq. 6: the worst case; ``learned`` learns it by DQN instead, about
+12 s a model; on a grid every attack chooses within B(s), the
 radius is ``env.perturb_radius``, so there is no eps axis; PGD is for continuous
 observations). Reported per run: mean return and success rate (episodes that reach the
 goal); ``summary`` has mean, min, spread and the values by seed per mode and attack.
 
-Run from the repository root (about 25 s a model on one core)::
+Run from the repository root (about 25 s a model on one core, 75 s for ``atla``)::
 
     .venv/bin/python benchmarks/robustness_grid.py --seeds 0 1 2 3 4
 """
@@ -50,6 +57,7 @@ MODES = {
     "under_attack_clean_too": ["dqn.select_every=2048", "dqn.select_episodes=64",
                                "dqn.select_clean_too=true"],
     "sa_set": ["adversary.kind=none", "dqn.robust=sa_set"],
+    "atla": ["adversary.kind=learned"],
 }
 METRICS = ("mean_return", "success_rate")
 
@@ -72,7 +80,33 @@ def _one(mode: str, seed: int, episodes: int, attacks: list[str], work: Path,
     scores = {attack: {m: row[m] for m in METRICS}
               for attack, by_radius in ev.table.items() for row in by_radius.values()}
     return {"mode": mode, "seed": seed, "overrides": extra,
-            "train_wall_seconds": round(wall, 1), "scores": scores}
+            "train_wall_seconds": round(wall, 1), "scores": scores,
+            "exact": _exact_values(cfg, model)}
+
+
+def _exact_values(cfg, model: Path) -> dict:
+    """The greedy policy's E_P0 V from the tables (Eq. 4): clean and under its exact optimal
+    adversary (Eq. 6); with ATLA, the last learned adversary's value too (its metrics)."""
+    from neural_samm.adversaries import solve_optimal_adversary
+    from neural_samm.jobs.build import build_problem
+    from neural_samm.jobs.evaluate import check_model_dir
+    from neural_samm.rl.deep.alternation import greedy_policy, q_table
+    from neural_samm.samdp import PerturbationKernel
+    from neural_samm.samdp.operators import policy_evaluation
+
+    _, loaded = check_model_dir(model)
+    problem = build_problem(cfg)
+    policy = greedy_policy(q_table(problem.grid, loaded.q_network, cfg.dqn.obs))
+    r = problem.true_reward
+    out = {"clean_value": float(policy_evaluation(
+               problem.samdp, policy, r, PerturbationKernel.identity(problem.samdp.num_states)
+           ).value),
+           "optimal_value": float(solve_optimal_adversary(problem.samdp, policy, r).value)}
+    rounds = json.loads((model / "metrics.json").read_text()).get("alternation")
+    if rounds:
+        out["learned_value"] = rounds[-1]["learned_value"]
+        out["rounds"] = rounds
+    return out
 
 
 def _summary(runs: list[dict]) -> dict:
@@ -87,6 +121,12 @@ def _summary(runs: list[dict]) -> dict:
                 out[mode][attack][metric] = {
                     "mean": statistics.fmean(xs), "min": min(xs), "by_seed": xs,
                     "std": statistics.pstdev(xs) if len(xs) > 1 else 0.0}
+        out[mode]["exact"] = {}
+        for key in ("clean_value", "optimal_value"):
+            xs = [r["exact"][key] for r in rows]
+            out[mode]["exact"][key] = {"mean": statistics.fmean(xs), "min": min(xs),
+                                       "by_seed": xs,
+                                       "std": statistics.pstdev(xs) if len(xs) > 1 else 0.0}
     return out
 
 
@@ -94,7 +134,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
-    p.add_argument("--attacks", nargs="+", default=["uniform", "critic"],
+    p.add_argument("--attacks", nargs="+", default=["uniform", "critic", "optimal"],
                    help="grid attacks to score under besides none")
     p.add_argument("--episodes", type=int, default=256)
     p.add_argument("--overrides", nargs="*", default=[], metavar="KEY=VALUE",

@@ -87,6 +87,12 @@ class Adversary(ABC):
     faces: ClassVar[frozenset[str]] = frozenset({"tabular", "grid"})
     #: what its environment face needs from :data:`ENV_CONTEXT`
     needs: ClassVar[frozenset[str]] = frozenset()
+    #: where one face needs something else than ``needs`` (``{"grid": {"kernel"}}``)
+    needs_by_face: ClassVar[dict[str, frozenset[str]]] = {}
+    #: the faces on which ``train-expert`` trains against this kind by alternating the
+    #: learner's and the adversary's training (ATLA; :mod:`neural_samm.rl.deep.alternation`)
+    #: although its environment face needs more than the learner's Q-network
+    alternates_on: ClassVar[frozenset[str]] = frozenset()
     #: whether the kernel depends on the agent (policy, reward or value tables)
     adaptive: ClassVar[bool] = False
     #: how its expert is made (one of :data:`EXPERT_SOLVES`)
@@ -96,6 +102,11 @@ class Adversary(ABC):
 
     def __init__(self, **params):
         self.params = self.Params(**params)
+
+    @classmethod
+    def needs_on(cls, face: str) -> frozenset[str]:
+        """What the environment face ``face`` (``grid`` or ``continuous``) must be given."""
+        return cls.needs_by_face.get(face, cls.needs)
 
     @classmethod
     def build(cls, *, grid: GridWorld | None = None, **params) -> Adversary:
@@ -168,7 +179,8 @@ class Adversary(ABC):
             raise ValueError(f"the {self.name} adversary cannot attack {face} observations "
                              f"(it applies to: {', '.join(sorted(self.faces))})")
         given = {"q_network": q_network, "kernel": kernel, "env_fn": env_fn}
-        missing = [k for k in sorted(self.needs) if given[k] is None]
+        needs = self.needs_on(face)
+        missing = [k for k in sorted(needs) if given[k] is None]
         if missing:
             raise ValueError(f"the {self.name} adversary's environment face needs "
                              f"{' and '.join(missing)}")
@@ -179,7 +191,7 @@ class Adversary(ABC):
             attack = self._grid_attack(grid, obs_mode, q_network=q_network, kernel=kernel,
                                        seed=seed)
         else:
-            extra = {"env_fn": env_fn} if "env_fn" in self.needs else {}
+            extra = {"env_fn": env_fn} if "env_fn" in needs else {}
             attack = self._continuous_attack(q_network=q_network, low=low, high=high,
                                              seed=seed, **extra)
         if generator is not None:  # every attack draws from its ``generator`` attribute
@@ -215,7 +227,8 @@ class Adversary(ABC):
         context.pop("q_network", None)
 
         def build(q_network: nn.Module) -> ObservationAttack:
-            needs_q = "q_network" in self.needs
+            face = "grid" if context.get("grid") is not None else "continuous"
+            needs_q = "q_network" in self.needs_on(face)
             return self.observation_attack(**context, q_network=q_network if needs_q else None)
 
         return build

@@ -276,6 +276,14 @@ class KernelAttack(GridAttack):
                  *, seed: int | None = None, name: str | None = None,
                  generator: torch.Generator | None = None):
         super().__init__(grid, obs_mode, seed=seed, generator=generator)
+        if name is not None:
+            self.name = name
+        self.replace_kernel(kernel)
+
+    def replace_kernel(self, kernel: PerturbationKernel | Tensor) -> None:
+        """Sample ``kernel`` from now on (checked as in the constructor): how an alternating
+        training (:mod:`neural_samm.rl.deep.alternation`) swaps the adversary its learner
+        meets without rebuilding the environment."""
         if hasattr(kernel, "sparse") and isinstance(kernel.sparse, PerturbationKernel):
             kernel = kernel.sparse  # an OptimalAdversaryResult
         if isinstance(kernel, Tensor):
@@ -291,12 +299,11 @@ class KernelAttack(GridAttack):
         if not bool(inside.all()):
             raise ValueError(f"kernel puts mass outside B(s) at state "
                              f"{int((~inside).nonzero()[0, 0])}")
-        if name is not None:
-            self.name = name
         self.kernel = kernel
         self.kernel_index = kernel.index
         self.kernel_weight = kernel.weight.to(torch.float64)
         self.table = kernel.shown_state() if kernel.is_deterministic else None  # [S]
+        self._cache.clear()  # the device copies of the old kernel's tables
 
     def shown_states(self, state: Tensor) -> Tensor:
         if self.table is not None:

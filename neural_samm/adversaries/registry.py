@@ -41,6 +41,6 @@ def kinds_for(face: str, *, provided: frozenset[str] = frozenset()) -> tuple[str
     learner)."""
     out = []
     for name, cls in ADVERSARIES.items():
-        if face in cls.faces and (face == "tabular" or cls.needs <= provided):
+        if face in cls.faces and (face == "tabular" or cls.needs_on(face) <= provided):
             out.append(name)
     return tuple(out)

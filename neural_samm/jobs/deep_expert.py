@@ -10,7 +10,10 @@ Pipeline (config ``env`` + ``adversary`` + ``dqn``):
    (:meth:`neural_samm.adversaries.Adversary.attack_factory`): on grids any kind with a grid
    face (uniform / rs / critic over B(s), the critic reading the learner's live Q-network,
    Appendix B.2); on CartPole any kind with a continuous face (uniform noise or PGD on the
-   live Q-network in an L-inf ball of radius ``eps``);
+   live Q-network in an L-inf ball of radius ``eps``); on grids ``learned`` by ATLA's
+   alternation (:mod:`neural_samm.rl.deep.alternation`: the adversary re-learned against
+   the learner at every checkpoint boundary, and once more against the trained expert,
+   whose evaluation and demonstrations meet that last one);
 3. :func:`neural_samm.rl.deep.train_dqn` (double DQN, checkpoints every
    ``checkpoint_every`` frames, ``resume``);
 4. evaluation of the recorded (epsilon-greedy, ``dqn.demo_epsilon``) expert under every
@@ -88,8 +91,20 @@ def attack_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
 def evaluation_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
     """The kinds that can attack a trained (fixed) expert on the config's env: those of
     :func:`attack_kinds` and the ones that also learn in the clean env against it (the
-    learned adversary on CartPole)."""
-    return kinds_for(_family(cfg), provided=frozenset({"q_network", "env_fn"}))
+    learned adversary on CartPole) or, on grids, whose tabular face computes a kernel
+    against its greedy policy (the optimal and the learned adversary)."""
+    family = _family(cfg)
+    provided = {"q_network", "env_fn"} | ({"kernel"} if family == "grid" else set())
+    return kinds_for(family, provided=frozenset(provided))
+
+
+def alternates(cfg: ExperimentConfig, kind: str | None = None) -> bool:
+    """Whether ``train-expert`` trains against ``kind`` (default ``adversary.kind``) by
+    ATLA's alternation on the config's env (:mod:`neural_samm.rl.deep.alternation`)."""
+    from ..registry import ADVERSARIES
+
+    kind = cfg.adversary.kind if kind is None else kind
+    return kind in ADVERSARIES and _family(cfg) in ADVERSARIES[kind].alternates_on
 
 
 def deep_adversary(cfg: ExperimentConfig, kind: str | None = None,
@@ -107,7 +122,7 @@ def _attacking_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
     the config's env; raises :class:`ConfigError` naming the kinds that can."""
     kind = cfg.adversary.kind if kind is None else kind
     allowed = attack_kinds(cfg)
-    if kind not in allowed:
+    if kind not in allowed and not alternates(cfg, kind):
         hint = (f" ({kind} learns against a fixed policy: evaluate a trained model with "
                 f"`neural-samm evaluate --attacks {kind}`)"
                 if kind in evaluation_kinds(cfg) else "")
@@ -142,17 +157,21 @@ def _make_env(cfg: ExperimentConfig, problem: Problem | None, batch: int, seed: 
                    reward=problem.true_reward.float(), max_steps=cfg.dqn.max_steps, seed=seed)
 
 
-def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int):
+def _attack(cfg: ExperimentConfig, problem: Problem | None, kind: str, seed: int,
+            kernel=None):
     """``q_network -> Transform`` of an adversary kind's environment face, or ``None`` for
-    ``none`` (no transform at all)."""
+    ``none`` (no transform at all); ``kernel``: the one a grid face that samples a given
+    kernel (the optimal and the learned adversary against a fixed expert) samples."""
     adversary = make_adversary(kind, grid=None if problem is None else problem.grid,
                                **cfg.adversary.options_for(kind))
     if isinstance(adversary, NoAdversary):  # the clean env: no transform at all
         return None
     if problem is None:
-        extra = {"env_fn": cartpole_env} if "env_fn" in adversary.needs else {}
+        extra = {"env_fn": cartpole_env} if "env_fn" in adversary.needs_on("continuous") else {}
         return adversary.attack_factory(seed=seed, **extra)
-    return adversary.attack_factory(grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed)
+    extra = {} if kernel is None else {"kernel": kernel}
+    return adversary.attack_factory(grid=problem.grid, obs_mode=cfg.dqn.obs, seed=seed,
+                                    **extra)
 
 
 def _dqn_config(cfg: ExperimentConfig):
@@ -160,17 +179,30 @@ def _dqn_config(cfg: ExperimentConfig):
     return cfg.dqn.to_dqn_config(cfg.env, seed=cfg.seed)
 
 
-def _env_attack_name(cfg, problem, kind: str, q_network: nn.Module) -> str:
+def _env_attack_name(cfg, problem, kind: str, q_network: nn.Module, kernel=None) -> str:
     """The name of the environment strategy the kind uses here (``pgd`` for the critic on
     CartPole)."""
-    build = _attack(cfg, problem, kind, 0)
+    build = _attack(cfg, problem, kind, 0, kernel)
     return "none" if build is None else build(q_network).attack.name
 
 
-def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, seed: int):
+def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, seed: int,
+                  kernel=None):
     env = _make_env(cfg, problem, batch, seed)
-    build = _attack(cfg, problem, kind, seed)
+    build = _attack(cfg, problem, kind, seed, kernel)
     return env if build is None else env.append_transform(build(q_network))
+
+
+def _alternation(cfg: ExperimentConfig, problem: Problem):
+    """ATLA's adversary side for this grid expert (:class:`~neural_samm.rl.deep.alternation.
+    Alternation`): the kind's DQN (its ``grid_config``) re-learned against the learner at
+    every checkpoint boundary, paid the negated true reward."""
+    from ..rl.deep.alternation import Alternation
+
+    adversary = make_adversary(cfg.adversary.kind, grid=problem.grid,
+                               **cfg.adversary.options_for(cfg.adversary.kind))
+    return Alternation(problem.grid, cfg.dqn.obs, problem.true_reward,
+                       config=adversary.grid_config(), name=adversary.name, seed=cfg.seed)
 
 
 def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
@@ -289,14 +321,14 @@ def _policy(q_network: nn.Module, spec, epsilon: float):
 
 
 def _record(cfg, problem, kind: str, q_network, episodes: int, max_steps: int,
-            seed: int) -> Demonstrations:
+            seed: int, kernel=None) -> Demonstrations:
     """``episodes`` episodes of the epsilon-greedy expert under the env attack ``kind``."""
     from torchrl.envs import ExplorationType, set_exploration_type
 
     # the epsilon-greedy module draws from torch's RNG: seeded in a fork (neural_samm.rng)
     with isolated(seed), set_exploration_type(ExplorationType.RANDOM):
         batch = 1 if problem is None else episodes
-        env = _attacked_env(cfg, problem, kind, q_network, batch, seed)
+        env = _attacked_env(cfg, problem, kind, q_network, batch, seed, kernel)
         policy = _policy(q_network, env.action_spec_unbatched, cfg.dqn.demo_epsilon)
         gamma = _dqn_config(cfg).gamma if problem is None else problem.samdp.gamma
         if problem is not None:
@@ -304,14 +336,19 @@ def _record(cfg, problem, kind: str, q_network, episodes: int, max_steps: int,
         return _record_serial(env, policy, episodes, max_steps, gamma)
 
 
-def _evaluate(cfg, problem, q_network, seed: int) -> dict:
+def _evaluate(cfg, problem, q_network, seed: int, kernel=None) -> dict:
     """Return, success rate (episodes ended by ``terminated``) and length under every
-    attack of the env, from rollouts of the recorded (epsilon-greedy) expert."""
+    attack of the env, from rollouts of the recorded (epsilon-greedy) expert; with
+    ``kernel``, also under the config's own kind sampling it (an alternation's last
+    adversary)."""
     out = {}
-    for kind in attack_kinds(cfg):
+    kinds = list(attack_kinds(cfg))
+    if kernel is not None and cfg.adversary.kind not in kinds:
+        kinds.append(cfg.adversary.kind)
+    for kind in kinds:
         d = _record(cfg, problem, kind, q_network,
                     cfg.dqn.eval_episodes, cfg.dqn.max_steps if problem is not None else 500,
-                    seed)
+                    seed, kernel if kind == cfg.adversary.kind else None)
         returns = (d.reward * d.valid).sum(1)
         out[kind] = {"mean_return": float(returns.mean()),
                      "std_return": float(returns.std(unbiased=False)),
@@ -376,26 +413,34 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     if not resuming:
         dump_config(cfg, out / "config.yaml")
     batch = cfg.dqn.num_envs
+    alternation = _alternation(cfg, problem) if alternates(cfg) else None
+    adversary = (_attack(cfg, problem, kind, cfg.seed) if alternation is None
+                 else alternation.factory)
     try:
         result = train_dqn(lambda: _make_env(cfg, problem, batch, cfg.seed), dqn_cfg,
-                           adversary=_attack(cfg, problem, kind, cfg.seed), log_dir=out / "tb",
+                           adversary=adversary, log_dir=out / "tb",
                            checkpoint_dir=out / "checkpoints", resume=resume,
-                           progress=progress, device=device)
+                           progress=progress, device=device,
+                           on_segment=None if alternation is None else alternation.on_segment)
     except CheckpointError as exc:  # found once the learner is built; nothing written yet
         raise ConfigError([str(exc)], "--resume") from None
     if resuming:  # the config of what the directory now holds
         dump_config(cfg, out / "config.yaml")
     q_network = result.q_network.cpu().eval()  # evaluated, recorded and saved on the CPU
+    # the alternation's last turn: the adversary of the trained expert, which its
+    # evaluation, demonstrations and adversary_kernel.pt meet
+    own = None if alternation is None else alternation.learn(q_network, result.frames).kernel
     metrics = {"frames": result.frames, "train_wall_seconds": result.wall_seconds,
                "frames_per_second": result.frames_per_second,
                "final_epsilon": result.epsilon, "adversary": cfg.adversary.kind,
                "selected_frames": result.selected_frames,
                "selection_returns": result.eval_returns.tolist(),
-               "env_attack": _env_attack_name(cfg, problem, kind, q_network),
-               "evaluation": _evaluate(cfg, problem, q_network,
-                                                           cfg.seed + 1)}
+               "env_attack": _env_attack_name(cfg, problem, kind, q_network, own),
+               "evaluation": _evaluate(cfg, problem, q_network, cfg.seed + 1, own)}
+    if alternation is not None:
+        metrics["alternation"] = [r.as_dict() for r in alternation.rounds]
     demos = _record(cfg, problem, kind, q_network, cfg.dqn.demo_episodes,
-                    cfg.dqn.demo_max_steps, cfg.seed + 2)
+                    cfg.dqn.demo_max_steps, cfg.seed + 2, own)
     metrics["demos"] = {"episodes": demos.num_episodes, "steps": demos.num_steps}
     if problem is not None and not bool(demos.done.any()) and all(
             ev["success_rate"] == 0 for ev in metrics["evaluation"].values()):
@@ -411,7 +456,8 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         eps = cfg.dqn.demo_epsilon  # the epsilon-greedy observation policy of the demos
         policy = (1 - eps) * torch.nn.functional.one_hot(q.argmax(1), q.shape[1]).double() \
             + eps / q.shape[1]
-        kernel = deep_adversary(cfg, kind, problem).induced_kernel(problem.samdp, q)
+        kernel = (deep_adversary(cfg, kind, problem).induced_kernel(problem.samdp, q)
+                  if own is None else own)
         torch.save(policy, out / "policy.pt")
         torch.save({"index": kernel.index, "weight": kernel.weight},
                    out / "adversary_kernel.pt")

@@ -109,11 +109,12 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     table: dict = {}
     for name, kind in _attacks(cfg, attacks):
         table[name] = {}
+        kernel = _fixed_kernel(cfg, problem, kind, q) if grid else None
         for e in ([None] if grid else radii):
             run = _at_radius(cfg, kind, e, pgd)
             with isolated(seed):  # every attack and radius from the same seed
                 env = _attacked_env(run, problem, kind, q, min(episodes, 64) if grid else 1,
-                                    seed)
+                                    seed, kernel)
                 actor = QValueActor(q, in_keys=["observation"],
                                     spec=env.action_spec_unbatched)
                 res = evaluate_policy(env, actor, episodes, seed=seed)
@@ -126,6 +127,21 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     _figure(table, out / "robustness.png", title=f"{Path(model_dir).name}: greedy return "
                                                   f"over {episodes} episodes")
     return Evaluation(table=table, model=Path(model_dir), out=out)
+
+
+def _fixed_kernel(cfg: ExperimentConfig, problem, kind: str, q):
+    """For a grid kind whose environment face samples a given kernel (the optimal and the
+    learned adversary), its tabular face against the model's greedy observation policy and
+    the true reward (what the rollouts play); ``None`` for the other kinds."""
+    from ..adversaries import make_adversary
+    from ..rl.deep.alternation import greedy_policy, q_table
+
+    adversary = make_adversary(kind, grid=problem.grid, **cfg.adversary.options_for(kind))
+    if "kernel" not in adversary.needs_on("grid"):
+        return None
+    policy = greedy_policy(q_table(problem.grid, q, cfg.dqn.obs))
+    return adversary.attack(problem.samdp, policy=policy, reward=problem.true_reward,
+                            reward_on=cfg.env.reward_on)
 
 
 def _at_radius(cfg: ExperimentConfig, kind: str, eps: float | None, pgd: dict

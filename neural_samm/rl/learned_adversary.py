@@ -50,16 +50,24 @@ class LearnedAdversary(Adversary):
     from the tables: the check of a learned attack against the exact one
     (``benchmarks/learned_adversary.py``). Its expert best-responds to the adversary learned
     against the clean expert (one round of ATLA's alternation). Each tabular attack trains a
-    DQN (about 12 s on the paper grid), so SAMM-IRL against it trains one per iteration."""
+    DQN (about 12 s on the paper grid), so SAMM-IRL against it trains one per iteration.
+
+    On a grid environment it samples a given kernel (the one learned against a fixed
+    expert: ``neural-samm evaluate --attacks learned`` learns it from the model's greedy
+    policy); ``train-expert`` on a grid trains against it by ATLA's alternation
+    (:mod:`neural_samm.rl.deep.alternation`: the adversary re-learned against the
+    learner at every checkpoint boundary)."""
 
     name = "learned"
     Params = LearnedParams
-    faces = frozenset({"tabular", "continuous"})
+    faces = frozenset({"tabular", "grid", "continuous"})
     #: the continuous face learns in the clean env (``env_fn``) against a fixed victim
     #: (``q_network``): ``neural-samm evaluate --attacks learned`` provides both;
-    #: ``train-expert``, whose victim is still learning, does not (ATLA's alternation is not
-    #: built)
+    #: ``train-expert`` on CartPole, whose victim is still learning, does not
     needs = frozenset({"q_network", "env_fn"})
+    #: the grid face samples a kernel learned beforehand
+    needs_by_face: ClassVar[dict[str, frozenset[str]]] = {"grid": frozenset({"kernel"})}
+    alternates_on = frozenset({"grid"})
     adaptive = True
     summary = "the optimal adversary of the agent's policy learned by DQN in its MDP (ATLA)"
     #: the ``env.reward_on`` settings it can attack under: its MDP pays -R(true state)
@@ -97,6 +105,11 @@ class LearnedAdversary(Adversary):
         return learn_adversary(samdp, require(policy, "the agent's policy", "learned"),
                                require(reward, "the agent's reward", "learned"),
                                config=self.grid_config()).kernel
+
+    def _grid_attack(self, grid, obs_mode, *, q_network, kernel, seed):
+        from ..adversaries.env_attacks import KernelAttack
+
+        return KernelAttack(kernel, grid, obs_mode, seed=seed, name=self.name)
 
     def _continuous_attack(self, *, q_network, low, high, seed, env_fn):
         """The PA-AD director of the fixed ``q_network``, learned by DQN in ``env_fn()``'s

@@ -43,7 +43,8 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
               log_dir: str | Path | None = None, checkpoint_dir: str | Path | None = None,
               resume: bool = False, progress: bool = True, stop_after_frames: int | None = None,
               obs_kind: str = "auto", device: str | torch.device = "cpu",
-              init_q_network: nn.Module | None = None) -> DQNResult:
+              init_q_network: nn.Module | None = None,
+              on_segment: Callable[[nn.Module, int], None] | None = None) -> DQNResult:
     """Train a (double) DQN (Mnih et al. 2015; van Hasselt et al. 2016) with TorchRL,
     optionally against an observation adversary that reads the learner's live Q-network.
 
@@ -88,6 +89,13 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
         init_q_network: warm start: a Q-network of the same architecture whose weights the
             new network (and its target) start from (e.g. the previous iteration's of
             SAMM-IRL's deep inner solver). Ignored when resuming from a checkpoint.
+        on_segment: ``(q_network, frames) -> None``, called before every segment of
+            collection (at the start, ``frames`` 0 or the frames resumed from, and at every
+            checkpoint boundary after its checkpoint is written) with the live network.
+            What it changes must be a function of the network and
+            ``frames`` alone (and draw from no RNG of the run's) for a resumed run to equal
+            an uninterrupted one: the alternation of
+            :mod:`~neural_samm.rl.deep.alternation` re-learns its adversary here.
 
     Returns:
         :class:`DQNResult`.
@@ -130,7 +138,8 @@ def train_dqn(env_fn: Callable[[], EnvBase], config: DQNConfig | None = None, *,
         if history.frames < cfg.total_frames:
             _collect_and_learn(learner, history, cfg, saved=saved, ckpt_path=ckpt_path,
                                logger=logger, progress=progress,
-                               stop_after_frames=stop_after_frames, judge=judge)
+                               stop_after_frames=stop_after_frames, judge=judge,
+                               on_segment=on_segment)
         sel = history.selection
         if judge is not None and history.frames >= cfg.total_frames and (
                 not sel.frames or sel.frames[-1] != history.frames):
@@ -180,7 +189,7 @@ def _judge(cfg: DQNConfig, env_fn, adversary, learner: Learner):
 
 def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                        saved: dict | None, ckpt_path: Path | None, logger, progress: bool,
-                       stop_after_frames: int | None, judge) -> None:
+                       stop_after_frames: int | None, judge, on_segment=None) -> None:
     """Collect batches and learn from them until ``cfg.total_frames`` (or until the first
     checkpoint boundary at or after ``stop_after_frames``)."""
     from tqdm.auto import tqdm
@@ -195,7 +204,7 @@ def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                           auto_register_policy_transforms=False)
     if saved is not None:
         restore_rng(learner, saved)
-    _start_segment(collector, cfg, history)
+    _start_segment(collector, cfg, history, learner, on_segment)
     bar = tqdm(total=total, initial=history.frames, disable=not progress, unit="frame",
                desc="dqn", dynamic_ncols=True)
     t_batch = time.perf_counter()
@@ -214,16 +223,20 @@ def _collect_and_learn(learner: Learner, history: History, cfg: DQNConfig, *,
                     save_checkpoint(ckpt_path, cfg, learner, history)
                 if stop_after_frames is not None and history.frames >= stop_after_frames:
                     break
-                _start_segment(collector, cfg, history)
+                _start_segment(collector, cfg, history, learner, on_segment)
     finally:
         bar.close()
         collector.shutdown(close_env=False)
 
 
-def _start_segment(collector: Collector, cfg: DQNConfig, history: History) -> None:
+def _start_segment(collector: Collector, cfg: DQNConfig, history: History, learner: Learner,
+                   on_segment) -> None:
     """Reseed the env with ``seed + frames`` and reset it, at the start and at every
     checkpoint boundary, whether or not checkpoints are written: a resumed and an
-    uninterrupted run take the same path from here (the episodes under way are dropped)."""
+    uninterrupted run take the same path from here (the episodes under way are dropped).
+    ``on_segment`` (see :func:`train_dqn`) runs first."""
+    if on_segment is not None:
+        on_segment(learner.q_network, history.frames)
     collector.set_seed(cfg.seed + history.frames, static_seed=True)
     collector.reset()
     history.start_segment()
