@@ -164,3 +164,12 @@ def test_the_shipped_atla_config_is_the_critic_expert_config_but_for_its_adversa
     for d in (atla, critic):
         d.pop("name"), d.pop("adversary")
     assert atla == critic
+
+
+@pytest.mark.parametrize("every", [None, 1024, 2048])
+def test_an_alternation_without_a_boundary_inside_the_run_is_refused(tmp_path, every):
+    from neural_samm.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"dqn\.checkpoint_every: .* re-learns its adversary"):
+        train_deep_expert(_atla_cfg(checkpoint_every=every), tmp_path / "x", progress=False)
+    assert not (tmp_path / "x").exists()

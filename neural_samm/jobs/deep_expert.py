@@ -193,7 +193,7 @@ def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, see
     return env if build is None else env.append_transform(build(q_network))
 
 
-def _alternation(cfg: ExperimentConfig, problem: Problem):
+def _alternation(cfg: ExperimentConfig, problem: Problem, progress: bool):
     """ATLA's adversary side for this grid expert (:class:`~neural_samm.rl.deep.alternation.
     Alternation`): the kind's DQN (its ``grid_config``) re-learned against the learner at
     every checkpoint boundary, paid the negated true reward."""
@@ -202,7 +202,8 @@ def _alternation(cfg: ExperimentConfig, problem: Problem):
     adversary = make_adversary(cfg.adversary.kind, grid=problem.grid,
                                **cfg.adversary.options_for(cfg.adversary.kind))
     return Alternation(problem.grid, cfg.dqn.obs, problem.true_reward,
-                       config=adversary.grid_config(), name=adversary.name, seed=cfg.seed)
+                       config=adversary.grid_config(), name=adversary.name, seed=cfg.seed,
+                       progress=progress)
 
 
 def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
@@ -399,6 +400,12 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
         raise ConfigError(["dqn.robust: sa_set takes the hinge over a grid's perturbation "
                            "sets B(s); CartPole's observations are continuous (use robust: "
                            "sa_pgd)"], cfg.name)
+    if alternates(cfg) and (dqn_cfg.checkpoint_every is None
+                            or dqn_cfg.checkpoint_every >= dqn_cfg.total_frames):
+        raise ConfigError([f"dqn.checkpoint_every: {shown(dqn_cfg.checkpoint_every)}, but "
+                           f"adversary.kind {kind} re-learns its adversary at the checkpoint "
+                           f"boundaries (ATLA's alternation), so it needs some below dqn.frames "
+                           f"({dqn_cfg.total_frames}); e.g. the grid preset's 5120"], cfg.name)
     device = run_device(cfg)  # the networks and replay buffer; the envs step on the CPU
     problem = None if cfg.env.kind == "cartpole" else build_problem(cfg, device="cpu")
     if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
@@ -413,7 +420,7 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     if not resuming:
         dump_config(cfg, out / "config.yaml")
     batch = cfg.dqn.num_envs
-    alternation = _alternation(cfg, problem) if alternates(cfg) else None
+    alternation = _alternation(cfg, problem, progress) if alternates(cfg) else None
     adversary = (_attack(cfg, problem, kind, cfg.seed) if alternation is None
                  else alternation.factory)
     try:

@@ -33,6 +33,7 @@ re-learned between the learner's updates, which only the loop's boundaries can s
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import torch
@@ -101,6 +102,7 @@ class Alternation:
             :meth:`~neural_samm.rl.learned_adversary.LearnedAdversary.grid_config`).
         name: the attack's name in metrics.
         seed: seed of the attacks' own generators (a deterministic kernel draws nothing).
+        progress: print one line per round (through ``tqdm.write``, beside the loop's bar).
 
     Attributes:
         rounds: the :class:`Round` of every adversary turn so far (in a resumed run, those
@@ -109,7 +111,7 @@ class Alternation:
     """
 
     def __init__(self, grid: GridWorld, obs_mode: str, reward: Tensor, *, config,
-                 name: str = "learned", seed: int | None = 0):
+                 name: str = "learned", seed: int | None = 0, progress: bool = False):
         self.grid = grid
         self.samdp = grid.build()
         self.obs_mode = obs_mode
@@ -120,6 +122,7 @@ class Alternation:
         self.config = config
         self.name = name
         self.seed = seed
+        self.progress = progress
         self.kernel = PerturbationKernel.identity(self.samdp.num_states)
         self.rounds: list[Round] = []
         self._attacks: list[KernelAttack] = []
@@ -135,6 +138,7 @@ class Alternation:
     def learn(self, q_network: nn.Module, frames: int) -> LearnedAdversaryResult:
         """Learn the optimal adversary of the network's greedy policy and record the
         :class:`Round` (without swapping the kernel)."""
+        t0 = time.perf_counter()
         policy = greedy_policy(q_table(self.grid, q_network, self.obs_mode))
         res = learn_adversary(self.samdp, policy, self.reward, config=self.config)
         clean = policy_evaluation(self.samdp, policy, self.reward,
@@ -143,6 +147,14 @@ class Alternation:
         self.rounds.append(Round(frames=frames, policy=policy, shown=res.shown,
                                  clean_value=float(clean), learned_value=float(res.value),
                                  optimal_value=float(optimal)))
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            rd = self.rounds[-1]
+            tqdm.write(f"alternation at {frames} frames: the greedy policy's value "
+                       f"{rd.clean_value:.3f} clean, {rd.learned_value:.3f} under the learned "
+                       f"adversary, {rd.optimal_value:.3f} under the exact optimal one "
+                       f"(learned in {time.perf_counter() - t0:.1f} s)")
         return res
 
     def on_segment(self, q_network: nn.Module, frames: int) -> None:
