@@ -173,3 +173,13 @@ def test_an_alternation_without_a_boundary_inside_the_run_is_refused(tmp_path, e
     with pytest.raises(ConfigError, match=r"dqn\.checkpoint_every: .* re-learns its adversary"):
         train_deep_expert(_atla_cfg(checkpoint_every=every), tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists()
+
+
+def test_the_optimal_kind_cannot_train_a_grid_expert_and_the_refusal_names_learned(tmp_path):
+    from neural_samm.config import ConfigError
+
+    cfg = _atla_cfg().replace(adversary=_atla_cfg().adversary.replace(kind="optimal"))
+    with pytest.raises(ConfigError, match=r"allowed: none, uniform, rs, critic, learned "
+                                          r"\(optimal attacks a fixed policy only"):
+        train_deep_expert(cfg, tmp_path / "x", progress=False)
+    assert not (tmp_path / "x").exists()

@@ -121,9 +121,11 @@ def _attacking_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
     """``kind`` (default ``adversary.kind``), checked to be able to attack a DQN learner on
     the config's env; raises :class:`ConfigError` naming the kinds that can."""
     kind = cfg.adversary.kind if kind is None else kind
-    allowed = attack_kinds(cfg)
-    if kind not in allowed and not alternates(cfg, kind):
-        hint = (f" ({kind} learns against a fixed policy: evaluate a trained model with "
+    from ..registry import ADVERSARIES
+
+    allowed = [*attack_kinds(cfg), *(k for k in ADVERSARIES.names() if alternates(cfg, k))]
+    if kind not in allowed:
+        hint = (f" ({kind} attacks a fixed policy only: evaluate a trained model with "
                 f"`neural-samm evaluate --attacks {kind}`)"
                 if kind in evaluation_kinds(cfg) else "")
         raise ConfigError([f"adversary.kind: {kind!r} cannot attack a deep expert on "
