@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 f"{MAX_EVAL_EPISODES:,})")
             p.add_argument("--attacks", default=None,
                            help="comma-separated attacks (default: every kind that can "
-                                "attack the model; pgd = the critic on CartPole)")
+                                "attack a learner, and on grids the exact optimal adversary; "
+                                "learned on request; pgd = the critic on CartPole)")
             p.add_argument("--eps", default=None,
                            help="comma-separated L-inf radii (continuous observations; "
                                 "default: the model's adversary.eps)")

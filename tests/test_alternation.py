@@ -183,3 +183,12 @@ def test_the_optimal_kind_cannot_train_a_grid_expert_and_the_refusal_names_learn
                                           r"\(optimal attacks a fixed policy only"):
         train_deep_expert(cfg, tmp_path / "x", progress=False)
     assert not (tmp_path / "x").exists()
+
+
+def test_evaluate_on_a_grid_includes_the_exact_optimal_adversary_by_default(atla_model,
+                                                                            tmp_path):
+    from neural_samm.jobs.evaluate import evaluate_model
+
+    _, _, out = atla_model
+    ev = evaluate_model(out, tmp_path / "ev", episodes=8)
+    assert list(ev.table) == ["none", "uniform", "rs", "critic", "optimal"]

@@ -38,6 +38,10 @@ __all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
 
 #: names accepted for ``--attacks`` beside the registered kinds, and the kind they mean
 ATTACK_ALIASES = {"pgd": "critic"}
+#: attacks of a fixed grid model in the default list beside those that attack a learner:
+#: the exact optimal adversary of its greedy policy (a tabular solve, milliseconds on the
+#: paper grid), the worst case over B(s)
+GRID_DEFAULT_EXTRA = ("optimal",)
 GRID_KEY = "B(s)"
 
 
@@ -53,12 +57,15 @@ class Evaluation:
 
 def _attacks(cfg: ExperimentConfig, requested: list[str] | None) -> list[tuple[str, str]]:
     """``[(name as asked, registered kind)]``: by default the kinds that attack a learner
-    (:func:`~.deep_expert.attack_kinds`); on request also those that first learn against
-    the fixed model (``learned`` on CartPole: minutes of DQN per radius)."""
+    (:func:`~.deep_expert.attack_kinds`) and, on grids, :data:`GRID_DEFAULT_EXTRA`; on
+    request also those that first learn against the fixed model (``learned``: minutes of
+    DQN per radius on CartPole, about 12 s on the paper grid)."""
     allowed = list(evaluation_kinds(cfg))
     aliases = {a: k for a, k in ATTACK_ALIASES.items()
                if k in allowed and cfg.env.kind == "cartpole"}
-    names = list(attack_kinds(cfg)) if requested is None else requested
+    extra = [] if cfg.env.kind == "cartpole" else [k for k in GRID_DEFAULT_EXTRA
+                                                     if k in allowed]
+    names = [*attack_kinds(cfg), *extra] if requested is None else requested
     out = []
     for name in names:
         kind = aliases.get(name, name)
