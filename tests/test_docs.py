@@ -36,7 +36,7 @@ def test_howto_code_runs_and_recovers_the_documented_weights():
     from neural_samm.registry import ADVERSARIES
 
     blocks = _python_blocks(ROOT / "docs" / "howto.md")
-    assert len(blocks) == 2
+    assert len(blocks) == 3
     ns_adv: dict = {}
     try:
         exec(compile(blocks[0], "howto-adversary", "exec"), ns_adv)
@@ -53,6 +53,24 @@ def test_howto_code_runs_and_recovers_the_documented_weights():
     w, true = ns_feat["w"], torch.tensor([1.0, -0.5], dtype=torch.float64)
     assert torch.allclose(w / w.norm(), true / true.norm(), atol=1e-3)
     assert "(0.894, -0.447)" in (ROOT / "docs" / "howto.md").read_text(encoding="utf-8")
+
+
+def test_howto_atla_code_runs_and_no_round_beats_the_exact_optimal_adversary():
+    from neural_samm.samdp.operators import policy_evaluation_dense
+
+    block = _python_blocks(ROOT / "docs" / "howto.md")[2]
+    ns: dict = {}
+    exec(compile(block, "howto-atla", "exec"), ns)
+    rounds = ns["alternation"].rounds
+    assert [r.frames for r in rounds] == [512, 1024]
+    m = ns["grid"].build()
+    for r in rounds:  # the exact optimum is the minimum over the adversaries, which
+        # include the learned one and showing each state as itself
+        assert r.optimal_value <= min(r.learned_value, r.clean_value) + 1e-9
+        assert abs(r.clean_value - float(policy_evaluation_dense(
+            m, r.policy, ns["reward"].double()).value)) < 1e-8
+    clean = float(policy_evaluation_dense(m, ns["final"], ns["reward"].double()).value)
+    assert ns["worst"] <= clean + 1e-9  # showing each state as itself is one adversary
 
 
 def test_concepts_randomness_example_runs_as_described():
