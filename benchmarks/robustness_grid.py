@@ -91,16 +91,13 @@ def _exact_values(cfg, model: Path) -> dict:
     from neural_samm.jobs.build import build_problem
     from neural_samm.jobs.evaluate import check_model_dir
     from neural_samm.rl.deep.alternation import greedy_policy, q_table
-    from neural_samm.samdp import PerturbationKernel
     from neural_samm.samdp.operators import policy_evaluation
 
     _, loaded = check_model_dir(model)
     problem = build_problem(cfg)
     policy = greedy_policy(q_table(problem.grid, loaded.q_network, cfg.dqn.obs))
     r = problem.true_reward
-    out = {"clean_value": float(policy_evaluation(
-               problem.samdp, policy, r, PerturbationKernel.identity(problem.samdp.num_states)
-           ).value),
+    out = {"clean_value": float(policy_evaluation(problem.samdp, policy, r).value),
            "optimal_value": float(solve_optimal_adversary(problem.samdp, policy, r).value)}
     rounds = json.loads((model / "metrics.json").read_text()).get("alternation")
     if rounds:

@@ -47,13 +47,14 @@ from pathlib import Path
 
 import torch
 import yaml
-from torch import Tensor, nn
+from torch import nn
 
 from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config, load_config
 from ..config.dqn import MAX_BUFFER_BYTES, MAX_Q_PARAMETERS
 from ..config.errors import shown
 from ..data import Demonstrations, record_demonstrations, save_demonstrations
+from ..registry import ADVERSARIES
 from ..rng import isolated
 from .build import Problem, build_problem, require_own_expert, run_device
 from .io import atomic_write_text, write_json
@@ -101,8 +102,6 @@ def evaluation_kinds(cfg: ExperimentConfig) -> tuple[str, ...]:
 def alternates(cfg: ExperimentConfig, kind: str | None = None) -> bool:
     """Whether ``train-expert`` trains against ``kind`` (default ``adversary.kind``) by
     ATLA's alternation on the config's env (:mod:`neural_samm.rl.deep.alternation`)."""
-    from ..registry import ADVERSARIES
-
     kind = cfg.adversary.kind if kind is None else kind
     return kind in ADVERSARIES and _family(cfg) in ADVERSARIES[kind].alternates_on
 
@@ -121,8 +120,6 @@ def _attacking_kind(cfg: ExperimentConfig, kind: str | None = None) -> str:
     """``kind`` (default ``adversary.kind``), checked to be able to attack a DQN learner on
     the config's env; raises :class:`ConfigError` naming the kinds that can."""
     kind = cfg.adversary.kind if kind is None else kind
-    from ..registry import ADVERSARIES
-
     allowed = [*attack_kinds(cfg), *(k for k in ADVERSARIES.names() if alternates(cfg, k))]
     if kind not in allowed:
         hint = (f" ({kind} attacks a fixed policy only: evaluate a trained model with "
@@ -206,13 +203,6 @@ def _alternation(cfg: ExperimentConfig, problem: Problem, progress: bool):
     return Alternation(problem.grid, cfg.dqn.obs, problem.true_reward,
                        config=adversary.grid_config(), name=adversary.name, seed=cfg.seed,
                        progress=progress)
-
-
-def _q_table(problem: Problem, q_network: nn.Module, obs_mode: str) -> Tensor:
-    """``[S, A]`` Q(obs(s), .) of every state."""
-    obs = problem.grid.observe(torch.arange(problem.samdp.num_states), obs_mode)
-    with torch.no_grad():
-        return q_network(obs).double()
 
 
 def _check_unused_dqn_keys(cfg: ExperimentConfig) -> None:
@@ -461,10 +451,11 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
     save_demonstrations(demos, out / "demos.pt")
     files = list(MODEL_FILES)
     if problem is not None:
-        q = _q_table(problem, q_network, cfg.dqn.obs)
+        from ..rl.deep.alternation import greedy_policy, q_table
+
+        q = q_table(problem.grid, q_network, cfg.dqn.obs)
         eps = cfg.dqn.demo_epsilon  # the epsilon-greedy observation policy of the demos
-        policy = (1 - eps) * torch.nn.functional.one_hot(q.argmax(1), q.shape[1]).double() \
-            + eps / q.shape[1]
+        policy = (1 - eps) * greedy_policy(q) + eps / q.shape[1]
         kernel = (deep_adversary(cfg, kind, problem).induced_kernel(problem.samdp, q)
                   if own is None else own)
         torch.save(policy, out / "policy.pt")

@@ -141,8 +141,7 @@ class Alternation:
         t0 = time.perf_counter()
         policy = greedy_policy(q_table(self.grid, q_network, self.obs_mode))
         res = learn_adversary(self.samdp, policy, self.reward, config=self.config)
-        clean = policy_evaluation(self.samdp, policy, self.reward,
-                                  PerturbationKernel.identity(self.samdp.num_states)).value
+        clean = policy_evaluation(self.samdp, policy, self.reward).value  # no adversary
         optimal = solve_optimal_adversary(self.samdp, policy, self.reward).value
         self.rounds.append(Round(frames=frames, policy=policy, shown=res.shown,
                                  clean_value=float(clean), learned_value=float(res.value),
