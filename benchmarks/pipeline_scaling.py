@@ -17,6 +17,10 @@ default config itself (the paper grid). Per run:
 - ``scc``, ``pcc``, ``iterations``, ``stop_reason``;
 - ``load``: the 1-minute load average before and after the process (``os.getloadavg``).
 
+Before and after the runs it records ``machine_speed`` (``benchmarks/_report.py``: a Python
+loop of 10^6 additions and one 25 x 25 float64 product): this machine's speed at small work
+has moved 2x between days, and only runs at a similar speed compare.
+
 ``--root DIR`` runs the CLI of another checkout of the project (e.g. ``git archive`` of an
 earlier commit unpacked in DIR) with this interpreter, so that a before/after table can be
 measured in one sitting, the two interleaved by the caller.
@@ -53,7 +57,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import add_out, emit
+from _report import add_out, emit, machine_speed
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -112,6 +116,8 @@ def main() -> None:
     adversaries = args.adversaries.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     rows = []
+    speed_before = machine_speed()
+    _log(f"machine speed: {json.dumps(speed_before)}")
     with tempfile.TemporaryDirectory(prefix="pipeline_scaling_") as tmp:
         for n in sizes:
             for adv in adversaries:
@@ -127,7 +133,9 @@ def main() -> None:
                     rows.append(row)
     result = {"benchmark": "pipeline_scaling", "python": platform.python_version(),
               "cpus": os.cpu_count(), "root": str(Path(args.root).resolve()),
-              "load_average": os.getloadavg(), "runs": rows}
+              "load_average": os.getloadavg(),
+              "machine_speed": {"before": speed_before, "after": machine_speed()},
+              "runs": rows}
     emit(result, args.out)
 
 
