@@ -1,7 +1,9 @@
 """The learned adversary against the exact optimal adversary on grids (issue 11; prints JSON).
 
-For each grid and seed: the victim is the epsilon-greedy (0.1) optimal clean policy of the
-grid's default reward (+1 goal, -1 danger); the adversary is the one ``adversary.kind:
+For each grid and seed: the victim is the epsilon-greedy (``--victim-epsilon``, default 0.1)
+optimal clean policy of the grid's default reward (+1 goal, -1 danger; epsilon 0: its
+deterministic greedy policy, the kind of victim ``neural-samm evaluate --attacks learned``
+and ATLA's rounds attack); the adversary is the one ``adversary.kind:
 learned`` builds (``make_adversary("learned", frames=F, dqn_seed=seed).attack(...)``: DQN over
 the B(s) choices in its MDP with one-hot observations of the true state and the best greedy
 snapshot kept, :meth:`neural_samm.rl.learned_adversary.LearnedAdversary.grid_config`; settings
@@ -14,7 +16,8 @@ Eq. 6) and under the uniform adversary over B(s); ``damage`` = (V_clean - V_lear
 (V_clean - V_opt), the fraction of the optimal attack's harm the learned one does;
 ``shortfall`` = 1 - damage, the learned adversary's value gap as a fraction of the optimal
 attack's effect ("within 5%": shortfall <= 0.05). ``gap`` = |V_learned - V_opt| / |V_opt| is
-recorded too; it means little where V_opt is near 0, as on several family layouts.
+recorded too; it means little where V_opt is near 0, as on several family layouts (``None``
+where V_opt is 0).
 
 Grids: the paper's 5 x 5 (terminal goal) and paper-style family layouts 2000-2004
 (``samdp.GridFamily``, 7x7-10x10; report layouts).
@@ -59,13 +62,14 @@ def _learned_kernel(variant: str, grid, m, pi, r, seed: int, frames: int):
     return learn_adversary(m, pi, r, observations=obs, config=cfg).kernel
 
 
-def _case(name: str, grid, seed: int, frames: int, variant: str) -> dict:
+def _case(name: str, grid, seed: int, frames: int, variant: str, epsilon: float = 0.1
+          ) -> dict:
     from neural_samm.adversaries import make_adversary
     from neural_samm.rl import evaluate, solve_optimal_adversary, value_iteration
     from neural_samm.samdp.torch_env import default_reward
 
     m, r = grid.build(), default_reward(grid).double()
-    pi = 0.9 * value_iteration(m, r).policy + 0.1 / m.num_actions
+    pi = (1 - epsilon) * value_iteration(m, r).policy + epsilon / m.num_actions
     clean = evaluate(m, pi, r).value
     exact = solve_optimal_adversary(m, pi, r).value
     uniform = evaluate(m, pi, r, make_adversary("uniform").attack(m)).value
@@ -74,8 +78,9 @@ def _case(name: str, grid, seed: int, frames: int, variant: str) -> dict:
     wall = time.perf_counter() - t0
     learned = evaluate(m, pi, r, kernel).value
     return {"grid": name, "states": m.num_states, "seed": seed, "variant": variant,
+            "victim_epsilon": epsilon,
             "clean": clean, "learned": learned, "optimal": exact, "uniform": uniform,
-            "gap": abs(learned - exact) / abs(exact),
+            "gap": abs(learned - exact) / abs(exact) if exact else None,
             "damage": (clean - learned) / (clean - exact),
             "shortfall": (learned - exact) / (clean - exact),
             "wall_seconds": round(wall, 1)}
@@ -96,6 +101,9 @@ def main() -> None:
     p.add_argument("--frames", type=int, default=20_480)
     p.add_argument("--variants", nargs="+", choices=VARIANTS, default=["kind"])
     p.add_argument("--no-paper-grid", action="store_true", help="family layouts only")
+    p.add_argument("--victim-epsilon", type=float, default=0.1,
+                   help="the victim's epsilon-greedy mixing (0: its deterministic greedy "
+                        "policy, the victims of `evaluate --attacks learned` and ATLA)")
     add_out(p)
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -110,7 +118,8 @@ def main() -> None:
     for variant in args.variants:
         for name, grid in grids:
             for seed in args.seeds:
-                runs.append(_case(name, grid, seed, args.frames, variant))
+                runs.append(_case(name, grid, seed, args.frames, variant,
+                                  args.victim_epsilon))
                 print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
     summary = {v: _summary([r for r in runs if r["variant"] == v]) for v in args.variants}
     out = {"benchmark": "learned_adversary", "args": vars(args), "runs": runs,
