@@ -24,8 +24,16 @@ default), each case trained from scratch with seed 0:
     pgd_steps=--pgd-steps).attack_factory()``: it reads the learner's live Q-network at
     every step, the continuous-observation counterpart of the grid's critic);
   * ``cartpole_sb3_1env`` / ``cartpole_sb3_{N}env``: stable-baselines3's ``DQN`` with the
-    same hyper-parameters (``train_freq`` in env steps = 256 frames / N), when it is
-    importable (it is not a project dependency: ``pip install stable-baselines3``).
+    same hyper-parameters (``train_freq`` in env steps = 256 frames / N), run by
+    ``peers/sb3_dqn.py`` in the peers' own virtualenv (``bash peers/make_venv.sh sb3``;
+    ``--peer PYTHON`` picks the interpreter; skipped when there is none or with
+    ``--skip-sb3``), with rl-zoo's ``EvalCallback`` on the schedule of the project's
+    snapshot selection (5 greedy episodes every 5120 frames, which the project's cases run
+    as the jobs do; the project also evaluates once at the end), so that both sides time
+    the same work; SB3's final model is evaluated on 10 episodes of its own seeds. How
+    long those evaluations take depends on the returns each side has reached (a 500-step
+    episode costs five times a 100-step one), so ``--no-select`` drops them on both sides
+    and times the training alone.
 
 - the paper's 5 x 5 grid (``paper_grid(terminal_goal=True)``, ``GridEnv`` with 16 sub-envs,
   coords observations), ``DQNConfig.grid()`` (20480 frames): ``grid_torchrl`` clean and
@@ -41,6 +49,7 @@ With ``--repeats R`` the cases run R times interleaved and medians are reported.
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::
 
+    bash peers/make_venv.sh sb3                   # once: stable-baselines3's own venv
     .venv/bin/python benchmarks/dqn.py            # ~5 min on 2 cores
     .venv/bin/python benchmarks/dqn.py --quick    # 5k CartPole frames, 5k grid frames
     .venv/bin/python benchmarks/dqn.py --skip-sb3 --cases grid_torchrl,grid_torchrl_critic
@@ -57,6 +66,7 @@ import time
 
 import torch
 from _report import add_out, emit, torchrl_logs_to_stderr
+from _sb3 import PEER_HELP, peer_python, run_sb3
 
 
 def _log(msg: str) -> None:
@@ -75,14 +85,16 @@ def _timed(fn):
     return out, time.perf_counter() - w0, time.process_time() - c0
 
 
-def _cartpole_config(frames: int):
+def _cartpole_config(frames: int, select: bool = True):
     from neural_samm.rl.deep import DQNConfig
 
+    extra = {} if select else {"select_every": 0}
     return DQNConfig.cartpole(frames=frames, double_dqn=False, eps_frames=int(0.16 * frames),
-                              checkpoint_every=None, seed=0)
+                              checkpoint_every=None, seed=0, **extra)
 
 
-def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
+def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None, select: bool = True
+                         ) -> dict:
     from torchrl.envs import GymEnv
 
     from neural_samm.rl.deep import evaluate_policy, train_dqn
@@ -93,7 +105,7 @@ def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
 
         adversary = make_adversary("critic", eps=attack["eps"],
                                    pgd_steps=attack["steps"]).attack_factory()
-    cfg = _cartpole_config(frames)
+    cfg = _cartpole_config(frames, select)
     res, wall, cpu = _timed(lambda: train_dqn(lambda: _cartpole_env(n_envs), cfg,
                                               adversary=adversary, progress=False))
     ev = evaluate_policy(GymEnv("CartPole-v1"), res.policy, episodes=10, seed=123)
@@ -108,30 +120,18 @@ def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None) -> dict:
     return out
 
 
-def run_sb3_cartpole(frames: int, n_envs: int) -> dict:
-    import gymnasium as gym
-    from stable_baselines3 import DQN
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.evaluation import evaluate_policy as sb3_evaluate
-
-    cfg = _cartpole_config(frames)
-    env = make_vec_env("CartPole-v1", n_envs=n_envs, seed=0)
-    model = DQN("MlpPolicy", env, learning_rate=cfg.lr, buffer_size=cfg.buffer_size,
-                learning_starts=1000, batch_size=cfg.batch_size, gamma=cfg.gamma,
-                train_freq=cfg.frames_per_batch // n_envs,
-                gradient_steps=cfg.updates_per_batch, target_update_interval=10,
-                exploration_fraction=0.16, exploration_initial_eps=cfg.eps_start,
-                exploration_final_eps=cfg.eps_end, max_grad_norm=cfg.max_grad_norm,
-                policy_kwargs={"net_arch": list(cfg.hidden)}, seed=0, device="cpu",
-                verbose=0)
-    _, wall, cpu = _timed(lambda: model.learn(total_timesteps=cfg.frames))
-    eval_env = gym.make("CartPole-v1")
-    eval_env.reset(seed=123)
-    mean, _ = sb3_evaluate(model, eval_env, n_eval_episodes=10, deterministic=True,
-                           warn=False)
-    return {"wall_s": wall, "cpu_s": cpu, "frames": int(model.num_timesteps),
-            "updates": int(model._n_updates), "frames_per_s": model.num_timesteps / wall,
-            "eval_mean_return": float(mean)}
+def run_sb3_cartpole(python: str, frames: int, n_envs: int, select: bool = True) -> dict:
+    """stable-baselines3's DQN (``peers/sb3_dqn.py`` in the peers' virtualenv) on the same
+    frames and hyper-parameters, with rl-zoo's ``EvalCallback`` on the schedule of the
+    project's snapshot selection (``select_every`` frames, ``select_episodes`` episodes),
+    so that both sides time the same work; its final model's greedy return over 10
+    episodes (without ``select``: no evaluations on either side)."""
+    cfg = _cartpole_config(frames, select)
+    run = run_sb3(python, seed=0, frames=cfg.frames, episodes=10, envs=n_envs,
+                  eval_every=cfg.select_every, eval_episodes=cfg.select_episodes)
+    return {"wall_s": run["wall_s"], "cpu_s": run["cpu_s"], "frames": run["frames"],
+            "frames_per_s": run["frames"] / run["wall_s"],
+            "eval_mean_return": run["greedy_return"], "version": run["version"]}
 
 
 def run_grid(frames: int, critic: bool) -> dict:
@@ -159,8 +159,12 @@ def run_grid(frames: int, critic: bool) -> dict:
 
 
 def _median_case(runs: list[dict]) -> dict:
-    keys = runs[0].keys()
-    out = {k: statistics.median(r[k] for r in runs) for k in keys}
+    def middle(values: list):
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            return statistics.median(values)
+        return values[0]  # a version string, None
+
+    out = {k: middle([r[k] for r in runs]) for k in runs[0]}
     if len(runs) > 1:
         out["wall_s_all"] = [r["wall_s"] for r in runs]
     return out
@@ -177,6 +181,10 @@ def main() -> None:
     parser.add_argument("--pgd-steps", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--peer", default=None, help=PEER_HELP)
+    parser.add_argument("--no-select", dest="select", action="store_false",
+                        help="CartPole without the snapshot selection's evaluations (and SB3 "
+                             "without its EvalCallback): training alone on both sides")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--cases", help="comma-separated case names to run (default: all; "
                         "e.g. grid_torchrl,grid_torchrl_critic)")
@@ -185,35 +193,33 @@ def main() -> None:
     if args.quick:
         args.frames, args.grid_frames = 5_000, 5_120
     torch.set_num_threads(args.threads)
-    try:
-        import stable_baselines3
-        sb3_version = stable_baselines3.__version__
-    except ImportError:
-        sb3_version = None
-    use_sb3 = sb3_version is not None and not args.skip_sb3
+    peer = None if args.skip_sb3 else peer_python(args.peer)
     torchrl_logs_to_stderr()
     import torchrl
 
     info = {"python": platform.python_version(), "torch": torch.__version__,
-            "torchrl": torchrl.__version__, "stable_baselines3": sb3_version,
+            "torchrl": torchrl.__version__, "stable_baselines3_python": peer,
             "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count(),
             "loadavg_start": list(os.getloadavg()), "timing_method":
             "time.perf_counter wall and time.process_time CPU around training only "
             "(env construction inside, evaluation outside)"}
     n = args.envs
     attack = {"eps": args.pgd_eps, "steps": args.pgd_steps}
+    sel = args.select
     cases = {
-        "cartpole_torchrl_1env": lambda: run_torchrl_cartpole(args.frames, 1, None),
-        f"cartpole_torchrl_{n}env": lambda: run_torchrl_cartpole(args.frames, n, None),
-        "cartpole_torchrl_1env_pgd": lambda: run_torchrl_cartpole(args.frames, 1, attack),
-        f"cartpole_torchrl_{n}env_pgd": lambda: run_torchrl_cartpole(args.frames, n, attack),
+        "cartpole_torchrl_1env": lambda: run_torchrl_cartpole(args.frames, 1, None, sel),
+        f"cartpole_torchrl_{n}env": lambda: run_torchrl_cartpole(args.frames, n, None, sel),
+        "cartpole_torchrl_1env_pgd": lambda: run_torchrl_cartpole(args.frames, 1, attack, sel),
+        f"cartpole_torchrl_{n}env_pgd": lambda: run_torchrl_cartpole(args.frames, n, attack,
+                                                                     sel),
         "grid_torchrl": lambda: run_grid(args.grid_frames, False),
         "grid_torchrl_critic": lambda: run_grid(args.grid_frames, True),
     }
-    if use_sb3:
-        cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(args.frames, 1)
+    if peer is not None:
+        cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(peer, args.frames, 1, sel)
         if not args.quick:
-            cases[f"cartpole_sb3_{n}env"] = lambda: run_sb3_cartpole(args.frames, n)
+            cases[f"cartpole_sb3_{n}env"] = lambda: run_sb3_cartpole(peer, args.frames, n,
+                                                                     sel)
     if args.cases:
         wanted = [c for c in args.cases.split(",") if c]
         unknown = [c for c in wanted if c not in cases]

@@ -25,13 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
-from pathlib import Path
 
 import torch
 from _report import quiet_torchrl
+from _sb3 import PEER_HELP, peer_python, run_sb3
 
 
 def _run(seed: int, double: bool, extra: dict, episodes: int) -> dict:
@@ -48,14 +47,6 @@ def _run(seed: int, double: bool, extra: dict, episodes: int) -> dict:
     return {"seed": seed, "double_dqn": double, "greedy_return": ev.mean_return,
             "train_last10": float(r[-10:].mean()), "train_max": float(r.max()),
             "selected_frames": res.selected_frames, "wall_seconds": round(wall, 1)}
-
-
-def _peer(python: str, seed: int, frames: int, episodes: int) -> dict:
-    script = Path(__file__).resolve().parents[1] / "peers" / "sb3_dqn.py"
-    out = subprocess.run([python, str(script), "--seed", str(seed), "--frames", str(frames),
-                          "--episodes", str(episodes)], check=True, capture_output=True,
-                         text=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _summary(runs: list[dict], peers: list[dict]) -> dict:
@@ -77,13 +68,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--set", default="{}", help="JSON of DQNConfig fields to override")
     p.add_argument("--out", default=None, help="also write the JSON here")
-    p.add_argument("--peer", default=None, help="python of the peers' virtualenv (default "
-                   "peers/.venv-sb3/bin/python when it exists; 'none': skip stable-baselines3)")
+    p.add_argument("--peer", default=None, help=PEER_HELP)
     args = p.parse_args()
-    peer = args.peer
-    if peer is None:
-        default = Path(__file__).resolve().parents[1] / "peers" / ".venv-sb3" / "bin" / "python"
-        peer = str(default) if default.exists() else "none"
+    peer = peer_python(args.peer)
     torch.set_num_threads(1)
     quiet_torchrl()
     extra = json.loads(args.set)
@@ -96,8 +83,8 @@ def main() -> None:
         for double in doubles:
             runs.append(_run(seed, double, extra, args.episodes))
             print(json.dumps(runs[-1]), file=sys.stderr, flush=True)
-        if peer != "none":
-            peers.append(_peer(peer, seed, frames, args.episodes))
+        if peer is not None:
+            peers.append(run_sb3(peer, seed=seed, frames=frames, episodes=args.episodes))
             print(json.dumps(peers[-1]), file=sys.stderr, flush=True)
     out = {"preset": "cartpole", "overrides": extra, "runs": runs, "stable_baselines3": peers,
            "summary": _summary(runs, peers)}
