@@ -23,7 +23,8 @@ selection as the preset does it), one model per training mode:
   et al. 2020; kappa, eps and PGD steps are ``DQNConfig``'s defaults unless ``--overrides``
   sets them, e.g. ``dqn.robust_kappa=1 dqn.robust_margin=1 dqn.robust_eps_frames=25000
   dqn.robust_select_under_attack=true``: config overrides of the ``sa_dqn`` mode only,
-  recorded in the JSON).
+  recorded in the JSON; ``dqn.robust=sa_ibp`` takes the hinge on an interval bound instead
+  of PGD, the paper's convex-relaxation variant, as ``configs/expert_cartpole_sa_ibp.yaml``).
 
 Each model is then scored by ``neural-samm evaluate``'s code (``evaluate_model``): the greedy
 return over ``--episodes`` episodes under the critic's PGD on the model's own Q-network at
@@ -39,6 +40,8 @@ Run from the repository root::
     .venv/bin/python benchmarks/robustness.py --seeds 0 --frames 4096 --episodes 3  # a smoke run
     .venv/bin/python benchmarks/robustness.py --modes sa_dqn --overrides dqn.robust_kappa=1
     # ^ SA-DQN as configs/expert_cartpole_sa_dqn.yaml trains it (kappa tuned on seeds 100-101)
+    .venv/bin/python benchmarks/robustness.py --modes sa_dqn \
+        --overrides dqn.robust=sa_ibp dqn.robust_kappa=1    # as expert_cartpole_sa_ibp.yaml
 """
 
 from __future__ import annotations

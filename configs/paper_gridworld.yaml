@@ -133,7 +133,7 @@ dqn:                        # neural-samm train-expert: a deep expert trained ag
   checkpoint_every: null
   select_every: null        # keep the best of greedy evaluations every N frames (0: the last)
   select_episodes: null
-  robust: null              # none | sa_pgd (SA-DQN's regulariser; continuous observations)
+  robust: null              # none | sa_pgd | sa_ibp (SA-DQN; CartPole) | sa_set (grids)
   robust_kappa: null
   robust_eps: null
   robust_pgd_steps: null

@@ -31,13 +31,15 @@ from .fields import (
     listed,
 )
 
-__all__ = ["DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS", "MAX_BUFFER_BYTES",
-           "MAX_DQN_FRAMES", "MAX_Q_PARAMETERS", "PRESETS", "ROBUST_KINDS", "TARGET_UPDATES",
-           "DQNConfig", "DQNSectionConfig"]
+__all__ = ["BALL_REGULARISERS", "DQN_GRID_OBS", "DQN_PRESETS", "LOSS_FUNCTIONS",
+           "MAX_BUFFER_BYTES", "MAX_DQN_FRAMES", "MAX_Q_PARAMETERS", "PRESETS", "ROBUST_KINDS",
+           "TARGET_UPDATES", "DQNConfig", "DQNSectionConfig"]
 
 LossFunction = Literal["l2", "l1", "smooth_l1"]
 LOSS_FUNCTIONS: tuple[str, ...] = get_args(LossFunction)
-Robust = Literal["none", "sa_pgd", "sa_set"]
+Robust = Literal["none", "sa_pgd", "sa_ibp", "sa_set"]
+#: the ``robust`` settings whose hinge is over an L-inf ball of continuous observations
+BALL_REGULARISERS = ("sa_pgd", "sa_ibp")
 ROBUST_KINDS: tuple[str, ...] = get_args(Robust)
 TargetUpdate = Literal["hard", "soft"]
 TARGET_UPDATES: tuple[str, ...] = get_args(TargetUpdate)
@@ -139,9 +141,12 @@ class DQNConfig(ConfigModel):
                                                            "(select_every)")
     robust: Robust = Field("none", description="robust training: sa_pgd adds SA-DQN's hinge "
                            "on the greedy action's Q-margin over the eps-ball (Zhang et al. "
-                           "2020), maximised by PGD (continuous observations); sa_set the same "
-                           "hinge over a grid's perturbation sets B(s), maximised exactly "
-                           "(grids; robust_eps and robust_pgd_steps unused)")
+                           "2020), maximised by PGD (continuous observations); sa_ibp the same "
+                           "hinge on an interval bound of the worst case over the ball "
+                           "(SA-DQN's convex-relaxation variant; a Linear/ReLU Q-network; "
+                           "robust_pgd_steps unused); sa_set the same hinge over a grid's "
+                           "perturbation sets B(s), maximised exactly (grids; robust_eps and "
+                           "robust_pgd_steps unused)")
     robust_kappa: Float = Field(0.1, ge=0, description="weight of the SA-DQN regulariser")
     robust_eps: Float = Field(0.05, ge=0, description="L-inf radius of the regulariser's ball "
                                                       "(raw observation units)")
@@ -153,12 +158,12 @@ class DQNConfig(ConfigModel):
     robust_eps_frames: NonNegInt = Field(
         0, le=MAX_DQN_FRAMES, description="frames over which the regulariser's radius grows "
         "linearly from 0 to robust_eps (SA-DQN's eps schedule; 0: robust_eps from the "
-        "start); needs robust sa_pgd")
+        "start); needs robust sa_pgd or sa_ibp")
     robust_select_under_attack: Bool = Field(
         False, description="score each selection snapshot (select_every) by the lower of its "
         "return in the training conditions and under a 10-step PGD towards the worst action "
         "at robust_eps on the live Q-network, instead of the former alone; needs robust "
-        "sa_pgd and select_every > 0")
+        "sa_pgd or sa_ibp and select_every > 0")
     select_clean_too: Bool = Field(
         False, description="score each selection snapshot (select_every) by the lower of its "
         "return in the training conditions (under the adversary it trains against) and "
@@ -220,12 +225,12 @@ class DQNConfig(ConfigModel):
             issues.add(("frames",), f"{self.frames} frames train on {work:,} minibatch samples "
                        f"(updates_per_batch x batch_size per batch); at most "
                        f"{MAX_TRAINED_SAMPLES:,} (about a day)")
-        if self.robust != "sa_pgd":
+        if self.robust not in BALL_REGULARISERS:
             for key, default in (("robust_eps_frames", 0), ("robust_select_under_attack", False)):
                 if getattr(self, key) != default:
-                    issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's PGD "
-                                       f"regulariser only (robust: sa_pgd; robust is "
-                                       f"{self.robust}); leave it at {default}")
+                    issues.add((key,), f"{getattr(self, key)} applies to SA-DQN's regulariser "
+                                       f"over the eps-ball only (robust: sa_pgd or sa_ibp; "
+                                       f"robust is {self.robust}); leave it at {default}")
         for key in ("robust_select_under_attack", "select_clean_too"):
             if getattr(self, key) and not self.select_every:
                 issues.add((key,), "judges the selection's snapshots; select_every is 0 (no "

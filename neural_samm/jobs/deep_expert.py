@@ -51,7 +51,7 @@ from torch import nn
 
 from ..adversaries import Adversary, NoAdversary, kinds_for, make_adversary
 from ..config import ConfigError, ExperimentConfig, config_to_dict, dump_config, load_config
-from ..config.dqn import MAX_BUFFER_BYTES, MAX_Q_PARAMETERS
+from ..config.dqn import BALL_REGULARISERS, MAX_BUFFER_BYTES, MAX_Q_PARAMETERS
 from ..config.errors import shown
 from ..data import Demonstrations, record_demonstrations, save_demonstrations
 from ..registry import ADVERSARIES
@@ -383,15 +383,15 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
                            "state (GridEnv pays R(s_t)); set env.reward_on: true_state so the "
                            "tabular IRL that starts from it models the same reward"], cfg.name)
     dqn_cfg = _dqn_config(cfg)
-    if cfg.env.kind != "cartpole" and dqn_cfg.robust == "sa_pgd":
-        raise ConfigError(["dqn.robust: sa_pgd perturbs continuous observations inside an "
-                           "L-inf ball; a grid's attacks choose within B(s) (env.kind "
-                           f"{cfg.env.kind}: use robust: sa_set, the hinge over B(s), or "
-                           "none)"], cfg.name)
+    if cfg.env.kind != "cartpole" and dqn_cfg.robust in BALL_REGULARISERS:
+        raise ConfigError([f"dqn.robust: {dqn_cfg.robust} perturbs continuous observations "
+                           "inside an L-inf ball; a grid's attacks choose within B(s) "
+                           f"(env.kind {cfg.env.kind}: use robust: sa_set, the hinge over "
+                           "B(s), or none)"], cfg.name)
     if cfg.env.kind == "cartpole" and dqn_cfg.robust == "sa_set":
         raise ConfigError(["dqn.robust: sa_set takes the hinge over a grid's perturbation "
                            "sets B(s); CartPole's observations are continuous (use robust: "
-                           "sa_pgd)"], cfg.name)
+                           "sa_pgd or sa_ibp)"], cfg.name)
     if alternates(cfg) and (dqn_cfg.checkpoint_every is None
                             or dqn_cfg.checkpoint_every >= dqn_cfg.total_frames):
         raise ConfigError([f"dqn.checkpoint_every: {shown(dqn_cfg.checkpoint_every)}, but "

@@ -29,7 +29,13 @@ from ...adversaries.env_attacks import OBS_TABLE_MAX
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
-from .robust import ramped_eps, sa_regulariser, set_regulariser
+from .robust import (
+    check_ibp_network,
+    ibp_regulariser,
+    ramped_eps,
+    sa_regulariser,
+    set_regulariser,
+)
 from .td_loss import TDLoss
 
 __all__ = ["FusedSoftUpdate", "Learner", "build_learner", "generators_of", "make_target_update",
@@ -102,6 +108,8 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         except RuntimeError as exc:
             raise ValueError(f"init_q_network does not match the Q-network of this env and "
                              f"config: {exc}") from None
+    if cfg.robust == "sa_ibp":  # refused before any frame is collected
+        check_ibp_network(q_network, torch.zeros(1, *obs_shape, device=device))
     adversary_rngs: list[torch.Generator] = []
     if adversary is not None:
         transform = adversary(q_network)
@@ -234,7 +242,9 @@ def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> 
     """``updates_per_batch`` Adam steps on the DQN TD loss (Mnih et al. 2015; DQNLoss's,
     computed by :class:`~.td_loss.TDLoss`; with ``cfg.robust == "sa_pgd"`` plus SA-DQN's
     regulariser, :mod:`.robust`, at the radius :func:`~.robust.ramped_eps` gives after
-    ``frames`` collected frames; ``None``: the full ``robust_eps``; with ``"sa_set"`` plus
+    ``frames`` collected frames; ``None``: the full ``robust_eps``; with ``"sa_ibp"`` plus
+    the same hinge on its interval bound, :func:`~.robust.ibp_regulariser`, at that radius;
+    with ``"sa_set"`` plus
     the same hinge over the grid's B(s), :func:`~.robust.set_regulariser`), each followed by the
     target updater's ``step()``; returns the mean loss. One sampling call draws all the
     minibatches (the buffer does not change in between, so the distribution is that of one
@@ -253,6 +263,9 @@ def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> 
             loss = loss + cfg.robust_kappa * sa_regulariser(
                 learner.q_network, obs, eps=robust_eps, steps=cfg.robust_pgd_steps,
                 margin=cfg.robust_margin)
+        elif cfg.robust == "sa_ibp":  # the hinge on an interval bound of the worst case
+            loss = loss + cfg.robust_kappa * ibp_regulariser(
+                learner.q_network, obs, eps=robust_eps, margin=cfg.robust_margin)
         elif cfg.robust == "sa_set":  # the same hinge, maximised exactly over B(s)
             loss = loss + cfg.robust_kappa * set_regulariser(
                 learner.q_network, state.reshape(-1), *learner.robust_sets,

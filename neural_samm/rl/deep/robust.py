@@ -20,12 +20,22 @@ greedy action's Q-margin up to ``c`` rather than only penalising flips. That is
 its reference code) also grows the radius linearly from 0 to the target over part of
 training; :func:`ramped_eps` is that schedule (``DQNConfig.robust_eps_frames``).
 
+The paper's other variant, SA-DQN (convex relaxation), bounds the inner maximum from above
+instead: :func:`ibp_regulariser` (``DQNConfig.robust == "sa_ibp"``) propagates the ball
+through the network by interval bound propagation (IBP; Gowal et al. 2018, the cheapest of
+the relaxations the paper's auto_LiRPA-based code offers, there mixed with CROWN) and takes
+the hinge on the bound, so R is an upper bound on the exact worst case (tested against a
+grid search) and its gradient reaches every layer through the bound. It needs a plain
+Linear / ReLU network (the deep loop's vector Q-network).
+
 On a grid the adversary chooses within the perturbation sets B(s) instead of a ball, and
 :func:`set_regulariser` (``DQNConfig.robust == "sa_set"``) takes the same hinge with the
 inner maximum over B(s) computed exactly by enumeration.
 
 Why hand-written: TorchRL has no adversarial regulariser for value losses; the PGD here is
-the ten lines it needs, on the Q-network directly.
+the ten lines it needs, on the Q-network directly, and interval bounds through a Linear /
+ReLU chain are a dozen (a bound-propagation library such as auto_LiRPA is not among the
+project's dependencies and would be for this one function).
 """
 
 from __future__ import annotations
@@ -35,8 +45,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-__all__ = ["margin_gap", "margin_violation", "ramped_eps", "sa_regulariser",
-           "set_regulariser"]
+__all__ = ["check_ibp_network", "ibp_margin_bound", "ibp_regulariser", "margin_gap",
+           "margin_violation", "ramped_eps", "sa_regulariser", "set_regulariser"]
 
 
 def margin_gap(q: Tensor, greedy: Tensor) -> Tensor:
@@ -81,6 +91,57 @@ def sa_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, steps: int 
         with torch.no_grad():
             x = torch.clamp(x + step * grad.sign(), obs - eps, obs + eps)
     return margin_violation(q_network(x.detach()), greedy, margin).mean()
+
+
+def check_ibp_network(q_network: nn.Module, obs: Tensor) -> list[nn.Linear]:
+    """The linear layers :func:`ibp_margin_bound` propagates through, for observations like
+    ``obs [B, d]``; raises ``ValueError`` unless ``q_network`` is a plain Linear / ReLU chain
+    (:func:`~neural_samm.adversaries.mlp_gradient.relu_mlp`)."""
+    from ...adversaries.mlp_gradient import relu_mlp
+
+    mlp = relu_mlp(q_network, obs)
+    if mlp is None:
+        raise ValueError("robust='sa_ibp' bounds a plain Linear / ReLU Q-network (the deep "
+                         f"loop's vector MLP); got {type(q_network).__name__} on observations "
+                         f"of shape {tuple(obs.shape[1:])} (use robust='sa_pgd')")
+    return mlp.layers
+
+
+def ibp_margin_bound(q_network: nn.Module, obs: Tensor, greedy: Tensor, eps: float) -> Tensor:
+    """``[B]`` an upper bound, by interval bound propagation, of max over the L-inf ball of
+    radius ``eps`` around ``obs [B, d]`` of max_{a != a*} Q(s_hat, a) - Q(s_hat, a*), with
+    ``greedy [B]`` the actions a*; differentiable in the network's parameters.
+
+    Each hidden layer maps the box (centre c, radius r) to W c + b, |W| r and the ReLU clips
+    its ends; the last layer is taken on the differences Q(a) - Q(a*) directly (rows
+    W[a] - W[a*]), which is tighter than subtracting two intervals. At ``eps`` 0 it is the
+    margin gap itself (:func:`margin_gap`)."""
+    layers = check_ibp_network(q_network, obs)
+    centre = obs
+    radius = torch.full_like(obs, float(eps))
+    for layer in layers[:-1]:
+        centre = nn.functional.linear(centre, layer.weight, layer.bias)
+        radius = nn.functional.linear(radius, layer.weight.abs())
+        low, high = torch.relu(centre - radius), torch.relu(centre + radius)
+        centre, radius = (high + low) / 2, (high - low) / 2
+    last = layers[-1]
+    w = last.weight.unsqueeze(0) - last.weight[greedy].unsqueeze(1)  # [B, A, h]
+    bound = (w @ centre.unsqueeze(-1)).squeeze(-1) + (w.abs() @ radius.unsqueeze(-1)).squeeze(-1)
+    if last.bias is not None:
+        bound = bound + last.bias.unsqueeze(0) - last.bias[greedy].unsqueeze(1)
+    bound = bound.masked_fill(nn.functional.one_hot(greedy, w.shape[1]).bool(), float("-inf"))
+    return bound.max(-1).values
+
+
+def ibp_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, margin: float = 0.0
+                    ) -> Tensor:
+    """SA-DQN's hinge on the interval bound (``DQNConfig.robust == "sa_ibp"``; module
+    docs): mean_s relu(:func:`ibp_margin_bound` + margin), a*(s) the greedy actions at the
+    clean observations."""
+    obs = obs.detach().float()
+    with torch.no_grad():
+        greedy = q_network(obs).argmax(-1)
+    return torch.relu(ibp_margin_bound(q_network, obs, greedy, eps) + margin).mean()
 
 
 def set_regulariser(q_network: nn.Module, state: Tensor, observe: Callable[[Tensor], Tensor],
