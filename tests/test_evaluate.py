@@ -253,5 +253,6 @@ def test_irl_and_evaluate_refuse_a_broken_model_directory_naming_the_file(
 
 
 def test_the_shipped_models_pass_the_check():
-    for name in ("grid_critic_dqn", "cartpole_critic_dqn", "cartpole_dqn", "cartpole_sa_dqn"):
+    for name in ("grid_critic_dqn", "cartpole_critic_dqn", "cartpole_dqn", "cartpole_sa_dqn",
+                 "cartpole_sa_ibp_dqn"):
         check_model_dir(ROOT / "models" / name)
