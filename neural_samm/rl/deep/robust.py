@@ -22,8 +22,9 @@ training; :func:`ramped_eps` is that schedule (``DQNConfig.robust_eps_frames``).
 
 The paper's other variant, SA-DQN (convex relaxation), bounds the inner maximum from above
 instead: :func:`ibp_regulariser` (``DQNConfig.robust == "sa_ibp"``) propagates the ball
-through the network by interval bound propagation (IBP; Gowal et al. 2018, the cheapest of
-the relaxations the paper's auto_LiRPA-based code offers, there mixed with CROWN) and takes
+through the network by interval bound propagation (IBP; Gowal et al. 2018: the cheapest
+convex relaxation; the paper's convex variant uses CROWN-IBP, which mixes it with a tighter
+linear bound) and takes
 the hinge on the bound, so R is an upper bound on the exact worst case (tested against a
 grid search) and its gradient reaches every layer through the bound. It needs a plain
 Linear / ReLU network (the deep loop's vector Q-network).
@@ -34,8 +35,8 @@ inner maximum over B(s) computed exactly by enumeration.
 
 Why hand-written: TorchRL has no adversarial regulariser for value losses; the PGD here is
 the ten lines it needs, on the Q-network directly, and interval bounds through a Linear /
-ReLU chain are a dozen (a bound-propagation library such as auto_LiRPA is not among the
-project's dependencies and would be for this one function).
+ReLU chain are a dozen (a bound-propagation library is not among the project's
+dependencies and would be for this one function).
 """
 
 from __future__ import annotations
