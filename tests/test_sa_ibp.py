@@ -136,3 +136,23 @@ def test_train_expert_refuses_sa_ibp_on_a_grid(tmp_path):
     with pytest.raises(ConfigError, match="sa_ibp perturbs continuous observations"):
         train_deep_expert(grid, tmp_path / "g", progress=False, command="test")
     assert not any(tmp_path.iterdir())  # nothing left behind
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_interval_bound_expert_keeps_400_under_pgd_at_eps_005(seed, tmp_path):
+    # issue 11's anchor as benchmarks/robustness.py measures it (docs/results.md, "SA-DQN
+    # with the interval bound"): report seeds 1 and 2 gave 416.5 and 491.5 under 10-step PGD
+    # towards the worst action at eps 0.05, 20 episodes from seed 20000 + seed
+    from neural_samm.config import load_config
+    from neural_samm.jobs.deep_expert import train_deep_expert
+    from neural_samm.jobs.evaluate import evaluate_model
+
+    cfg = load_config("configs/expert_cartpole_critic.yaml",
+                      ["adversary.eps=0.0", "dqn.robust=sa_ibp", "dqn.robust_kappa=1",
+                       f"seed={seed}", f"name=sa_ibp_{seed}", "dqn.demo_episodes=1"])
+    train_deep_expert(cfg, tmp_path / "m", progress=False, command="test")
+    ev = evaluate_model(tmp_path / "m", tmp_path / "e", episodes=20, attacks=["critic"],
+                        eps=[0.05], seed=20_000 + seed, pgd_steps=10,
+                        pgd_objective="target_cross_entropy")
+    assert ev.table["critic"]["0.05"]["mean_return"] >= 400
