@@ -29,11 +29,11 @@ def peer_python(arg: str | None) -> str | None:
 
 
 def run_sb3(python: str, *, seed: int, frames: int, episodes: int, envs: int = 1,
-            eval_every: int = 0, eval_episodes: int = 5) -> dict:
+            eval_every: int = 0, eval_episodes: int = 5, threads: int = 1) -> dict:
     """One ``peers/sb3_dqn.py`` run (its docstring has the arguments); its JSON line."""
     cmd = [python, str(ROOT / "peers" / "sb3_dqn.py"), "--seed", str(seed), "--frames",
            str(frames), "--episodes", str(episodes), "--envs", str(envs), "--eval-every",
-           str(eval_every), "--eval-episodes", str(eval_episodes)]
+           str(eval_every), "--eval-episodes", str(eval_episodes), "--threads", str(threads)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         tail = (proc.stderr.strip().splitlines() or ["(no stderr)"])[-1]

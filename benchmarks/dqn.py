@@ -120,7 +120,8 @@ def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None, select: 
     return out
 
 
-def run_sb3_cartpole(python: str, frames: int, n_envs: int, select: bool = True) -> dict:
+def run_sb3_cartpole(python: str, frames: int, n_envs: int, select: bool = True,
+                     threads: int = 1) -> dict:
     """stable-baselines3's DQN (``peers/sb3_dqn.py`` in the peers' virtualenv) on the same
     frames and hyper-parameters, with rl-zoo's ``EvalCallback`` on the schedule of the
     project's snapshot selection (``select_every`` frames, ``select_episodes`` episodes),
@@ -128,7 +129,8 @@ def run_sb3_cartpole(python: str, frames: int, n_envs: int, select: bool = True)
     episodes (without ``select``: no evaluations on either side)."""
     cfg = _cartpole_config(frames, select)
     run = run_sb3(python, seed=0, frames=cfg.frames, episodes=10, envs=n_envs,
-                  eval_every=cfg.select_every, eval_episodes=cfg.select_episodes)
+                  eval_every=cfg.select_every, eval_episodes=cfg.select_episodes,
+                  threads=threads)
     return {"wall_s": run["wall_s"], "cpu_s": run["cpu_s"], "frames": run["frames"],
             "frames_per_s": run["frames"] / run["wall_s"],
             "eval_mean_return": run["greedy_return"], "version": run["version"]}
@@ -159,10 +161,14 @@ def run_grid(frames: int, critic: bool) -> dict:
 
 
 def _median_case(runs: list[dict]) -> dict:
+    def is_number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
     def middle(values: list):
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            return statistics.median(values)
-        return values[0]  # a version string, None
+        numbers = [v for v in values if is_number(v)]
+        if numbers and all(v is None or is_number(v) for v in values):
+            return statistics.median(numbers)  # missing values (None) left out
+        return values[0]  # a version string
 
     out = {k: middle([r[k] for r in runs]) for k in runs[0]}
     if len(runs) > 1:
@@ -216,10 +222,11 @@ def main() -> None:
         "grid_torchrl_critic": lambda: run_grid(args.grid_frames, True),
     }
     if peer is not None:
-        cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(peer, args.frames, 1, sel)
+        th = args.threads
+        cases["cartpole_sb3_1env"] = lambda: run_sb3_cartpole(peer, args.frames, 1, sel, th)
         if not args.quick:
             cases[f"cartpole_sb3_{n}env"] = lambda: run_sb3_cartpole(peer, args.frames, n,
-                                                                     sel)
+                                                                     sel, th)
     if args.cases:
         wanted = [c for c in args.cases.split(",") if c]
         unknown = [c for c in wanted if c not in cases]

@@ -81,12 +81,16 @@ def _case(name: str, grid, seed: int, frames: int, variant: str, epsilon: float 
             "victim_epsilon": epsilon,
             "clean": clean, "learned": learned, "optimal": exact, "uniform": uniform,
             "gap": abs(learned - exact) / abs(exact) if exact else None,
-            "damage": (clean - learned) / (clean - exact),
-            "shortfall": (learned - exact) / (clean - exact),
+            # None where the optimal attack does no harm (nothing to fall short of)
+            "damage": (clean - learned) / (clean - exact) if clean != exact else None,
+            "shortfall": (learned - exact) / (clean - exact) if clean != exact else None,
             "wall_seconds": round(wall, 1)}
 
 
 def _summary(runs: list[dict]) -> dict:
+    runs = [r for r in runs if r["shortfall"] is not None]
+    if not runs:
+        return {"runs": 0}
     short = [r["shortfall"] for r in runs]
     return {"shortfall_mean": statistics.fmean(short), "shortfall_max": max(short),
             "runs_within_5_percent": sum(x <= 0.05 for x in short), "runs": len(runs),

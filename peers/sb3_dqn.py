@@ -3,10 +3,10 @@ the anchor of ``benchmarks/dqn_returns.py``. Runs in the peers' own virtualenv
 (``bash peers/make_venv.sh sb3``), never in the project's: SB3 pins its own gymnasium.
 
 Usage: ``peers/.venv-sb3/bin/python peers/sb3_dqn.py --seed S [--frames N] [--episodes E]
-[--envs N] [--eval-every F --eval-episodes K]``; prints one JSON line: the greedy return over
-``--episodes`` episodes after training (the evaluation env seeded ``10000 + S``, as the
-project's side; 0: none), the mean of the last 10 training episodes and the wall and CPU
-seconds of ``learn``.
+[--envs N] [--eval-every F --eval-episodes K] [--threads T]``, on the CPU; prints one JSON
+line: the greedy return over ``--episodes`` episodes after training (the evaluation env
+seeded ``10000 + S``, as the project's side; 0: none), the mean of the last 10 training
+episodes and the wall and CPU seconds of ``learn``.
 
 ``--envs N`` trains on N CartPoles (``make_vec_env``, seeded S) collecting 256 frames
 between training phases as with one (``train_freq`` = 256 / N env steps), as
@@ -30,6 +30,7 @@ def main() -> None:
     p.add_argument("--envs", type=int, default=1)
     p.add_argument("--eval-every", type=int, default=0, help="frames; 0: no EvalCallback")
     p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (as the project's side)")
     args = p.parse_args()
     if args.envs < 1 or 256 % args.envs:
         p.error("--envs must divide 256 (the frames between training phases)")
@@ -43,7 +44,7 @@ def main() -> None:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.monitor import Monitor
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
     if args.envs == 1:
         env = Monitor(gym.make("CartPole-v1"))
     else:
@@ -53,7 +54,7 @@ def main() -> None:
                 learning_starts=1000, gamma=0.99, target_update_interval=10,
                 train_freq=256 // args.envs, gradient_steps=128, exploration_fraction=0.16,
                 exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]),
-                seed=args.seed, verbose=0)
+                seed=args.seed, device="cpu", verbose=0)
     callback = None
     if args.eval_every > 0:
         callback = EvalCallback(Monitor(gym.make("CartPole-v1")),

@@ -75,6 +75,51 @@ def test_the_bound_is_above_the_worst_case_and_exact_at_eps_0(seed):
             previous = bound
 
 
+def _reference_bound(net, obs, greedy, eps):
+    """The same interval bound written with lower / upper ends and W+ / W- (a second
+    spelling of IBP), for every action pair, in the network's dtype."""
+    low, high = obs - eps, obs + eps
+    layers = [m for m in net if isinstance(m, nn.Linear)]
+    for layer in layers[:-1]:
+        wp, wm = layer.weight.clamp(min=0), layer.weight.clamp(max=0)
+        low, high = (low @ wp.T + high @ wm.T + layer.bias,
+                     high @ wp.T + low @ wm.T + layer.bias)
+        low, high = torch.relu(low), torch.relu(high)
+    last = layers[-1]
+    out = []
+    for i in range(obs.shape[0]):
+        a_star = int(greedy[i])
+        best = None
+        for a in range(last.out_features):
+            if a == a_star:
+                continue
+            d = last.weight[a] - last.weight[a_star]
+            ub = (d.clamp(min=0) * high[i]).sum() + (d.clamp(max=0) * low[i]).sum() \
+                + last.bias[a] - last.bias[a_star]
+            best = ub if best is None else torch.maximum(best, ub)
+        out.append(best)
+    return torch.stack(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_bound_and_its_gradient_match_a_second_spelling_in_float64(seed):
+    net = _net(seed, hidden=(6, 5), actions=4).double()
+    obs = torch.randn(5, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    with torch.no_grad():
+        greedy = net(obs).argmax(-1)
+    ours = ibp_margin_bound(net, obs, greedy, 0.3)
+    ref = _reference_bound(net, obs, greedy, 0.3)
+    assert torch.allclose(ours, ref, rtol=0, atol=1e-12)
+    g_ours = torch.autograd.grad(ours.sum(), list(net.parameters()))
+    g_ref = torch.autograd.grad(ref.sum(), list(net.parameters()))
+    for a, b in zip(g_ours, g_ref, strict=True):
+        assert torch.allclose(a, b, rtol=0, atol=1e-12)
+    # batch shapes: [2, 5, d] bounds row by row as [10, d] does
+    stacked = ibp_margin_bound(net, torch.stack([obs, obs.flip(0)]),
+                               torch.stack([greedy, greedy.flip(0)]), 0.3)
+    assert torch.allclose(stacked, torch.stack([ours, ours.flip(0)]), rtol=0, atol=1e-12)
+
+
 def test_descending_the_bound_widens_the_worst_case_margin():
     net = _net(3, hidden=(16,))
     obs = torch.randn(64, 2, generator=torch.Generator().manual_seed(3))
@@ -125,6 +170,13 @@ def test_train_dqn_adds_the_bound_to_the_td_loss():
     # the same data up to the first update; from there the loss adds kappa * R >= 0
     assert robust.losses[0] > plain.losses[0]
     assert all(torch.isfinite(p).all() for p in robust.q_network.parameters())
+    # the radius reaches the bound: ramped from 0 over 10^6 frames it is ~0 here, and the
+    # training differs from the one at the full radius
+    ramped = train_dqn(lambda: cartpole_env(1),
+                       DQNConfig.cartpole(**base, robust="sa_ibp", robust_kappa=10.0,
+                                          robust_margin=1.0, robust_eps_frames=1_000_000),
+                       progress=False)
+    assert not torch.equal(ramped.losses, robust.losses)
 
 
 def test_train_expert_refuses_sa_ibp_on_a_grid(tmp_path):

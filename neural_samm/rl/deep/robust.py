@@ -109,9 +109,9 @@ def check_ibp_network(q_network: nn.Module, obs: Tensor) -> list[nn.Linear]:
 
 
 def ibp_margin_bound(q_network: nn.Module, obs: Tensor, greedy: Tensor, eps: float) -> Tensor:
-    """``[B]`` an upper bound, by interval bound propagation, of max over the L-inf ball of
-    radius ``eps`` around ``obs [B, d]`` of max_{a != a*} Q(s_hat, a) - Q(s_hat, a*), with
-    ``greedy [B]`` the actions a*; differentiable in the network's parameters.
+    """``[...]`` an upper bound, by interval bound propagation, of max over the L-inf ball of
+    radius ``eps`` around ``obs [..., d]`` of max_{a != a*} Q(s_hat, a) - Q(s_hat, a*), with
+    ``greedy [...]`` the actions a*; differentiable in the network's parameters.
 
     Each hidden layer maps the box (centre c, radius r) to W c + b, |W| r and the ReLU clips
     its ends; the last layer is taken on the differences Q(a) - Q(a*) directly (rows
@@ -126,12 +126,12 @@ def ibp_margin_bound(q_network: nn.Module, obs: Tensor, greedy: Tensor, eps: flo
         low, high = torch.relu(centre - radius), torch.relu(centre + radius)
         centre, radius = (high + low) / 2, (high - low) / 2
     last = layers[-1]
-    w = last.weight.unsqueeze(0) - last.weight[greedy].unsqueeze(1)  # [B, A, h]
+    w = last.weight - last.weight[greedy].unsqueeze(-2)  # [..., A, h]: rows W[a] - W[a*]
     bound = (w @ centre.unsqueeze(-1)).squeeze(-1) + (w.abs() @ radius.unsqueeze(-1)).squeeze(-1)
     if last.bias is not None:
-        bound = bound + last.bias.unsqueeze(0) - last.bias[greedy].unsqueeze(1)
-    bound = bound.masked_fill(nn.functional.one_hot(greedy, w.shape[1]).bool(), float("-inf"))
-    return bound.max(-1).values
+        bound = bound + last.bias - last.bias[greedy].unsqueeze(-1)
+    is_greedy = nn.functional.one_hot(greedy, last.out_features).bool()
+    return bound.masked_fill(is_greedy, float("-inf")).max(-1).values
 
 
 def ibp_regulariser(q_network: nn.Module, obs: Tensor, *, eps: float, margin: float = 0.0
