@@ -161,14 +161,10 @@ def run_grid(frames: int, critic: bool) -> dict:
 
 
 def _median_case(runs: list[dict]) -> dict:
-    def is_number(v) -> bool:
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    def middle(values: list):
-        numbers = [v for v in values if is_number(v)]
-        if numbers and all(v is None or is_number(v) for v in values):
-            return statistics.median(numbers)  # missing values (None) left out
-        return values[0]  # a version string
+    def middle(values: list):  # the median of numbers; anything else (a version) as is
+        if all(isinstance(v, (int, float)) for v in values):
+            return statistics.median(values)
+        return values[0]
 
     out = {k: middle([r[k] for r in runs]) for k in runs[0]}
     if len(runs) > 1:
