@@ -1,6 +1,7 @@
-"""PGD's gradient through a plain ReLU MLP without autograd (adversaries/mlp_gradient.py):
-the same bits as autograd, the same attack as a textbook autograd PGD, the same DQN
-training, and autograd kept for every network the fast path does not recognise."""
+"""PGD through a plain ReLU MLP without autograd (adversaries/mlp_gradient.py): the same
+bits as autograd, the same attack as a textbook autograd PGD, scripted or in plain Python,
+the same DQN training, and autograd kept for every network the fast path does not
+recognise."""
 
 import pytest
 import torch
@@ -10,7 +11,15 @@ from torchrl.envs import GymEnv
 from neural_samm.adversaries import ObservationAttack, ball_attacks
 from neural_samm.adversaries.ball_attacks import PGDAttack, project_ball
 from neural_samm.adversaries.env_attacks import check_q_network
-from neural_samm.adversaries.mlp_gradient import objective_grad, relu_mlp
+from neural_samm.adversaries.mlp_gradient import (
+    descend,
+    mlp_forward,
+    mlp_input_grad,
+    objective_grad,
+    relu_mlp,
+    scripted_descend,
+)
+from neural_samm.adversaries.projection import as_bound
 from neural_samm.rl.deep import DQNConfig, make_q_network, train_dqn
 
 
@@ -39,9 +48,10 @@ def test_input_gradient_is_autograds_to_the_bit(seed, targeted, dtype):
         (g_ref,) = torch.autograd.grad(_loss(q_ref, target, targeted).sum(), xr)
         mlp = relu_mlp(net, x)
         assert mlp is not None
+        weights, biases = mlp.parameters()
         with torch.no_grad():
-            q, acts = mlp.forward(x)
-            g = mlp.input_grad(objective_grad(q, target, targeted), acts, x.shape)
+            q, acts = mlp_forward(x, weights, biases)
+            g = mlp_input_grad(objective_grad(q, target, targeted), acts, weights, x.shape)
         assert torch.equal(q, q_ref.detach())
         assert torch.equal(g, g_ref)
 
@@ -94,6 +104,82 @@ def test_the_fast_path_and_autograd_give_the_same_attack(seed, monkeypatch):
     assert any(not torch.equal(f, obs) for f in fast)  # the attacks moved the observations
 
 
+def test_the_descent_runs_scripted_with_the_bits_of_its_python_source():
+    assert isinstance(scripted_descend.compiled, torch.jit.ScriptFunction)
+    gen = torch.Generator().manual_seed(7)
+    low = as_bound([-1.0, -3e38, -0.3, -3e38], torch.zeros(4))
+    for seed in (0, 1):
+        weights, biases = relu_mlp(_net(seed, hidden=(64, 32)), torch.zeros(4)).parameters()
+        for shape in ((4,), (1, 4), (5, 4)):
+            for targeted in (False, True):
+                for steps in (1, 3):
+                    obs = torch.randn(shape, generator=gen)
+                    start = obs + 0.05 * (2 * torch.rand(shape, generator=gen) - 1)
+                    target = torch.randint(2, shape[:-1], generator=gen)
+                    for args in [(None, None, None, None), (start, None, None, None),
+                                 (None, low, -low, None), (None, None, None, target)]:
+                        s, lo, hi, tgt = args
+                        with torch.no_grad():
+                            ref = descend(obs, s, weights, biases, 0.1, 0.125, steps,
+                                          targeted, lo, hi, tgt)
+                            for _ in range(4):  # past the profiling executor's first runs
+                                got = scripted_descend(obs, s, weights, biases, 0.1, 0.125,
+                                                       steps, targeted, lo, hi, tgt)
+                                assert torch.equal(got[0], ref[0])
+                                assert torch.equal(got[1], ref[1])
+                                assert got[2] is ref[2] is True
+                        gap = (ref[0].double() - obs.double()).abs().max()
+                        assert float(gap) <= 0.1
+                        assert torch.equal(ref[1], mlp_forward(ref[0], weights, biases)[0])
+
+
+@pytest.mark.parametrize("targeted", [False, True])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_attack_keeps_the_q_values_it_computed_where_it_ends(seed, targeted):
+    net = _net(seed, hidden=(64, 64))
+    gen = torch.Generator().manual_seed(seed)
+    for steps, shape in ((1, (16, 4)), (3, (4,)), (2, (2, 3, 4))):
+        attack = PGDAttack(net, 0.1, steps=steps, targeted=targeted)
+        obs = torch.randn(shape, generator=gen)
+        shown = attack.perturb(obs).observation
+        with torch.no_grad():
+            assert torch.equal(attack.q_values_at(shown), net(shown))
+        assert attack.q_values_at(shown.clone()) is None  # another tensor, same values
+        assert attack.q_values_at(obs) is None
+        attack.forget()
+        assert attack.q_values_at(shown) is None
+        shown = attack.perturb(obs).observation
+        shown.add_(0.0)  # changed in place (its version moves)
+        assert attack.q_values_at(shown) is None
+    custom = _Custom(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))  # the autograd path
+    attack = PGDAttack(custom, 0.1, steps=2)
+    assert attack.q_values_at(attack.perturb(torch.randn(3, 4)).observation) is None
+
+
+def test_the_learner_shares_the_attacks_forward_pass_until_an_update():
+    from neural_samm.rl.deep.learner import build_learner, shared_forward
+
+    def factory(q_network):
+        return ObservationAttack(PGDAttack(q_network, 0.05, steps=1, targeted=True))
+
+    cfg = DQNConfig.cartpole(frames=1024, init_random_frames=256, seed=0)
+    learner = build_learner(lambda: GymEnv("CartPole-v1"), cfg, adversary=factory,
+                            obs_kind="auto", device=torch.device("cpu"), init_q_network=None)
+    attack = learner.env.transform.attack
+    assert learner.explore.module.q_hint == attack.q_values_at
+    td = learner.env.reset()  # the reset shows an attacked observation
+    with torch.no_grad():
+        assert torch.equal(attack.q_values_at(td["observation"]),
+                           learner.q_network(td["observation"]))
+    for p in learner.params:
+        p.grad = torch.ones_like(p)
+    learner.optimizer.step()  # fused Adam: the weights' versions do not move
+    assert attack.q_values_at(td["observation"]) is None
+    other = make_q_network((4,), 2, (8,))
+    assert shared_forward(factory(other), learner.q_network) is None
+    assert shared_forward(factory(learner.q_network), learner.q_network) is not None
+
+
 class _Custom(nn.Sequential):
     def forward(self, x):
         return super().forward(x) * 2
@@ -139,9 +225,23 @@ def test_dqn_under_pgd_is_the_same_with_and_without_the_fast_path(seed, monkeypa
         return train_dqn(lambda: GymEnv("CartPole-v1"), cfg, adversary=factory,
                          progress=False)
 
+    answers = []
+    q_values_at = PGDAttack.q_values_at
+
+    def counted(self, observation):
+        q = q_values_at(self, observation)
+        answers.append(q is not None)
+        return q
+
+    monkeypatch.setattr(PGDAttack, "q_values_at", counted)
     fast = run()
+    # the policy acted on the attack's own forward pass at all but the first step after
+    # each update (8 batches after the random frames)
+    assert sum(answers) >= len(answers) - 8 and sum(answers) > 700
     monkeypatch.setattr(ball_attacks, "relu_mlp", lambda *a: None)
+    answers.clear()
     slow = run()
+    assert not any(answers)  # the autograd path records nothing
     for pa, pb in zip(fast.q_network.parameters(), slow.q_network.parameters(), strict=True):
         assert torch.equal(pa, pb)
     assert torch.equal(fast.losses, slow.losses)
@@ -178,3 +278,22 @@ def test_under_inference_mode_the_attack_returns_a_plain_new_tensor(fast, monkey
     assert not out.is_inference()
     assert out.data_ptr() != obs.data_ptr()
     assert torch.equal(out, _textbook_pgd(net, obs.clone(), 0.1, 2, True))
+
+
+def test_a_nan_observation_is_refused_on_both_paths():
+    net = _net(0)
+    obs = torch.tensor([0.1, float("nan"), 0.2, 0.3])
+    for attack in (PGDAttack(net, 0.1, steps=2), PGDAttack(lambda x: net(x), 0.1, steps=2)):
+        with pytest.raises(RuntimeError, match="left the L-inf ball"):
+            attack.perturb(obs)
+
+
+def test_a_function_torchscript_cannot_compile_runs_as_python():
+    from neural_samm.adversaries._script import scripted
+
+    def untyped(x):
+        return x + len({id(v) for v in (x, None)})  # a set comprehension: not TorchScript
+
+    fn = scripted(untyped)
+    assert fn(torch.ones(2)).tolist() == [3.0, 3.0]
+    assert fn.compiled is untyped

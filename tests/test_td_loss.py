@@ -187,7 +187,7 @@ def _reference_phase(learner, cfg, frames=None):
     return float(total) / cfg.updates_per_batch
 
 
-def _reference_explore(q_network, egreedy, spec):
+def _reference_explore(q_network, egreedy, spec, q_hint=None):
     return TensorDictSequential(QValueActor(q_network, in_keys=["observation"], spec=spec),
                                 egreedy)
 

@@ -12,14 +12,14 @@ with the normaliser's statistics).
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import torch
 from torch import Tensor, nn
 
 from .env_attacks import EnvAttack, Perturbation, attack_generator, check_q_network
-from .mlp_gradient import objective_grad, relu_mlp
+from .mlp_gradient import ReluMLP, objective, relu_mlp, scripted_descend
+from .projection import as_bound, project_ball
 
 __all__ = ["BALL_TOLERANCE", "PGD_OBJECTIVES", "EpsBallAttack", "PGDAttack", "check_ball",
            "project_ball"]
@@ -39,41 +39,6 @@ def _check_eps(eps) -> float:
     return value
 
 
-def _as_bound(value, like: Tensor) -> Tensor | None:
-    if value is None:
-        return None
-    return torch.as_tensor(value, dtype=torch.float64, device=like.device)
-
-
-def project_ball(x: Tensor, observation: Tensor, eps: float, low=None, high=None) -> Tensor:
-    """Project ``x`` onto {y : |y - obs|_inf <= eps} (and into [low, high] where that
-    keeps it in the ball), exactly in the observation's dtype.
-
-    Computed in float64 and rounded to ``observation.dtype``; entries the rounding pushes
-    out of the ball are stepped back towards the observation with ``nextafter``.
-
-    Args:
-        x, observation: ``[*B, *obs]`` floating tensors.
-        eps: the radius (raw units).
-        low, high: optional bounds broadcastable to ``[*obs]``.
-    """
-    od = observation.detach().to(torch.float64)
-    xd = x.detach().to(torch.float64)
-    lo, hi = _as_bound(low, od), _as_bound(high, od)
-    if lo is not None:
-        xd = torch.maximum(xd, lo)
-    if hi is not None:
-        xd = torch.minimum(xd, hi)
-    out = torch.clamp(xd, od - eps, od + eps).to(observation.dtype)
-    target = observation.detach()
-    for _ in range(8):
-        bad = (out.to(torch.float64) - od).abs() > eps
-        if not bool(bad.any()):
-            break
-        out = torch.where(bad, torch.nextafter(out, target), out)
-    return out
-
-
 def check_ball(observation_hat: Tensor, observation: Tensor, eps: float, who: str) -> None:
     """Raise :class:`RuntimeError` unless ``|obs_hat - obs|_inf <= eps + BALL_TOLERANCE``."""
     if observation_hat.shape != observation.shape:
@@ -86,6 +51,12 @@ def check_ball(observation_hat: Tensor, observation: Tensor, eps: float, who: st
     if not gap <= eps + BALL_TOLERANCE:  # also catches NaN
         raise RuntimeError(f"{who} left the L-inf ball: |obs_hat - obs|_inf = {gap:.6g} > "
                            f"eps = {eps:.6g}")
+
+
+def _check_target(target: Tensor, batch_shape: torch.Size) -> None:
+    if target.shape != batch_shape:
+        raise ValueError(f"target must be one action per observation, shape "
+                         f"{tuple(batch_shape)}; got {tuple(target.shape)}")
 
 
 def _check_float(observation: Tensor, who: str) -> None:
@@ -186,13 +157,10 @@ class PGDAttack(EnvAttack):
         self.low, self.high = low, high
         self.random_start = bool(random_start)
         self.generator = attack_generator(seed, generator)
+        self._last: tuple | None = None  # q_values_at's record of the last descent
 
-    @staticmethod
-    def _loss(q: Tensor, target: Tensor, targeted: bool) -> Tensor:
-        """``[*B]`` the adversary's objective (lower is better for it)."""
-        if targeted:
-            return -torch.log_softmax(q, -1).gather(-1, target).squeeze(-1)
-        return q.gather(-1, target).squeeze(-1)
+    #: ``[*B]`` the adversary's objective (lower is better for it)
+    _loss = staticmethod(objective)
 
     def perturb(self, observation: Tensor, state: Tensor | None = None) -> Perturbation:
         return self._descend(observation, None)
@@ -210,28 +178,20 @@ class PGDAttack(EnvAttack):
         runs without a graph. Forward values do not depend on the grad mode, so for a
         network whose forward pass is deterministic and stateless (no dropout, no batch norm
         in training mode) this is the textbook loop's arithmetic (separate clean pass
-        included) to the bit. For a plain ReLU MLP the gradients come from
-        :mod:`.mlp_gradient` (autograd's own kernels without its per-call machinery, the
-        same bits); for any other network from autograd."""
+        included) to the bit. A plain ReLU MLP descends in
+        :func:`~.mlp_gradient.descend` (autograd's own kernels in one TorchScript call, the
+        same bits); any other network with autograd, here."""
         _check_float(observation, "PGDAttack")
         targeted = self.targeted if target is None else True
         mlp = relu_mlp(self.q_network, observation)
-        with contextlib.ExitStack() as stack:
-            stack.enter_context(torch.inference_mode(False))  # a plain tensor comes back
+        if mlp is not None:  # inference_mode(False): a plain tensor comes back
+            with torch.inference_mode(False), torch.no_grad():
+                return self._descend_mlp(mlp, observation, target, targeted)
+        with torch.inference_mode(False), torch.enable_grad():
             # an inference tensor cannot enter autograd
             obs = observation.detach().clone()
-            if mlp is None:
-                stack.enter_context(torch.enable_grad())
-                forward, gradient = self._autograd_pass, self._autograd_gradient
-            else:
-                stack.enter_context(torch.no_grad())
-                forward, gradient = mlp.forward, mlp.input_grad
-            x = obs
-            if self.random_start:
-                u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64)
-                x = project_ball(obs.to(torch.float64) + (2 * u - 1).to(obs.device) * self.eps,
-                                 obs, self.eps, self.low, self.high)
-            q, saved = forward(x)
+            x = self._start(obs)
+            q, x_grad = self._autograd_pass(x)
             if q.dim() < 1:
                 raise ValueError("q_network must return Q-values [..., A]")
             if target is None:
@@ -241,25 +201,21 @@ class PGDAttack(EnvAttack):
                 else:
                     q0 = q.detach()
                 target = q0.argmin(-1) if targeted else q0.argmax(-1)
-            elif target.shape != q.shape[:-1]:
-                raise ValueError(f"target must be one action per observation, shape "
-                                 f"{tuple(q.shape[:-1])}; got {tuple(target.shape)}")
+            else:
+                _check_target(target, q.shape[:-1])
             target = target.to(q.device).unsqueeze(-1)
             event = obs.dim() - (q.dim() - 1)
             loss = self._loss(q, target, targeted)
             best, best_loss = x.detach(), loss.detach()
             for t in range(1, self.steps + 1):
-                if mlp is None:
-                    grad = gradient(loss, saved)
-                else:
-                    grad = gradient(objective_grad(q, target, targeted), saved, x.shape)
+                grad = self._autograd_gradient(loss, x_grad)
                 x = project_ball(x.detach() - self.step_size * grad.sign(), obs, self.eps,
                                  self.low, self.high)
                 if t < self.steps:
-                    q, saved = forward(x)
+                    q, x_grad = self._autograd_pass(x)
                 else:
                     with torch.no_grad():
-                        q = self.q_network(x) if mlp is None else mlp.forward(x)[0]
+                        q = self.q_network(x)
                 loss = self._loss(q, target, targeted)
                 better = loss.detach() < best_loss
                 best_loss = torch.where(better, loss.detach(), best_loss)
@@ -268,6 +224,49 @@ class PGDAttack(EnvAttack):
         best = best.detach()
         check_ball(best, observation, self.eps, "PGDAttack")
         return Perturbation(best, None)
+
+    def _start(self, obs: Tensor) -> Tensor:
+        """The first iterate: ``obs``, or a uniform point of the ball (``random_start``)."""
+        if not self.random_start:
+            return obs
+        u = torch.rand(obs.shape, generator=self.generator, dtype=torch.float64)
+        return project_ball(obs.to(torch.float64) + (2 * u - 1).to(obs.device) * self.eps,
+                            obs, self.eps, self.low, self.high)
+
+    def _descend_mlp(self, mlp: ReluMLP, observation: Tensor, target: Tensor | None,
+                     targeted: bool) -> Perturbation:
+        if target is not None:
+            _check_target(target, observation.shape[:-1])
+            target = target.to(observation.device)
+        start = self._start(observation) if self.random_start else None
+        weights, biases = mlp.parameters()
+        best, best_q, inside = scripted_descend(
+            observation, start, weights, biases, self.eps, self.step_size, self.steps,
+            targeted, as_bound(self.low, observation), as_bound(self.high, observation),
+            target)
+        if not inside:  # the descent's own check of the ball failed: measure and say
+            check_ball(best, observation, self.eps, "PGDAttack")
+        self._last = (best, best._version, best_q)
+        return Perturbation(best, None)
+
+    def q_values_at(self, observation: Tensor) -> Tensor | None:
+        """The Q-values the last descent computed at the observation it returned, if
+        ``observation`` is that very tensor, unchanged (else ``None``). A policy acting on
+        what the attack shows it would compute them again:
+        :class:`~neural_samm.rl.deep.explore.EpsilonGreedyQPolicy` reads them here instead
+        (the same values: the descent's forward pass is the network's, op for op). Only the
+        plain-MLP descent records them. They hold while the network's weights do: whoever
+        changes the weights in place calls :meth:`forget` (the DQN learner does after each
+        optimiser step; the version counters of the weights cannot tell, as fused Adam
+        does not advance them)."""
+        last = self._last
+        if last is None or observation is not last[0] or observation._version != last[1]:
+            return None
+        return last[2]
+
+    def forget(self) -> None:
+        """Drop the record :meth:`q_values_at` reads (the network's weights changed)."""
+        self._last = None
 
     def _autograd_pass(self, x: Tensor) -> tuple[Tensor, Tensor]:
         x = x.detach().requires_grad_(True)

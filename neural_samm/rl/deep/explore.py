@@ -22,6 +22,8 @@ It writes only ``"action"`` (the composition also wrote ``"action_value"`` and
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import expand_as_right
@@ -52,9 +54,14 @@ class EpsilonGreedyQPolicy(nn.Module):
         q_network: ``[..., *obs] -> [..., A]``.
         egreedy: the run's EGreedyModule (its ``eps`` is read at every call).
         spec: the *unbatched* action spec (OneHot or Categorical) of ``egreedy``.
+        q_hint: optional ``observation -> Q-values of q_network there, or None``: an
+            observation attack on ``q_network`` that has already run its forward pass on
+            the observation it shows (:meth:`~neural_samm.adversaries.PGDAttack.q_values_at`);
+            the policy computes the Q-values itself where it answers ``None``.
     """
 
-    def __init__(self, q_network: nn.Module, egreedy: EGreedyModule, spec: TensorSpec):
+    def __init__(self, q_network: nn.Module, egreedy: EGreedyModule, spec: TensorSpec,
+                 q_hint: Callable[[Tensor], Tensor | None] | None = None):
         super().__init__()
         if egreedy.action_mask_key is not None:
             raise ValueError("EpsilonGreedyQPolicy does not read action masks")
@@ -65,9 +72,13 @@ class EpsilonGreedyQPolicy(nn.Module):
         self.egreedy = egreedy
         self.action_spec = spec
         self.categorical = isinstance(spec, Categorical)
+        self.q_hint = q_hint
 
     def forward(self, observation: Tensor) -> Tensor:
-        action = greedy_action(self.q_network(observation), self.categorical)
+        q = None if self.q_hint is None else self.q_hint(observation)
+        if q is None:
+            q = self.q_network(observation)
+        action = greedy_action(q, self.categorical)
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return action
         eps = self.egreedy.eps
@@ -102,11 +113,12 @@ def greedy_module(q_network: nn.Module, spec: TensorSpec) -> TensorDictModule:
                             in_keys=["observation"], out_keys=["action"])
 
 
-def explore_module(q_network: nn.Module, egreedy: EGreedyModule,
-                   spec: TensorSpec) -> TensorDictModule:
+def explore_module(q_network: nn.Module, egreedy: EGreedyModule, spec: TensorSpec,
+                   q_hint: Callable[[Tensor], Tensor | None] | None = None
+                   ) -> TensorDictModule:
     """:class:`EpsilonGreedyQPolicy` as a TensorDict module, ``"observation"`` ->
     ``"action"``: the collector's policy."""
-    return TensorDictModule(EpsilonGreedyQPolicy(q_network, egreedy, spec),
+    return TensorDictModule(EpsilonGreedyQPolicy(q_network, egreedy, spec, q_hint),
                             in_keys=["observation"], out_keys=["action"])
 
 

@@ -111,6 +111,7 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
     if cfg.robust == "sa_ibp":  # refused before any frame is collected
         check_ibp_network(q_network, torch.zeros(1, *obs_shape, device=device))
     adversary_rngs: list[torch.Generator] = []
+    shared = None
     if adversary is not None:
         transform = adversary(q_network)
         if not isinstance(transform, Transform):
@@ -118,6 +119,7 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                              f"{type(transform).__name__}")
         env = env.append_transform(transform)
         adversary_rngs = generators_of(transform)
+        shared = shared_forward(transform, q_network)
 
     spec = action_spec.to(device)  # the actions the policy writes live with the networks
     actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
@@ -130,16 +132,31 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
     # fused Adam (torch >= 2.4 on CPU and CUDA): the same update rule in one kernel per
     # tensor, ~3x cheaper than the per-tensor loop for these small networks
     optimizer = torch.optim.Adam(params, lr=cfg.lr, fused=device.type in ("cpu", "cuda"))
+    if shared is not None:  # its record of Q-values goes stale at every update
+        optimizer.register_step_post_hook(lambda *_: shared.forget())
     target_update = make_target_update(loss, cfg)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
     robust_sets = _grid_sets(env, device) if cfg.robust == "sa_set" else None
     return Learner(env=env, n_envs=n_envs, action_spec=action_spec, device=device,
                    q_network=q_network, actor=actor, egreedy=egreedy,
-                   explore=explore_module(q_network, egreedy, spec),
+                   explore=explore_module(q_network, egreedy, spec,
+                                          None if shared is None else shared.q_values_at),
                    greedy=greedy_module(q_network, spec), loss=loss,
                    td_loss=TDLoss(loss, q_network), params=params,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
                    adversary_rngs=adversary_rngs, robust_sets=robust_sets)
+
+
+def shared_forward(transform: Transform, q_network: nn.Module):
+    """The attack in ``transform`` when it attacks that very ``q_network`` and records its
+    last forward pass (``PGDAttack.q_values_at`` / ``forget``), for the collector's policy
+    to act on without running it again; else ``None``."""
+    attack = getattr(transform, "attack", None)
+    net = getattr(attack, "q_network", None)
+    if not (hasattr(attack, "q_values_at") and hasattr(attack, "forget")) \
+            or getattr(net, "module", net) is not q_network:
+        return None
+    return attack
 
 
 def _grid_sets(env: EnvBase, device: torch.device
