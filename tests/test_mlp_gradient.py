@@ -11,6 +11,7 @@ from torchrl.envs import GymEnv
 from neural_samm.adversaries import ObservationAttack, ball_attacks
 from neural_samm.adversaries.ball_attacks import PGDAttack, project_ball
 from neural_samm.adversaries.env_attacks import check_q_network
+from neural_samm.adversaries.intermittent import IntermittentAttack
 from neural_samm.adversaries.mlp_gradient import (
     descend,
     mlp_forward,
@@ -56,11 +57,16 @@ def test_input_gradient_is_autograds_to_the_bit(seed, targeted, dtype):
         assert torch.equal(g, g_ref)
 
 
-def _textbook_pgd(net, obs, eps, steps, targeted):
-    """PGD written out with autograd: clean pass, signed steps, projection, best iterate."""
-    with torch.no_grad():
-        q0 = net(obs)
-    target = (q0.argmin(-1) if targeted else q0.argmax(-1)).unsqueeze(-1)
+def _textbook_pgd(net, obs, eps, steps, targeted, low=None, high=None, target=None):
+    """PGD written out with autograd: clean pass, signed steps, projection, best iterate
+    (``target``: the actions to push towards, by the cross-entropy objective)."""
+    if target is None:
+        with torch.no_grad():
+            q0 = net(obs)
+        target = q0.argmin(-1) if targeted else q0.argmax(-1)
+    else:
+        targeted = True
+    target = target.unsqueeze(-1)
     step = 2.5 * eps / steps
     x, best = obs.clone(), obs.clone()
     with torch.no_grad():
@@ -68,7 +74,7 @@ def _textbook_pgd(net, obs, eps, steps, targeted):
     for _ in range(steps):
         x = x.detach().requires_grad_(True)
         (g,) = torch.autograd.grad(_loss(net(x), target, targeted).sum(), x)
-        x = project_ball(x.detach() - step * g.sign(), obs, eps)
+        x = project_ball(x.detach() - step * g.sign(), obs, eps, low, high)
         with torch.no_grad():
             loss = _loss(net(x), target, targeted)
         better = loss < best_loss
@@ -89,6 +95,41 @@ def test_the_attack_equals_a_textbook_autograd_pgd(seed, targeted):
             assert torch.equal(got, _textbook_pgd(net, obs, 0.1, steps, targeted))
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bounds_targets_and_batch_shapes_match_the_textbook(seed, dtype):
+    net = _net(seed, hidden=(64, 64), dtype=dtype)
+    gen = torch.Generator().manual_seed(200 + seed)
+    low = torch.tensor([-0.5, -3e38, -0.2, -3e38], dtype=torch.float64)
+    bounded = 0
+    for shape in ((4,), (3, 4), (2, 3, 4), (0, 4)):
+        obs = torch.randn(shape, generator=gen, dtype=torch.float64).to(dtype) * 0.3
+        target = torch.randint(2, shape[:-1], generator=gen)
+        for steps in (1, 3):
+            for targeted in (False, True):
+                attack = PGDAttack(net, 0.2, steps=steps, targeted=targeted, low=low,
+                                   high=-low)
+                got = attack.perturb(obs).observation
+                assert torch.equal(got, _textbook_pgd(net, obs, 0.2, steps, targeted, low,
+                                                      -low))
+            got = PGDAttack(net, 0.2, steps=steps, low=low).perturb_towards(obs, target)
+            assert torch.equal(got.observation,
+                               _textbook_pgd(net, obs, 0.2, steps, True, low, None, target))
+            free = PGDAttack(net, 0.2, steps=steps).perturb_towards(obs, target).observation
+            bounded += not torch.equal(free, got.observation)
+    assert bounded  # the bounds changed some attacks
+
+
+def test_a_target_out_of_range_is_refused_on_both_paths():
+    net = _net(0)
+    obs = torch.randn(3, 4)
+    for attack in (PGDAttack(net, 0.1), PGDAttack(lambda x: net(x), 0.1)):
+        with pytest.raises(ValueError, match=r"target actions must lie in \[0, 2\); got 0..5"):
+            attack.perturb_towards(obs, torch.tensor([0, 5, 1]))
+        with pytest.raises(ValueError, match="one action per observation"):
+            attack.perturb_towards(obs, torch.tensor([0, 1]))
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_fast_path_and_autograd_give_the_same_attack(seed, monkeypatch):
     net = _net(seed, hidden=(64, 64))
@@ -106,6 +147,8 @@ def test_the_fast_path_and_autograd_give_the_same_attack(seed, monkeypatch):
 
 def test_the_descent_runs_scripted_with_the_bits_of_its_python_source():
     assert isinstance(scripted_descend.compiled, torch.jit.ScriptFunction)
+    assert scripted_descend.on(torch.device("cpu")) is scripted_descend.compiled
+    assert scripted_descend.on(torch.device("cuda")) is descend  # no TorchScript fuser there
     gen = torch.Generator().manual_seed(7)
     low = as_bound([-1.0, -3e38, -0.3, -3e38], torch.zeros(4))
     for seed in (0, 1):
@@ -151,6 +194,13 @@ def test_the_attack_keeps_the_q_values_it_computed_where_it_ends(seed, targeted)
         shown = attack.perturb(obs).observation
         shown.add_(0.0)  # changed in place (its version moves)
         assert attack.q_values_at(shown) is None
+        shown = attack.perturb(obs).observation
+        with torch.no_grad():
+            net.net[0].weight.mul_(1.0)  # a weight changed in place (its version moves)
+        assert attack.q_values_at(shown) is None
+        shown = attack.perturb(obs).observation
+        net.load_state_dict(net.state_dict())
+        assert attack.q_values_at(shown) is None
     custom = _Custom(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))  # the autograd path
     attack = PGDAttack(custom, 0.1, steps=2)
     assert attack.q_values_at(attack.perturb(torch.randn(3, 4)).observation) is None
@@ -178,6 +228,8 @@ def test_the_learner_shares_the_attacks_forward_pass_until_an_update():
     other = make_q_network((4,), 2, (8,))
     assert shared_forward(factory(other), learner.q_network) is None
     assert shared_forward(factory(learner.q_network), learner.q_network) is not None
+    half = IntermittentAttack(PGDAttack(learner.q_network, 0.05), 0.5, seed=0)
+    assert shared_forward(ObservationAttack(half), learner.q_network) is None
 
 
 class _Custom(nn.Sequential):

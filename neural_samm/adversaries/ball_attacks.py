@@ -53,10 +53,13 @@ def check_ball(observation_hat: Tensor, observation: Tensor, eps: float, who: st
                            f"eps = {eps:.6g}")
 
 
-def _check_target(target: Tensor, batch_shape: torch.Size) -> None:
+def _check_target(target: Tensor, batch_shape: torch.Size, num_actions: int) -> None:
     if target.shape != batch_shape:
         raise ValueError(f"target must be one action per observation, shape "
                          f"{tuple(batch_shape)}; got {tuple(target.shape)}")
+    if target.numel() and not (0 <= int(target.min()) and int(target.max()) < num_actions):
+        raise ValueError(f"target actions must lie in [0, {num_actions}); got "
+                         f"{int(target.min())}..{int(target.max())}")
 
 
 def _check_float(observation: Tensor, who: str) -> None:
@@ -202,7 +205,7 @@ class PGDAttack(EnvAttack):
                     q0 = q.detach()
                 target = q0.argmin(-1) if targeted else q0.argmax(-1)
             else:
-                _check_target(target, q.shape[:-1])
+                _check_target(target, q.shape[:-1], q.shape[-1])
             target = target.to(q.device).unsqueeze(-1)
             event = obs.dim() - (q.dim() - 1)
             loss = self._loss(q, target, targeted)
@@ -235,18 +238,19 @@ class PGDAttack(EnvAttack):
 
     def _descend_mlp(self, mlp: ReluMLP, observation: Tensor, target: Tensor | None,
                      targeted: bool) -> Perturbation:
+        weights, biases = mlp.parameters()
         if target is not None:
-            _check_target(target, observation.shape[:-1])
+            _check_target(target, observation.shape[:-1], weights[-1].shape[0])
             target = target.to(observation.device)
         start = self._start(observation) if self.random_start else None
-        weights, biases = mlp.parameters()
-        best, best_q, inside = scripted_descend(
+        best, best_q, inside = scripted_descend.on(observation.device)(
             observation, start, weights, biases, self.eps, self.step_size, self.steps,
             targeted, as_bound(self.low, observation), as_bound(self.high, observation),
             target)
         if not inside:  # the descent's own check of the ball failed: measure and say
             check_ball(best, observation, self.eps, "PGDAttack")
-        self._last = (best, best._version, best_q)
+        params = weights + [b for b in biases if b is not None]
+        self._last = (best, best._version, best_q, params, [p._version for p in params])
         return Perturbation(best, None)
 
     def q_values_at(self, observation: Tensor) -> Tensor | None:
@@ -255,13 +259,17 @@ class PGDAttack(EnvAttack):
         what the attack shows it would compute them again:
         :class:`~neural_samm.rl.deep.explore.EpsilonGreedyQPolicy` reads them here instead
         (the same values: the descent's forward pass is the network's, op for op). Only the
-        plain-MLP descent records them. They hold while the network's weights do: whoever
-        changes the weights in place calls :meth:`forget` (the DQN learner does after each
-        optimiser step; the version counters of the weights cannot tell, as fused Adam
-        does not advance them)."""
+        plain-MLP descent records them. They hold while the network's weights do: an
+        in-place change of a weight (``load_state_dict``, ``copy_``, a plain optimiser)
+        advances its version counter, which is checked here, but a fused optimiser's step
+        does not, so whoever steps one calls :meth:`forget` (the DQN learner does, after
+        every step of its fused Adam)."""
         last = self._last
         if last is None or observation is not last[0] or observation._version != last[1]:
             return None
+        for p, version in zip(last[3], last[4], strict=True):
+            if p._version != version:
+                return None
         return last[2]
 
     def forget(self) -> None:

@@ -58,5 +58,6 @@ def project_ball(x: Tensor, observation: Tensor, eps: float, low=None, high=None
         low, high: optional bounds broadcastable to ``[*obs]``.
     """
     observation = observation.detach()
-    return _project(x.detach(), observation, float(eps), as_bound(low, observation),
-                    as_bound(high, observation))[0]
+    return _project.on(observation.device)(x.detach(), observation, float(eps),
+                                           as_bound(low, observation),
+                                           as_bound(high, observation))[0]
