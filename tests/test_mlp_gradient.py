@@ -266,15 +266,17 @@ def test_the_fast_path_takes_plain_relu_mlps_only():
     assert torch.equal(out, obs)  # every Q is 0 after the hook: nothing is ever better
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_dqn_under_pgd_is_the_same_with_and_without_the_fast_path(seed, monkeypatch):
+@pytest.mark.parametrize(("seed", "n_envs"), [(0, 1), (1, 1), (0, 4)])
+def test_dqn_under_pgd_is_the_same_with_and_without_the_fast_path(seed, n_envs, monkeypatch):
+    from neural_samm.jobs.deep_expert import cartpole_env
+
     cfg = DQNConfig.cartpole(frames=1024, init_random_frames=256, seed=seed)
 
     def run():
         def factory(q_network):
             return ObservationAttack(PGDAttack(q_network, 0.05, steps=1, targeted=True))
 
-        return train_dqn(lambda: GymEnv("CartPole-v1"), cfg, adversary=factory,
+        return train_dqn(lambda: cartpole_env(n_envs), cfg, adversary=factory,
                          progress=False)
 
     answers = []
@@ -288,8 +290,13 @@ def test_dqn_under_pgd_is_the_same_with_and_without_the_fast_path(seed, monkeypa
     monkeypatch.setattr(PGDAttack, "q_values_at", counted)
     fast = run()
     # the policy acted on the attack's own forward pass at all but the first step after
-    # each update (8 batches after the random frames)
-    assert sum(answers) >= len(answers) - 8 and sum(answers) > 700
+    # each update (8 batches after the random frames); with several envs, not after a step
+    # where one of them reset either (TorchRL merges the reset rows into a new tensor)
+    calls = (cfg.frames - cfg.init_random_frames) // n_envs  # after the random frames
+    if n_envs == 1:
+        assert sum(answers) >= len(answers) - 8 and sum(answers) > 0.9 * calls
+    else:
+        assert sum(answers) > 0.6 * len(answers) and len(answers) > 0.9 * calls
     monkeypatch.setattr(ball_attacks, "relu_mlp", lambda *a: None)
     answers.clear()
     slow = run()

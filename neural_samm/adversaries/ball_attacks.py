@@ -259,7 +259,8 @@ class PGDAttack(EnvAttack):
         what the attack shows it would compute them again:
         :class:`~neural_samm.rl.deep.explore.EpsilonGreedyQPolicy` reads them here instead
         (the same values: the descent's forward pass is the network's, op for op). Only the
-        plain-MLP descent records them. They hold while the network's weights do: an
+        plain-MLP descent records them (several envs: not after a step where one resets,
+        whose rows TorchRL merges into a new tensor). They hold while the weights do: an
         in-place change of a weight (``load_state_dict``, ``copy_``, a plain optimiser)
         advances its version counter, which is checked here, but a fused optimiser's step
         does not, so whoever steps one calls :meth:`forget` (the DQN learner does, after
