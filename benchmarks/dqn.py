@@ -45,7 +45,9 @@ Each case reports wall/CPU seconds, the part spent in gradient updates (ours), f
 the learned policy's quality (CartPole: mean return of 10 deterministic episodes; grid:
 success rate of 64 episodes, clean and, for the attacked run, under the same attack). Ratios:
 ``torchrl / sb3`` wall time (target <= 1.0) and ``attacked / clean`` (target <= 1.3).
-With ``--repeats R`` the cases run R times interleaved and medians are reported.
+With ``--repeats R`` the cases run R times interleaved and medians are reported; each ratio
+also comes as the median of its R per-repeat ratios (``wall_paired_median``: the two runs
+of a repeat are adjacent, so the machine's slow drifts, +-15% between runs here, cancel).
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::
 
@@ -240,10 +242,14 @@ def main() -> None:
     info["loadavg_end"] = list(os.getloadavg())
 
     def ratio(a, b):
+        """Medians' ratio, and the median of the per-repeat ratios (each pair run side by
+        side, so slow drifts of the machine cancel in it)."""
         if a not in results or b not in results:
             return None
+        paired = [x["wall_s"] / y["wall_s"] for x, y in zip(runs[a], runs[b], strict=True)]
         return {"wall": results[a]["wall_s"] / results[b]["wall_s"],
-                "cpu": results[a]["cpu_s"] / results[b]["cpu_s"]}
+                "cpu": results[a]["cpu_s"] / results[b]["cpu_s"],
+                "wall_paired_median": statistics.median(paired), "wall_paired": paired}
 
     ratios = {
         "cartpole_1env_pgd_over_clean": ratio("cartpole_torchrl_1env_pgd",
