@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _ball_search import worst_gap
 from torch import nn
 
 from neural_samm.config import ConfigError, DQNConfig
@@ -26,14 +27,9 @@ def _net(seed):
 
 
 def _worst_case(net, obs, eps, margin, n=81):
-    """max over an n x n grid of the ball of the violation, per observation."""
-    ticks = torch.linspace(-eps, eps, n)
-    grid = torch.stack(torch.meshgrid(ticks, ticks, indexing="ij"), -1).reshape(-1, 2)
-    with torch.no_grad():
-        greedy = net(obs).argmax(-1)
-        pts = obs[:, None, :] + grid[None]  # [B, n*n, 2]
-        v = margin_violation(net(pts), greedy[:, None].expand(-1, pts.shape[1]), margin)
-    return v.max(1).values
+    """max over an n x n grid of the ball of the violation relu(gap + margin), per
+    observation (the hinge is monotone in the gap, so it is the hinge of the worst gap)."""
+    return torch.relu(worst_gap(net, obs, eps, n)[0] + margin)
 
 
 @pytest.mark.parametrize("margin", [0.5, 0.0])

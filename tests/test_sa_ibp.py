@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from _ball_search import worst_gap
 from torch import nn
 
 from neural_samm.config import ConfigError, DQNConfig
@@ -24,17 +25,6 @@ def _net(seed, hidden=(8, 8), actions=3):
         layers += [nn.Linear(width, h), nn.ReLU()]
         width = h
     return nn.Sequential(*layers, nn.Linear(width, actions))
-
-
-def _worst_gap(net, obs, eps, n=201):
-    """max over an n x n grid of the ball of max_{a != a*} Q(a) - Q(a*), per observation."""
-    ticks = torch.linspace(-eps, eps, n)
-    grid = torch.stack(torch.meshgrid(ticks, ticks, indexing="ij"), -1).reshape(-1, 2)
-    with torch.no_grad():
-        greedy = net(obs).argmax(-1)
-        pts = obs[:, None, :] + grid[None]
-        gap = margin_gap(net(pts), greedy[:, None].expand(-1, pts.shape[1]))
-    return gap.max(1).values, greedy
 
 
 def test_the_bound_of_a_hand_worked_network():
@@ -66,7 +56,7 @@ def test_the_bound_is_above_the_worst_case_and_exact_at_eps_0(seed):
                               margin_gap(net(obs), greedy), atol=1e-6)
         previous = None
         for eps in (0.05, 0.2, 0.5):
-            exact, g = _worst_gap(net, obs, eps)
+            exact, g = worst_gap(net, obs, eps, 201)
             assert torch.equal(g, greedy)
             bound = ibp_margin_bound(net, obs, greedy, eps)
             assert bool((bound >= exact - 1e-5).all())  # an upper bound everywhere
@@ -123,7 +113,7 @@ def test_the_bound_and_its_gradient_match_a_second_spelling_in_float64(seed):
 def test_descending_the_bound_widens_the_worst_case_margin():
     net = _net(3, hidden=(16,))
     obs = torch.randn(64, 2, generator=torch.Generator().manual_seed(3))
-    before = float(_worst_gap(net, obs, 0.2)[0].clamp(min=-0.5).mean())
+    before = float(worst_gap(net, obs, 0.2, 201)[0].clamp(min=-0.5).mean())
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     for _ in range(200):
         opt.zero_grad()
@@ -131,7 +121,7 @@ def test_descending_the_bound_widens_the_worst_case_margin():
         loss.backward()
         assert all(p.grad is not None for p in net.parameters())  # every layer is reached
         opt.step()
-    after = float(_worst_gap(net, obs, 0.2)[0].clamp(min=-0.5).mean())
+    after = float(worst_gap(net, obs, 0.2, 201)[0].clamp(min=-0.5).mean())
     assert after < before
 
 
