@@ -9,7 +9,12 @@ attack alone is measured here, per call, on what the jobs build:
   pgd_steps=S).attack_factory()``, 1-step PGD by default) on the CartPole preset's
   Q-network (MLP [256, 256], 4 inputs, 2 actions), one observation (1 env) and 8;
 - ``critic_grid``: the critic's grid face on the paper grid (coords) at 16 observations,
-  the grid preset's Q-network (MLP [64, 64]).
+  the grid preset's Q-network (MLP [64, 64]);
+- ``step_*``: one ``step_and_maybe_reset`` of CartPole-v1 (``GymEnv``, actions from a fixed
+  random sequence, resets included) bare (``step_bare``) and with the attack transform
+  attached as the library attaches it (``append_attack``; a checkout without it:
+  ``append_transform``), attacking with no perturbation (``step_none``: TorchRL's transform
+  layer alone) and with the 1-step PGD above (``step_pgd``).
 
 Each case runs ``--rounds`` rounds of ``--calls`` calls after a warm-up and reports the
 median microseconds per call. ``--root DIR`` also times another checkout of the project
@@ -35,7 +40,7 @@ from pathlib import Path
 from _report import add_out, emit
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = ("pgd_1", "pgd_8", "critic_grid_16")
+CASES = ("pgd_1", "pgd_8", "critic_grid_16", "step_bare", "step_none", "step_pgd")
 
 
 def _attack(case: str, pgd_steps: int):
@@ -46,6 +51,8 @@ def _attack(case: str, pgd_steps: int):
     from neural_samm.rl.deep.networks import make_q_network
 
     torch.manual_seed(0)
+    if case.startswith("step"):
+        return _step(case, pgd_steps)
     if case.startswith("pgd"):
         net = make_q_network((4,), 2, (256, 256))
         transform = make_adversary("critic", eps=0.05, pgd_steps=pgd_steps).attack_factory()(net)
@@ -59,6 +66,39 @@ def _attack(case: str, pgd_steps: int):
     state = torch.randint(grid.num_states, (16,))
     obs = grid.observe(state, "coords")
     return lambda: transform.attack.perturb(obs, state)
+
+
+def _step(case: str, pgd_steps: int):
+    """One CartPole step through the env the case builds."""
+    import torch
+    from torchrl.envs import GymEnv
+
+    from neural_samm.adversaries import make_adversary
+    from neural_samm.adversaries import transform as attack_transform
+    from neural_samm.adversaries.env_attacks import NoAttack
+    from neural_samm.rl.deep.networks import make_q_network
+
+    env = GymEnv("CartPole-v1")
+    if case != "step_bare":
+        if case == "step_none":
+            transform = attack_transform.ObservationAttack(NoAttack())
+        else:
+            net = make_q_network((4,), 2, (256, 256))
+            transform = make_adversary("critic", eps=0.05,
+                                       pgd_steps=pgd_steps).attack_factory()(net)
+        attach = getattr(attack_transform, "append_attack", None)
+        env = attach(env, transform) if attach else env.append_transform(transform)
+    env.set_seed(0)
+    actions = torch.nn.functional.one_hot(torch.randint(2, (997,)), 2).to(torch.long)
+    state = {"td": env.reset(), "t": 0}
+
+    def step():
+        td = state["td"]
+        td["action"] = actions[state["t"] % len(actions)]
+        state["t"] += 1
+        _, state["td"] = env.step_and_maybe_reset(td)
+
+    return torch.no_grad()(step)
 
 
 def _time(case: str, pgd_steps: int, calls: int) -> float:

@@ -49,7 +49,9 @@ def _returns(q_network, attack, episodes: int, seed: int) -> dict:
     env = _env(episodes)
     env.set_seed(seed)
     if attack is not None:
-        env = env.append_transform(attack)
+        from neural_samm.adversaries.transform import append_attack
+
+        env = append_attack(env, attack)
     actor = QValueActor(q_network, in_keys=["observation"], spec=env.action_spec_unbatched)
     torch.manual_seed(seed)
     d = record_demonstrations(env, actor, max_steps=500, gamma=0.99)

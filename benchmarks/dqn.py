@@ -115,7 +115,9 @@ def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None, select: 
            "updates": int(res.losses.numel()) * cfg.updates_per_batch,
            "frames_per_s": res.frames / wall, "eval_mean_return": ev.mean_return}
     if attack is not None:
-        env = GymEnv("CartPole-v1").append_transform(adversary(res.q_network))
+        from neural_samm.adversaries.transform import append_attack
+
+        env = append_attack(GymEnv("CartPole-v1"), adversary(res.q_network))
         out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
                                                            seed=123).mean_return
         out["attack_action_changed"] = float(res.attack["action_changed"].mean())
@@ -155,8 +157,9 @@ def run_grid(frames: int, critic: bool) -> dict:
            "updates": int(res.losses.numel()) * cfg.updates_per_batch,
            "frames_per_s": res.frames / wall, "eval_success_clean": clean.success_rate}
     if critic:
-        env = GridEnv(grid, batch_size=(16,), seed=100).append_transform(
-            factory(res.q_network))
+        from neural_samm.adversaries.transform import append_attack
+
+        env = append_attack(GridEnv(grid, batch_size=(16,), seed=100), factory(res.q_network))
         out["eval_success_attacked"] = evaluate_policy(env, res.policy, 64).success_rate
         out["attack_action_changed"] = float(res.attack["action_changed"].mean())
     return out

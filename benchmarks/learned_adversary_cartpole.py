@@ -42,14 +42,14 @@ def _log(msg: str) -> None:
 def _returns(q, attack, episodes: int, seed: int) -> dict:
     from torchrl.modules import QValueActor
 
-    from neural_samm.adversaries.transform import ObservationAttack
+    from neural_samm.adversaries.transform import ObservationAttack, append_attack
     from neural_samm.jobs.deep_expert import cartpole_env
     from neural_samm.rl.deep import evaluate_policy
 
     env = cartpole_env()
     env.set_seed(seed)
     if attack is not None:
-        env = env.append_transform(ObservationAttack(attack))
+        env = append_attack(env, ObservationAttack(attack))
     actor = QValueActor(q, in_keys=["observation"], spec=env.action_spec_unbatched)
     res = evaluate_policy(env, actor, episodes, seed=seed)
     return {"mean_return": res.mean_return, "std_return": res.std_return}

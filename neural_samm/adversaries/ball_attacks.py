@@ -188,6 +188,8 @@ class PGDAttack(EnvAttack):
         targeted = self.targeted if target is None else True
         mlp = relu_mlp(self.q_network, observation)
         if mlp is not None:  # inference_mode(False): a plain tensor comes back
+            if not (torch.is_inference_mode_enabled() or torch.is_grad_enabled()):
+                return self._descend_mlp(mlp, observation, target, targeted)  # collectors
             with torch.inference_mode(False), torch.no_grad():
                 return self._descend_mlp(mlp, observation, target, targeted)
         with torch.inference_mode(False), torch.enable_grad():

@@ -50,8 +50,9 @@ BODY_ATTRIBUTE = "relu_mlp_body"
 
 
 def _has_hooks(module: nn.Module) -> bool:
-    return bool(module._forward_hooks or module._forward_pre_hooks or module._backward_hooks
-                or getattr(module, "_backward_pre_hooks", None))
+    d = module.__dict__  # the hook dicts are plain instance attributes of every module
+    return bool(d["_forward_hooks"] or d["_forward_pre_hooks"] or d["_backward_hooks"]
+                or d.get("_backward_pre_hooks"))
 
 
 def _global_hooks() -> bool:
@@ -61,19 +62,22 @@ def _global_hooks() -> bool:
 
 
 class ReluMLP:
-    """The ``nn.Linear`` layers of a Linear-ReLU-...-Linear network, read live at each call.
+    """The ``nn.Linear`` layers of a Linear-ReLU-...-Linear network and their parameters,
+    as :func:`relu_mlp` read them (it is called again at every attack, so they are live).
 
     Attributes:
         layers: the linear layers in order (a ReLU follows every one but the last).
     """
 
-    def __init__(self, layers: list[nn.Linear]):
+    def __init__(self, layers: list[nn.Linear], weights: list[Tensor],
+                 biases: list[Tensor | None]):
         self.layers = layers
+        self._weights, self._biases = weights, biases
 
     def parameters(self) -> tuple[list[Tensor], list[Tensor | None]]:
-        """``(weights, biases)``: the layers' live parameters, as the scripted functions
-        take them."""
-        return [layer.weight for layer in self.layers], [layer.bias for layer in self.layers]
+        """``(weights, biases)``: the layers' parameters, as the scripted functions take
+        them."""
+        return self._weights, self._biases
 
 
 def relu_mlp(q_network, x: Tensor) -> ReluMLP | None:
@@ -84,7 +88,10 @@ def relu_mlp(q_network, x: Tensor) -> ReluMLP | None:
     the deep loop's MLP Q-network), possibly behind
     the attacks' device wrapper, with no hooks anywhere, every parameter on ``x``'s device
     and in ``x``'s floating dtype. The classes are matched exactly, so a subclass with its
-    own ``forward`` is never bypassed.
+    own ``forward`` is never bypassed, and their registries (``_modules``, ``_parameters``)
+    are read directly: the attack calls this at every step (one environment: once a frame),
+    where ``nn.Module.__getattr__``'s fallback for each child and parameter cost more than
+    the checks.
     """
     net = getattr(q_network, "module", q_network) if not isinstance(q_network, nn.Module) \
         else q_network
@@ -97,10 +104,10 @@ def relu_mlp(q_network, x: Tensor) -> ReluMLP | None:
         net = getattr(net, body)
     if type(net) is not nn.Sequential or _has_hooks(net) or _global_hooks():
         return None
-    children = list(net)
+    children = list(net._modules.values())  # what iterating the Sequential yields
     if len(children) % 2 != 1:
         return None
-    layers = []
+    layers, weights, biases = [], [], []
     device, dtype = x.device, x.dtype
     for i, child in enumerate(children):
         want = nn.Linear if i % 2 == 0 else nn.ReLU
@@ -110,13 +117,17 @@ def relu_mlp(q_network, x: Tensor) -> ReluMLP | None:
             if child.inplace:
                 return None
             continue
-        for p in (child.weight, child.bias):
+        params = child._parameters
+        weight, bias = params["weight"], params["bias"]
+        for p in (weight, bias):
             if p is not None and (p.dtype != dtype or p.device != device):
                 return None
         layers.append(child)
+        weights.append(weight)
+        biases.append(bias)
     if layers[0].in_features != x.shape[-1]:
         return None
-    return ReluMLP(layers)
+    return ReluMLP(layers, weights, biases)
 
 
 # The functions below are written in the subset of Python that TorchScript compiles

@@ -5,11 +5,39 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded
-from torchrl.envs import Transform
+from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from .env_attacks import EnvAttack
 
-__all__ = ["ObservationAttack"]
+__all__ = ["ObservationAttack", "append_attack"]
+
+#: the children of a ``TransformedEnv`` that its step reads as attributes
+_CHILDREN = ("base_env", "_transform")
+
+
+def append_attack(env: EnvBase, transform: Transform) -> TransformedEnv:
+    """``env.append_transform(transform)``, with the transformed env's two children (the base
+    env and the transform) also kept in its instance ``__dict__``; the same env otherwise.
+
+    Why: TorchRL's ``TransformedEnv`` reads ``self.base_env`` and ``self.transform`` some 20
+    times a step (its ``batch_size``, ``device``, ``batch_locked``, ``run_type_checks`` and
+    ``_step`` read them), and both are ``nn.Module`` children, which Python finds only after
+    the instance lookup failed, through ``nn.Module.__getattr__`` and TorchRL's own
+    ``__getattr__`` (two Python frames a read). An instance ``__dict__`` entry is found
+    first. The entries cannot go stale: assigning a module to a name (how TorchRL replaces
+    either child: ``_set_env``, the ``transform`` setter, ``append_transform`` on a
+    transformed env) makes ``nn.Module.__setattr__`` delete that name's instance entry, and
+    ``state_dict``, ``children`` and ``to`` read ``_modules`` only. Every attacked env the
+    library builds goes through here; a ``TransformedEnv`` built otherwise behaves the same,
+    only slower (measured on a CartPole step through an attack that changes nothing: ~22 us
+    saved of the ~45 us the layer adds; docs/results.md)."""
+    out = env.append_transform(transform)
+    if isinstance(out, TransformedEnv):
+        modules = out._modules
+        for name in _CHILDREN:
+            if modules.get(name) is not None:
+                out.__dict__[name] = modules[name]
+    return out
 
 
 class ObservationAttack(Transform):

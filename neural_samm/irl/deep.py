@@ -34,6 +34,7 @@ from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.envs import EnvBase, Transform
 
+from ..adversaries.transform import append_attack
 from ..data import empirical_feature_expectations, record_demonstrations
 from ..rl.deep import DQNConfig, train_dqn
 from ..rng import isolated
@@ -126,7 +127,7 @@ def deep_samm_irl(make_env: Callable[[int], EnvBase], features: Callable[[Tensor
         e = make_env(batch)
         e.set_seed(seed_)
         if use_attack is not None:
-            e = e.append_transform(use_attack())
+            e = append_attack(e, use_attack())
         if feature_key not in e.observation_spec.keys():
             raise ValueError(f"feature_key {feature_key!r} is not an observation of the env "
                              f"(keys: {sorted(map(str, e.observation_spec.keys()))}); "

@@ -189,7 +189,11 @@ def _attacked_env(cfg, problem, kind: str, q_network: nn.Module, batch: int, see
                   kernel=None):
     env = _make_env(cfg, problem, batch, seed)
     build = _attack(cfg, problem, kind, seed, kernel)
-    return env if build is None else env.append_transform(build(q_network))
+    if build is None:
+        return env
+    from ..adversaries.transform import append_attack
+
+    return append_attack(env, build(q_network))
 
 
 def _alternation(cfg: ExperimentConfig, problem: Problem, progress: bool):

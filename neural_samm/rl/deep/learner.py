@@ -26,6 +26,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ...adversaries.env_attacks import OBS_TABLE_MAX
+from ...adversaries.transform import append_attack
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
@@ -117,7 +118,7 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         if not isinstance(transform, Transform):
             raise ValueError(f"adversary(q_network) must return a TorchRL Transform; got "
                              f"{type(transform).__name__}")
-        env = env.append_transform(transform)
+        env = append_attack(env, transform)
         adversary_rngs = generators_of(transform)
         shared = shared_forward(transform, q_network)
 

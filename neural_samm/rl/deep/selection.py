@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from torch import nn
 from torchrl.envs import EnvBase, Transform
 
+from ...adversaries.transform import append_attack
 from ...rng import isolated
 from .evaluate import evaluate_policy
 
@@ -118,7 +119,7 @@ class Selection:
         with isolated(seed):
             env = env_fn()
             if adversary is not None:
-                env = env.append_transform(adversary(q_network))
+                env = append_attack(env, adversary(q_network))
             try:
                 return float(evaluate_policy(env, actor, episodes=episodes,
                                              seed=seed).mean_return)
