@@ -48,6 +48,9 @@ success rate of 64 episodes, clean and, for the attacked run, under the same att
 With ``--repeats R`` the cases run R times interleaved and medians are reported; each ratio
 also comes as the median of its R per-repeat ratios (``wall_paired_median``: the two runs
 of a repeat are adjacent, so the machine's slow drifts, +-15% between runs here, cancel).
+The attacked / clean ratio of one repeat still moves by +-0.2 here when the machine's speed
+changes between the two runs; ``benchmarks/attack_overhead.py`` runs the same two CartPole
+trainings taking turns batch by batch, which holds it to +-0.02.
 
 Run from the repository root (one JSON object on stdout, progress on stderr)::
 
