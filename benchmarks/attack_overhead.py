@@ -76,6 +76,7 @@ def _worker(conn, case: str, frames: int, n_envs: int, eps: float, steps: int,
     if case == "attacked":
         adversary = make_adversary("critic", eps=eps, pgd_steps=steps).attack_factory()
     cfg = _cartpole_config(frames, select)
+    conn.send(("ready",))  # imports done: the other worker's first turn cannot overlap them
     conn.recv()  # the first "go"
     start()
     res = train_dqn(lambda: _cartpole_env(n_envs), cfg, adversary=adversary, progress=False)
@@ -92,6 +93,7 @@ def _worker(conn, case: str, frames: int, n_envs: int, eps: float, steps: int,
         out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
                                                            seed=123).mean_return
     conn.send(("done", out))
+    conn.recv()  # "exit": this interpreter's teardown must not overlap the other's turns
     conn.close()
 
 
@@ -104,27 +106,35 @@ def _repeat(args, first: str) -> dict[str, dict]:
         proc = ctx.Process(target=_worker, args=(theirs, case, args.frames, args.envs,
                                                  args.pgd_eps, args.pgd_steps, args.select))
         proc.start()
+        theirs.close()  # else a worker that dies would never end this side's recv()
         workers[case] = (proc, ours)
+
+    def talk(case: str, message: str | None):
+        conn = workers[case][1]
+        try:
+            if message is not None:
+                conn.send(message)
+            return conn.recv()
+        except (EOFError, OSError):
+            for other, _ in workers.values():
+                other.kill()
+            raise SystemExit(f"attack_overhead: the {case} training's worker stopped "
+                             "(its error is printed above)") from None
+
+    for case in CASES:
+        talk(case, None)  # "ready"
     order = [first] + [c for c in CASES if c != first]
     results: dict[str, dict] = {}
     while len(results) < len(CASES):
         for case in order:
-            if case in results:
-                continue
-            conn = workers[case][1]
-            try:
-                conn.send("go")
-                msg = conn.recv()
-            except (EOFError, BrokenPipeError):
-                for proc, _ in workers.values():
-                    proc.kill()
-                raise SystemExit(f"attack_overhead: the {case} training's worker stopped "
-                                 "(its error is printed above)") from None
-            if msg[0] == "done":
-                results[case] = msg[1]
+            if case not in results:
+                msg = talk(case, "go")
+                if msg[0] == "done":
+                    results[case] = msg[1]
     for proc, conn in workers.values():
-        conn.close()
+        conn.send("exit")
         proc.join()
+        conn.close()
     return results
 
 

@@ -246,7 +246,12 @@ def test_the_fast_path_takes_plain_relu_mlps_only():
     assert relu_mlp(check_q_network(mlp), x) is not None  # the attacks' device wrapper
     hooked = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
     hooked[1].register_forward_hook(lambda m, i, o: o * 0)
+    as_buffer = nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 2))
+    weight = as_buffer[2].weight.detach().clone()
+    del as_buffer[2].weight
+    as_buffer[2].register_buffer("weight", weight)  # still works as a Linear, not a parameter
     refused = {
+        "a weight re-registered as a buffer": as_buffer,
         "tanh": nn.Sequential(nn.Linear(4, 8), nn.Tanh(), nn.Linear(8, 2)),
         "inplace relu": nn.Sequential(nn.Linear(4, 8), nn.ReLU(inplace=True), nn.Linear(8, 2)),
         "ends in a relu": nn.Sequential(nn.Linear(4, 8), nn.ReLU()),

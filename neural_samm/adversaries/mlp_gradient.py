@@ -118,6 +118,8 @@ def relu_mlp(q_network, x: Tensor) -> ReluMLP | None:
                 return None
             continue
         params = child._parameters
+        if "weight" not in params or "bias" not in params:  # re-registered by hand
+            return None
         weight, bias = params["weight"], params["bias"]
         for p in (weight, bias):
             if p is not None and (p.dtype != dtype or p.device != device):

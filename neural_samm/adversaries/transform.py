@@ -24,13 +24,16 @@ def append_attack(env: EnvBase, transform: Transform) -> TransformedEnv:
     ``_step`` read them), and both are ``nn.Module`` children, which Python finds only after
     the instance lookup failed, through ``nn.Module.__getattr__`` and TorchRL's own
     ``__getattr__`` (two Python frames a read). An instance ``__dict__`` entry is found
-    first. The entries cannot go stale: assigning a module to a name (how TorchRL replaces
-    either child: ``_set_env``, the ``transform`` setter, ``append_transform`` on a
-    transformed env) makes ``nn.Module.__setattr__`` delete that name's instance entry, and
-    ``state_dict``, ``children`` and ``to`` read ``_modules`` only. Every attacked env the
-    library builds goes through here; a ``TransformedEnv`` built otherwise behaves the same,
-    only slower (measured on a CartPole step through an attack that changes nothing: ~22 us
-    saved of the ~45 us the layer adds; docs/results.md)."""
+    first. Assigning a module to either name (how TorchRL replaces a child: ``_set_env``,
+    ``to``, the ``transform`` setter, ``insert_transform``) makes ``nn.Module.__setattr__``
+    delete that name's instance entry, so the env then reads ``_modules`` again, and
+    ``state_dict``, ``children``, deepcopy and pickling keep the entries consistent. What
+    would leave an entry stale, none of which TorchRL 0.15 does to an env: ``del`` of a
+    child, assigning ``None`` to it, ``add_module`` / ``register_module`` under its name, or
+    replacing a child of a ``copy.copy`` of the env (the copy shares ``_modules``). Every
+    attacked env the library builds goes through here; a ``TransformedEnv`` built otherwise
+    behaves the same, only slower (measured on a CartPole step through an attack that
+    changes nothing: ~22 us saved of the ~45 us the layer adds; docs/results.md)."""
     out = env.append_transform(transform)
     if isinstance(out, TransformedEnv):
         modules = out._modules
