@@ -71,23 +71,23 @@ def _attack(case: str, pgd_steps: int):
 def _step(case: str, pgd_steps: int):
     """One CartPole step through the env the case builds."""
     import torch
+    from dqn import attach_attack
     from torchrl.envs import GymEnv
 
     from neural_samm.adversaries import make_adversary
-    from neural_samm.adversaries import transform as attack_transform
     from neural_samm.adversaries.env_attacks import NoAttack
+    from neural_samm.adversaries.transform import ObservationAttack
     from neural_samm.rl.deep.networks import make_q_network
 
     env = GymEnv("CartPole-v1")
     if case != "step_bare":
         if case == "step_none":
-            transform = attack_transform.ObservationAttack(NoAttack())
+            transform = ObservationAttack(NoAttack())
         else:
             net = make_q_network((4,), 2, (256, 256))
             transform = make_adversary("critic", eps=0.05,
                                        pgd_steps=pgd_steps).attack_factory()(net)
-        attach = getattr(attack_transform, "append_attack", None)
-        env = attach(env, transform) if attach else env.append_transform(transform)
+        env = attach_attack(env, transform)
     env.set_seed(0)
     actions = torch.nn.functional.one_hot(torch.randint(2, (997,)), 2).to(torch.long)
     state = {"td": env.reset(), "t": 0}

@@ -44,12 +44,9 @@ def _worker(conn, case: str, frames: int, n_envs: int, eps: float, steps: int,
 
     torch.set_num_threads(1)
     torchrl_logs_to_stderr()
-    from dqn import _cartpole_config, _cartpole_env
-    from torchrl.envs import GymEnv
+    from dqn import _cartpole_config, _cartpole_env, evaluate_cartpole, pgd_factory
 
-    from neural_samm.adversaries import make_adversary
-    from neural_samm.adversaries import transform as attack_transform
-    from neural_samm.rl.deep import evaluate_policy, loop, train_dqn
+    from neural_samm.rl.deep import loop, train_dqn
 
     clock = {"wall": 0.0, "cpu": 0.0, "turns": 0}
     since = [0.0, 0.0]
@@ -72,9 +69,7 @@ def _worker(conn, case: str, frames: int, n_envs: int, eps: float, steps: int,
         start()
 
     loop._report = report_and_hand_over
-    adversary = None
-    if case == "attacked":
-        adversary = make_adversary("critic", eps=eps, pgd_steps=steps).attack_factory()
+    adversary = pgd_factory({"eps": eps, "steps": steps} if case == "attacked" else None)
     cfg = _cartpole_config(frames, select)
     conn.send(("ready",))  # imports done: the other worker's first turn cannot overlap them
     conn.recv()  # the first "go"
@@ -84,14 +79,7 @@ def _worker(conn, case: str, frames: int, n_envs: int, eps: float, steps: int,
     loop._report = report
     out = {"wall_s": clock["wall"], "cpu_s": clock["cpu"], "turns": clock["turns"],
            "train_s": res.train_seconds, "frames": res.frames,
-           "eval_mean_return": evaluate_policy(GymEnv("CartPole-v1"), res.policy, episodes=10,
-                                               seed=123).mean_return}
-    if adversary is not None:
-        env, transform = GymEnv("CartPole-v1"), adversary(res.q_network)
-        attach = getattr(attack_transform, "append_attack", None)  # (older checkouts)
-        env = attach(env, transform) if attach else env.append_transform(transform)
-        out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
-                                                           seed=123).mean_return
+           **evaluate_cartpole(res, adversary)}
     conn.send(("done", out))
     conn.recv()  # "exit": this interpreter's teardown must not overlap the other's turns
     conn.close()

@@ -98,31 +98,53 @@ def _cartpole_config(frames: int, select: bool = True):
                               checkpoint_every=None, seed=0, **extra)
 
 
-def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None, select: bool = True
-                         ) -> dict:
+def pgd_factory(attack: dict | None):
+    """The CartPole cases' adversary: the critic's PGD at ``attack``'s eps and steps."""
+    if attack is None:
+        return None
+    from neural_samm.adversaries import make_adversary
+
+    return make_adversary("critic", eps=attack["eps"], pgd_steps=attack["steps"]
+                          ).attack_factory()
+
+
+def attach_attack(env, transform):
+    """``transform`` attached as the library attaches attacks (``append_attack``), or, in an
+    older checkout timed beside this one, as it did (``append_transform``)."""
+    from neural_samm.adversaries import transform as attack_transform
+
+    attach = getattr(attack_transform, "append_attack", None)
+    return attach(env, transform) if attach else env.append_transform(transform)
+
+
+def evaluate_cartpole(res, adversary) -> dict:
+    """The trained policy's mean greedy return over 10 episodes (seed 123), clean and, with
+    an adversary, under it."""
     from torchrl.envs import GymEnv
 
-    from neural_samm.rl.deep import evaluate_policy, train_dqn
+    from neural_samm.rl.deep import evaluate_policy
 
-    adversary = None
-    if attack is not None:
-        from neural_samm.adversaries import make_adversary
+    out = {"eval_mean_return": evaluate_policy(GymEnv("CartPole-v1"), res.policy,
+                                               episodes=10, seed=123).mean_return}
+    if adversary is not None:
+        env = attach_attack(GymEnv("CartPole-v1"), adversary(res.q_network))
+        out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
+                                                           seed=123).mean_return
+    return out
 
-        adversary = make_adversary("critic", eps=attack["eps"],
-                                   pgd_steps=attack["steps"]).attack_factory()
+
+def run_torchrl_cartpole(frames: int, n_envs: int, attack: dict | None, select: bool = True
+                         ) -> dict:
+    from neural_samm.rl.deep import train_dqn
+
+    adversary = pgd_factory(attack)
     cfg = _cartpole_config(frames, select)
     res, wall, cpu = _timed(lambda: train_dqn(lambda: _cartpole_env(n_envs), cfg,
                                               adversary=adversary, progress=False))
-    ev = evaluate_policy(GymEnv("CartPole-v1"), res.policy, episodes=10, seed=123)
     out = {"wall_s": wall, "cpu_s": cpu, "train_s": res.train_seconds, "frames": res.frames,
            "updates": int(res.losses.numel()) * cfg.updates_per_batch,
-           "frames_per_s": res.frames / wall, "eval_mean_return": ev.mean_return}
+           "frames_per_s": res.frames / wall, **evaluate_cartpole(res, adversary)}
     if attack is not None:
-        from neural_samm.adversaries.transform import append_attack
-
-        env = append_attack(GymEnv("CartPole-v1"), adversary(res.q_network))
-        out["eval_mean_return_attacked"] = evaluate_policy(env, res.policy, episodes=10,
-                                                           seed=123).mean_return
         out["attack_action_changed"] = float(res.attack["action_changed"].mean())
     return out
 
