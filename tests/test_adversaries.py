@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -83,6 +84,31 @@ def test_optimal_adversary_matches_brute_force(seed, terminal):
         oa = optimal_adversary(m, torch.from_numpy(pi), torch.from_numpy(R),
                                reward_on=reward_on)
         np.testing.assert_allclose(oa.values.numpy(), V_min, atol=ATOL, rtol=0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_optimal_adversary_with_a_padding_first_column(seed):
+    """B(s) stored behind a padding column 0 (allowed by TabularSAMDP; ``from_dense`` and the
+    grids happen to put a member there): both solvers still show members of B(s) only and
+    reach the brute-force minimum (policy iteration used to start from column 0 and keep a
+    padding entry that scored lower than every member)."""
+    rng = np.random.default_rng(900 + seed)
+    S, A = 5, 3
+    P, p0, gamma, B, term = O.random_problem(rng, S, A, outcomes=2, max_b=3,
+                                             terminal=False, gamma=0.9, include_self=False)
+    m = _build(P, p0, gamma, B, term)
+    pad = torch.zeros(S, 1, dtype=m.perturb_set.dtype)  # points at state 0, never valid
+    padded = dataclasses.replace(
+        m, perturb_set=torch.cat([pad, m.perturb_set], 1),
+        perturb_mask=torch.cat([torch.zeros(S, 1, dtype=torch.bool), m.perturb_mask], 1))
+    pi = O.random_policy(rng, S, A)
+    R = rng.normal(size=S)
+    V_all, _ = O.adversary_values(P, pi, R, gamma, B, term, "true_state")
+    for solver in ("value_iteration", "policy_iteration"):
+        res = solve_optimal_adversary(padded, torch.from_numpy(pi), torch.from_numpy(R),
+                                      solver=solver)
+        assert all(int(res.shown[s]) in B[s] for s in range(S)), (solver, res.shown, B)
+        np.testing.assert_allclose(res.values.numpy(), V_all.min(0), atol=ATOL, rtol=0)
 
 
 def test_optimal_adversary_deterministic_policy_on_grid():

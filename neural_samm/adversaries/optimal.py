@@ -230,7 +230,9 @@ def _policy_iteration(samdp: TabularSAMDP, policy: Tensor, r: Tensor, backup, *,
     """
     S = samdp.num_states
     rows = torch.arange(S, device=samdp.device)
-    j = torch.zeros(S, dtype=torch.long, device=samdp.device)
+    # the first member of each B(s): column 0 may be padding (a TabularSAMDP does not require
+    # B(s)[0] to be valid), and _improve only leaves a column for a strictly better one
+    j = samdp.perturb_mask.to(torch.int8).argmax(1)
     sparse = S > HIGH_GAMMA_DENSE_MAX_STATES
     if sparse:
         succ, P_succ = samdp.successors()  # [S, K], [S, A, K], zero from terminal states
