@@ -411,7 +411,7 @@ def test_sampled_runs_are_seeded_and_a_generator_is_a_seed():
         b = fn(m, phi, mu, *args, seed=3, **kw)
         g = fn(m, phi, mu, *args, generator=torch.Generator().manual_seed(3), seed=99, **kw)
         c = fn(m, phi, mu, *args, seed=4, **kw)
-        assert a.expectations == "sampled" and a.evaluations == 6  # start, 4 steps, final
+        assert a.expectations == "sampled" and a.evaluations == 5  # the start, 4 steps
         for other in (b, g):
             assert torch.equal(a.ws, other.ws) and torch.equal(a.mus, other.mus)
             assert a.gaps == other.gaps
@@ -487,3 +487,31 @@ def test_mce_on_a_sparse_grid_does_not_depend_on_the_thread_count():
         torch.set_num_threads(before)
     assert torch.allclose(runs[0].ws, runs[1].ws, atol=1e-12, rtol=0)
     assert torch.allclose(runs[0].mus, runs[1].mus, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("method,optimizer", [("mce", "adam"), ("mce", "lbfgs"),
+                                              ("sa_mce", "adam"), ("sa_mce", "lbfgs")])
+def test_history_holds_the_iterate_after_each_step(method, optimizer):
+    """``ws[i]`` is the w after i steps (the final w of a run of i iterations), ``mus[i]``
+    and ``gaps[i - 1]`` that w's own expectations and gap, solved again here. Adam and L-BFGS
+    without a line search (sa_mce) call their closure at the point they step from, which
+    the history used to record one step late (ws[1] was w = 0 again)."""
+    m, phi, w_true, nu = _paper_grid_case()
+    kernel = nu if method == "sa_mce" else None
+    run = sa_mce_irl if method == "sa_mce" else mce_irl
+    args = (nu,) if method == "sa_mce" else ()
+    mu_E = feature_expectations(m, soft_value_iteration(m, phi @ w_true, kernel).policy, phi,
+                                kernel)
+    mu_E = mu_E.believed if method == "sa_mce" else mu_E.actual
+    full = run(m, phi, mu_E, *args, optimizer=optimizer, iterations=4, tol=1e-12)
+    assert full.ws.shape[0] == 5 and len(full.gaps) == 4
+    assert torch.equal(full.ws[0], torch.zeros(phi.shape[1], dtype=torch.float64))
+    assert not torch.equal(full.ws[1], full.ws[0])
+    for i in range(1, 5):
+        short = run(m, phi, mu_E, *args, optimizer=optimizer, iterations=i, tol=1e-12)
+        assert torch.equal(full.ws[i], short.w), i
+        policy = soft_value_iteration(m, phi @ full.ws[i], kernel).policy
+        fe = feature_expectations(m, policy, phi, kernel)
+        mu = fe.believed if method == "sa_mce" else fe.actual
+        assert torch.allclose(full.mus[i], mu, atol=1e-9, rtol=0), i
+        assert full.gaps[i - 1] == pytest.approx(float((mu_E - mu).norm()), abs=1e-9)

@@ -100,8 +100,8 @@ def deep_mce_irl(samdp: TabularSAMDP, encoder: FeatureMap, observations: Tensor,
             if gap <= tol or step == iterations:
                 break
         # overshooting near the optimum (the rule of the fixed-feature loop: the gap of the
-        # previous step grew)
-        if step >= 2 and seen[-2] > seen[-3]:
+        # step just taken grew)
+        if step >= 2 and seen[-1] > seen[-2]:
             for group in opt_w.param_groups:
                 group["lr"] *= 0.9
         loss = -(g * (phi @ w)).sum()  # ascend: dL/dr = -(b_E - b_pi)

@@ -266,9 +266,17 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
         state["dual"] = samdp.initial @ step.soft.values - w.detach() @ mu_E
         return gap
 
+    def current() -> Tensor:
+        """The gap at the current w: the last evaluation's when it was of this w (Adam and
+        L-BFGS without a line search call the closure at the point they step from, which
+        the previous iteration evaluated already), else a new evaluation."""
+        if "w" in state and torch.equal(state["w"], w.detach()):
+            return state["gap"]
+        return gradient()
+
     def closure() -> Tensor:
         opt.zero_grad()
-        w.grad = -gradient()  # ascend the concave dual: minimise its negative
+        w.grad = -current()  # ascend the concave dual: minimise its negative
         return state["dual"]
 
     def record() -> None:
@@ -280,17 +288,13 @@ def _run(method: str, samdp: TabularSAMDP, features: Tensor, expert_mu: Tensor,
     record()
     for _ in range(iterations):
         opt.step(closure)
+        gaps.append(float(current().norm()))  # the gap of the iterate the step reached
         record()
-        gaps.append(float(state["gap"].norm()))
         if gaps[-1] <= tol:
             break
         if len(gaps) > 1 and gaps[-1] > gaps[-2]:  # overshooting near the optimum
             for group in opt.param_groups:
                 group["lr"] *= 0.9
-    gap = gradient()  # the final w's own policy and gap
-    gaps[-1] = float(gap.norm())
-    ws.pop(), mus.pop(), actual.pop()
-    record()
     return MCEResult(w=w.detach().clone(), policy=state["policy"], gaps=tuple(gaps),
                      converged=gaps[-1] <= tol, method=method, ws=torch.stack(ws),
                      mus=torch.stack(mus), actual_mus=torch.stack(actual),
