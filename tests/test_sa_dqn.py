@@ -134,6 +134,54 @@ def test_train_phase_uses_the_ramped_radius(monkeypatch):
     assert seen == pytest.approx([e for e in by_phase for _ in range(2)])
 
 
+@pytest.mark.parametrize("robust", ["sa_pgd", "sa_ibp"])
+def test_ball_regularisers_centre_on_the_true_observation_under_an_attack(monkeypatch,
+                                                                          robust):
+    """Trained under a PGD adversary, the hinge's ball is B_eps(s) around the true
+    observation (what the transform keeps as ``clean_observation``), not around the shown
+    one the adversary picked (it was: every regulariser input was an attacked observation);
+    without an attack it is the observation itself."""
+    from neural_samm.adversaries.ball_attacks import PGDAttack
+    from neural_samm.adversaries.transform import ObservationAttack
+    from neural_samm.jobs.deep_expert import cartpole_env
+    from neural_samm.rl.deep import learner, train_dqn
+
+    seen, clean, shown = [], [], []
+    real_remember = learner.Learner.remember
+    name = "sa_regulariser" if robust == "sa_pgd" else "ibp_regulariser"
+    real = getattr(learner, name)
+
+    def spy(net, obs, **kw):
+        seen.append(obs.detach().clone())
+        return real(net, obs, **kw)
+
+    def remember(self, data):
+        if "clean_observation" in data.keys():
+            clean.append(data["clean_observation"].reshape(-1, 4))
+        shown.append(data["observation"].reshape(-1, 4))
+        return real_remember(self, data)
+
+    monkeypatch.setattr(learner, name, spy)
+    monkeypatch.setattr(learner.Learner, "remember", remember)
+    cfg = DQNConfig.cartpole(frames=768, init_random_frames=256, updates_per_batch=2,
+                             eps_frames=512, select_every=0, hidden=(16,),
+                             checkpoint_every=None, robust=robust, robust_eps=0.05)
+    attack = lambda q: ObservationAttack(PGDAttack(q, 0.05, steps=2, targeted=True))  # noqa: E731
+    train_dqn(lambda: cartpole_env(1), cfg, adversary=attack, progress=False)
+    inputs, C, Sh = torch.cat(seen), torch.cat(clean), torch.cat(shown)
+    assert len(inputs) == 3 * 2 * 64 and float((Sh - C).abs().amax(-1).max()) > 0.04
+
+    def members(x, pool):
+        return ((x[:, None, :] - pool[None]).abs().amax(-1) == 0).any(1)
+
+    assert bool(members(inputs, C).all())
+    moved = (Sh - C).abs().amax(-1) > 0  # rows the attack changed: none of them reach it
+    assert not bool(members(inputs, Sh[moved]).any())
+    seen.clear(), clean.clear(), shown.clear()
+    train_dqn(lambda: cartpole_env(1), cfg, progress=False)
+    assert not clean and bool(members(torch.cat(seen), torch.cat(shown)).all())
+
+
 def test_train_phase_without_frames_uses_the_full_radius(monkeypatch):
     from neural_samm.rl.deep import learner
 
@@ -156,6 +204,8 @@ def test_train_phase_without_frames_uses_the_full_radius(monkeypatch):
                                   [n])
 
         td_loss = staticmethod(lambda obs, *rest: net(obs).sum())
+        device = torch.device("cpu")
+        robust_key = "observation"
         q_network = None
         params = None
         optimizer = None

@@ -55,9 +55,13 @@ def test_selected_network_is_the_best_evaluated_and_training_is_untouched(seed):
 def test_resume_selects_the_same_snapshot(tmp_path):
     cfg = _cfg(3)
     full = train_dqn(_grid_env(3), cfg, progress=False)
-    train_dqn(_grid_env(3), cfg, progress=False, checkpoint_dir=tmp_path, stop_after_frames=1)
+    stopped = train_dqn(_grid_env(3), cfg, progress=False, checkpoint_dir=tmp_path,
+                        stop_after_frames=1)
     saved = load_checkpoint(tmp_path / "dqn_checkpoint.pt")["selection"]
     assert saved["frames"] == [512, 1024]
+    # an interrupted run returns its live network, so it names no selected snapshot
+    assert stopped.frames == 1024 and stopped.eval_frames.tolist() == [512, 1024]
+    assert stopped.selected_frames is None
     resumed = train_dqn(_grid_env(3), cfg, progress=False, checkpoint_dir=tmp_path,
                         resume=True)
     assert resumed.resumed_from == 1024

@@ -83,11 +83,12 @@ def evaluate_policy(env: EnvBase, policy: Callable[[TensorDictBase], TensorDictB
             td = act(td)
             td, td_next = env.step_and_maybe_reset(td)
             nxt = td.get("next")
-            running += nxt.get("reward").reshape(n_envs).to(torch.float64)
+            # the tallies stay on the CPU whatever the env's device
+            running += nxt.get("reward").reshape(n_envs).to("cpu", torch.float64)
             length += 1
-            done = nxt.get("done").reshape(n_envs)
+            done = nxt.get("done").reshape(n_envs).cpu()
             if bool(done.any()):
-                term = nxt.get("terminated").reshape(n_envs)
+                term = nxt.get("terminated").reshape(n_envs).cpu()
                 for i in done.nonzero().flatten().tolist():
                     if len(got[i]) < per_env:
                         got[i].append((float(running[i]), int(length[i]), bool(term[i])))

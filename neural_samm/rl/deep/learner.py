@@ -26,7 +26,8 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ...adversaries.env_attacks import OBS_TABLE_MAX
-from ...adversaries.transform import append_attack
+from ...adversaries.transform import ObservationAttack, append_attack
+from ...config.dqn import BALL_REGULARISERS
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
 from .networks import action_count, make_q_network
@@ -64,7 +65,10 @@ class Learner:
     ``params`` are ``loss``'s trained parameters (what ``optimizer`` steps and the
     gradient clipping sees); ``adversary_rngs`` are the adversary's generators, whose
     states go into checkpoints; ``robust_sets`` is what the ``sa_set`` regulariser reads
-    (the grid's observation of states, B(s) and its mask; ``None`` otherwise)."""
+    (the grid's observation of states, B(s) and its mask; ``None`` otherwise);
+    ``robust_key`` is where the ball regularisers (``sa_pgd``, ``sa_ibp``) centre their ball:
+    the true observation s that an attack transform keeps beside the shown one (SA-DQN's
+    hinge is over B_eps(s) at a*(s)), else ``"observation"``."""
 
     env: EnvBase
     n_envs: int
@@ -83,11 +87,15 @@ class Learner:
     buffer: TensorDictReplayBuffer
     adversary_rngs: list[torch.Generator]
     robust_sets: tuple[Callable[[Tensor], Tensor], Tensor, Tensor] | None = None
+    robust_key: str = "observation"
 
     def remember(self, data: TensorDictBase) -> None:
         """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads,
-        and the true state for the ``sa_set`` regulariser)."""
+        the true state for the ``sa_set`` regulariser, the true observation for the ball
+        ones under an attack)."""
         keys = _BUFFER_KEYS if self.robust_sets is None else (*_BUFFER_KEYS, "state")
+        if self.robust_key != "observation":
+            keys = (*keys, self.robust_key)
         self.buffer.extend(data.select(*keys).reshape(-1))
 
 
@@ -113,6 +121,7 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         check_ibp_network(q_network, torch.zeros(1, *obs_shape, device=device))
     adversary_rngs: list[torch.Generator] = []
     shared = None
+    robust_key = "observation"
     if adversary is not None:
         transform = adversary(q_network)
         if not isinstance(transform, Transform):
@@ -121,6 +130,8 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         env = append_attack(env, transform)
         adversary_rngs = generators_of(transform)
         shared = shared_forward(transform, q_network)
+        if cfg.robust in BALL_REGULARISERS and isinstance(transform, ObservationAttack):
+            robust_key = transform.clean_key  # the ball around the true observation
 
     spec = action_spec.to(device)  # the actions the policy writes live with the networks
     actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
@@ -145,7 +156,8 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                    greedy=greedy_module(q_network, spec), loss=loss,
                    td_loss=TDLoss(loss, q_network), params=params,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
-                   adversary_rngs=adversary_rngs, robust_sets=robust_sets)
+                   adversary_rngs=adversary_rngs, robust_sets=robust_sets,
+                   robust_key=robust_key)
 
 
 def shared_forward(transform: Transform, q_network: nn.Module):
@@ -269,21 +281,23 @@ def train_phase(learner: Learner, cfg: DQNConfig, frames: int | None = None) -> 
     call per update); they are read as plain tensors once, then split."""
     big = learner.buffer.sample(cfg.batch_size * cfg.updates_per_batch)
     columns = [big.get(key).split(cfg.batch_size) for key in _LOSS_KEYS]
-    total = torch.zeros(())
+    total = torch.zeros((), device=learner.device)  # on the losses' device (CUDA too)
     robust_eps = (cfg.robust_eps if frames is None
                   else ramped_eps(cfg.robust_eps, cfg.robust_eps_frames, frames))
     states = (big.get("state").split(cfg.batch_size) if cfg.robust == "sa_set"
               else [None] * len(columns[0]))
-    for obs, action, next_obs, reward, terminated, state in zip(*columns, states,
-                                                                strict=True):
+    centres = (big.get(learner.robust_key).split(cfg.batch_size)
+               if learner.robust_key != "observation" else columns[0])
+    for obs, action, next_obs, reward, terminated, state, centre in zip(
+            *columns, states, centres, strict=True):
         loss = learner.td_loss(obs, action, next_obs, reward, terminated)
         if cfg.robust == "sa_pgd":  # SA-DQN: the TD loss plus kappa * the margin hinge
             loss = loss + cfg.robust_kappa * sa_regulariser(
-                learner.q_network, obs, eps=robust_eps, steps=cfg.robust_pgd_steps,
+                learner.q_network, centre, eps=robust_eps, steps=cfg.robust_pgd_steps,
                 margin=cfg.robust_margin)
         elif cfg.robust == "sa_ibp":  # the hinge on an interval bound of the worst case
             loss = loss + cfg.robust_kappa * ibp_regulariser(
-                learner.q_network, obs, eps=robust_eps, margin=cfg.robust_margin)
+                learner.q_network, centre, eps=robust_eps, margin=cfg.robust_margin)
         elif cfg.robust == "sa_set":  # the same hinge, maximised exactly over B(s)
             loss = loss + cfg.robust_kappa * set_regulariser(
                 learner.q_network, state.reshape(-1), *learner.robust_sets,

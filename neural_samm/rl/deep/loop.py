@@ -283,7 +283,8 @@ def _result(learner: Learner, history: History, resumed_from: int, wall: float,
     returns, successes, end_frames = history.episodes()
     losses, loss_frames = history.loss_tensors()
     sel = history.selection
-    if sel.best_state is not None and history.frames >= total:
+    selected = sel.best_state is not None and history.frames >= total
+    if selected:
         learner.q_network.load_state_dict(sel.best_state)
     return DQNResult(
         q_network=learner.q_network,
@@ -297,5 +298,5 @@ def _result(learner: Learner, history: History, resumed_from: int, wall: float,
         resumed_from=resumed_from,
         eval_frames=torch.tensor(sel.frames, dtype=torch.int64),
         eval_returns=torch.tensor(sel.returns, dtype=torch.float32),
-        selected_frames=sel.best_frames if sel.best_state is not None else None,
+        selected_frames=sel.best_frames if selected else None,  # of the network returned
         checkpoint_path=ckpt_path if ckpt_path is not None and ckpt_path.exists() else None)
