@@ -129,6 +129,50 @@ def test_pgd_steps_strengthen_the_attack_and_grids_refuse_them(tmp_path):
         evaluate_model(GRID, tmp_path / "c", episodes=2, pgd_objective="clean_action_q")
 
 
+def test_pgd_flags_reach_pgd_on_a_model_trained_without_it(tmp_path):
+    """A clean model (adversary none) evaluated under PGD towards the worst action: the flags
+    reach the attack (they were refused: "the model's adversary (none) has no PGD"); plain
+    DQN falls under it at eps 0.1 where PGD on the clean action's Q leaves 500
+    (docs/results.md: 138 against 500 over 10 episodes)."""
+    clean = "models/cartpole_dqn"
+    q = evaluate_model(clean, tmp_path / "q", episodes=2, attacks=["pgd"], eps=[0.1],
+                       pgd_steps=10)
+    ce = evaluate_model(clean, tmp_path / "ce", episodes=2, attacks=["pgd"], eps=[0.1],
+                        pgd_steps=10, pgd_objective="target_cross_entropy")
+    assert ce.table["pgd"]["0.1"]["mean_return"] < q.table["pgd"]["0.1"]["mean_return"]
+    with pytest.raises(ConfigError, match="--pgd-steps: none of the attacks evaluated "
+                                          r"\(none\) runs PGD"):
+        evaluate_model(clean, tmp_path / "x", episodes=2, attacks=["none"], pgd_steps=10)
+    assert not (tmp_path / "x").exists()
+
+
+def test_at_radius_gives_the_flags_to_the_kind_that_takes_them():
+    from neural_samm.config import AdversaryConfig
+    from neural_samm.jobs.evaluate import _at_radius
+
+    cfg, _ = check_model_dir("models/cartpole_dqn")
+    pgd = {"pgd_steps": 7, "pgd_objective": "target_cross_entropy"}
+    critic = AdversaryConfig(kind="critic", eps=0.05, **pgd)
+    # a model trained without a radius: the evaluated kind's defaults, the radius, the flags
+    assert _at_radius(cfg, "critic", 0.05, pgd).adversary == critic
+    assert _at_radius(cfg, "uniform", 0.05, pgd).adversary == AdversaryConfig(
+        kind="uniform", eps=0.05)
+    # a model trained under the uniform ball (no PGD keys): the flags go to the critic
+    ball = cfg.replace(adversary=AdversaryConfig(kind="uniform", eps=0.2))
+    assert _at_radius(ball, "critic", 0.05, pgd).adversary == critic
+    assert _at_radius(ball, "uniform", 0.05, pgd).adversary == AdversaryConfig(
+        kind="uniform", eps=0.05)
+    # a model trained under the learned kind (pgd_steps, no objective): its own keys, and
+    # the critic gets both flags once
+    learned = cfg.replace(adversary=AdversaryConfig(kind="learned", eps=0.2, pgd_steps=3))
+    assert _at_radius(learned, "critic", 0.05, pgd).adversary == critic
+    assert _at_radius(learned, "learned", 0.05, pgd).adversary == AdversaryConfig(
+        kind="learned", eps=0.05, pgd_steps=7)
+    # the model's own kind with every flag it takes: as before
+    own = cfg.replace(adversary=AdversaryConfig(kind="critic", eps=0.2, pgd_steps=1))
+    assert _at_radius(own, "critic", 0.05, pgd).adversary == critic
+
+
 # every job that reads a model directory checks it the same way -------------------------
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 IRL_CONFIG = str(ROOT / "configs" / "irl_grid_critic_dqn.yaml")
@@ -193,6 +237,8 @@ def _config_seed(m):
 
 
 MODEL_EDITS = [
+    ("kernel_missing", lambda m: (m / "adversary_kernel.pt").unlink(),
+     "m: holds policy.pt but no adversary_kernel.pt"),
     ("q_network_nan", _edit_pt("q_network.pt", _first_weight_nan),
      "m/q_network.pt: weight net.0.weight has non-finite entries"),
     ("kernel_10_states", _edit_pt("adversary_kernel.pt",
@@ -256,3 +302,18 @@ def test_the_shipped_models_pass_the_check():
     for name in ("grid_critic_dqn", "cartpole_critic_dqn", "cartpole_dqn", "cartpole_sa_dqn",
                  "cartpole_sa_ibp_dqn"):
         check_model_dir(ROOT / "models" / name)
+
+
+def test_a_model_without_a_radius_is_evaluated_at_the_default_radii(tmp_path):
+    """``models/cartpole_dqn`` (trained clean, no ``adversary.eps``): without ``--eps`` its
+    table has every radius of DEFAULT_RADII (it used to be eps 0 alone, where every attack
+    returns the clean return); a model trained under attack keeps its own radius."""
+    from neural_samm.jobs.evaluate import DEFAULT_RADII
+
+    clean = evaluate_model("models/cartpole_dqn", tmp_path / "a", episodes=1,
+                           attacks=["none", "pgd"])
+    assert list(clean.table["pgd"]) == [f"{e:g}" for e in DEFAULT_RADII]
+    at_zero = clean.table["pgd"]["0"]["mean_return"]
+    assert clean.table["none"]["0"]["mean_return"] == at_zero  # radius 0 changes nothing
+    own = evaluate_model(CARTPOLE, tmp_path / "b", episodes=1, attacks=["pgd"])
+    assert list(own.table["pgd"]) == ["0.05"]  # its adversary.eps

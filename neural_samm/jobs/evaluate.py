@@ -33,7 +33,7 @@ from .deep_expert import attack_kinds, evaluation_kinds
 from .io import write_json
 from .model_dir import check_model_dir
 
-__all__ = ["ATTACK_ALIASES", "Evaluation", "check_model_dir", "evaluate_model",
+__all__ = ["ATTACK_ALIASES", "DEFAULT_RADII", "Evaluation", "check_model_dir", "evaluate_model",
            "format_evaluation"]
 
 #: names accepted for ``--attacks`` beside the registered kinds, and the kind they mean
@@ -43,6 +43,10 @@ ATTACK_ALIASES = {"pgd": "critic"}
 #: paper grid), the worst case over B(s)
 GRID_DEFAULT_EXTRA = ("optimal",)
 GRID_KEY = "B(s)"
+#: the radii a CartPole model is evaluated at when ``--eps`` is not given and its adversary
+#: has no positive radius (trained clean, or with ``eps: 0``): issue 11's robustness
+#: curve; a model trained under attack is evaluated at its own ``adversary.eps``
+DEFAULT_RADII = (0.0, 0.025, 0.05, 0.1)
 
 
 @dataclass(frozen=True)
@@ -84,7 +88,10 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                    pgd_objective: str | None = None) -> Evaluation:
     """Evaluate the model in ``model_dir`` (see the module docs) into ``out_dir``;
     ``pgd_steps`` and ``pgd_objective`` replace the model's ``adversary.pgd_steps`` /
-    ``adversary.pgd_objective`` for the critic's PGD on continuous observations."""
+    ``adversary.pgd_objective`` for the critic's PGD on continuous observations (a kind
+    other than the model's own gets the flags it takes). Without ``eps``, continuous models
+    are attacked at their ``adversary.eps``, or at :data:`DEFAULT_RADII` when they have no
+    positive one (radius 0 alone would give every attack the clean return)."""
     from torchrl.modules import QValueActor
 
     from ..rl.deep import evaluate_policy
@@ -96,25 +103,28 @@ def evaluate_model(model_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     grid = cfg.env.kind != "cartpole"
     pgd = {k: v for k, v in (("pgd_steps", pgd_steps), ("pgd_objective", pgd_objective))
            if v is not None}
+    chosen = _attacks(cfg, attacks)
     for key in pgd:
         flag = "--" + key.replace("_", "-")
         if grid:
             raise ConfigError([f"{flag}: a grid's attacks choose within B(s); PGD applies "
                                "to continuous observations"], "command line")
-        if key not in cfg.adversary.options():
-            raise ConfigError([f"{flag}: the model's adversary ({cfg.adversary.kind}) has no "
-                               "PGD"], "command line")
+        if not any(key in AdversaryConfig(kind=kind).options() for _, kind in chosen):
+            raise ConfigError([f"{flag}: none of the attacks evaluated "
+                               f"({', '.join(name for name, _ in chosen)}) runs PGD; ask for "
+                               "--attacks pgd"], "command line")
     if grid and eps:
         raise ConfigError(["--eps: a grid's attacks choose within B(s) "
                            f"(env.perturb_radius {cfg.env.perturb_radius}); eps is the radius "
                            "of attacks on continuous observations"], "command line")
-    radii = [cfg.adversary.options().get("eps", 0.0)] if not eps else list(eps)
+    own = cfg.adversary.options().get("eps", 0.0)
+    radii = list(eps) if eps else [own] if own > 0 else list(DEFAULT_RADII)
     if any(not (isinstance(e, float | int) and 0 <= e < float("inf")) for e in radii):
         raise ConfigError([f"--eps: finite radii >= 0, got {radii}"], "command line")
     problem = build_problem(cfg) if grid else None
     q = loaded.q_network
     table: dict = {}
-    for name, kind in _attacks(cfg, attacks):
+    for name, kind in chosen:
         table[name] = {}
         kernel = _fixed_kernel(cfg, problem, kind, q) if grid else None
         for e in ([None] if grid else radii):
@@ -155,13 +165,29 @@ def _at_radius(cfg: ExperimentConfig, kind: str, eps: float | None, pgd: dict
                ) -> ExperimentConfig:
     """The config whose adversary attacks at radius ``eps``: the model's own adversary keys
     with ``eps`` (and the PGD flags) replaced, or, for a model trained without a radius
-    (``adversary.kind: none``), the defaults of the attack ``kind`` at ``eps``."""
+    (``adversary.kind: none``), the defaults of the attack ``kind`` at ``eps`` and the PGD
+    flags. A flag the model's own kind does not take (a model trained under the uniform
+    ball) goes to the evaluated ``kind``, with the keys it shares with the model's section
+    (:meth:`~neural_samm.config.AdversaryConfig.options_for`)."""
     if eps is None:
         return cfg
-    if "eps" in cfg.adversary.options():
-        return cfg.replace(adversary=cfg.adversary.replace(eps=eps, **pgd))
+    own = cfg.adversary
+    if "eps" in own.options():
+        section = own.replace(eps=eps, **_taken(pgd, own))
+        if kind == own.kind or set(pgd) <= set(own.options()):
+            return cfg.replace(adversary=section)
+        target = AdversaryConfig(kind=kind)
+        return cfg.replace(adversary=target.replace(**{**section.options_for(kind),
+                                                       **_taken(pgd, target)}))
     fresh = AdversaryConfig(kind=kind)
-    return cfg.replace(adversary=fresh.replace(eps=eps)) if "eps" in fresh.options() else cfg
+    if "eps" not in fresh.options():
+        return cfg
+    return cfg.replace(adversary=fresh.replace(eps=eps, **_taken(pgd, fresh)))
+
+
+def _taken(pgd: dict, section: AdversaryConfig) -> dict:
+    """The PGD flags ``section``'s kind takes."""
+    return {k: v for k, v in pgd.items() if k in section.options()}
 
 
 def _figure(table: dict, path: Path, *, title: str) -> Path:

@@ -160,6 +160,9 @@ def load_deep_expert(model_dir: str | os.PathLike) -> LoadedExpert:
         policy = _read(root / "policy.pt", "not a tensor file", _tensors)
         if not isinstance(policy, Tensor) or policy.dim() != 2:
             raise ModelDirError(f"{root / 'policy.pt'}: expected one [S, A] tensor")
+        if not (root / "adversary_kernel.pt").is_file():
+            raise ModelDirError(f"{root}: holds policy.pt but no adversary_kernel.pt (a grid "
+                                "expert's policy comes with the kernel it was recorded under)")
         k = _read(root / "adversary_kernel.pt", "not a tensor file", _tensors)
         kernel = _read(root / "adversary_kernel.pt",
                        "expected a dict of the kernel's index and weight tensors",
