@@ -108,14 +108,25 @@ def _irl(args) -> int:
 def _ablate(args) -> int:
     from .jobs.ablate import ablate, format_ablation_report, format_failures
     from .jobs.irl import require_discount
+    from .jobs.reproduce import cell_reason
 
     cfg = _config(args)
     require_discount(cfg)
     out = _target(args, cfg)
-    with _claim(args, cfg) as work:
-        print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
-        result = ablate(cfg, work, workers=args.workers, backend=args.backend,
-                        progress=not args.quiet)
+    earlier = out.is_dir() and any(out.iterdir())
+    try:
+        with _claim(args, cfg) as work:
+            print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
+            result = ablate(cfg, work, workers=args.workers, backend=args.backend,
+                            progress=not args.quiet)
+            if result.failures and earlier:  # only --overwrite gets here with an earlier run
+                raise _KeepEarlier(result)
+    except _KeepEarlier as keep:
+        first = keep.result.failures[0]
+        print(f"neural-samm ablate: {len(keep.result.failures)} cell(s) failed (the first: "
+              f"{cell_reason(first['error'])}); the earlier run in {out} is kept: "
+              "--overwrite replaces it only when every cell succeeds", file=sys.stderr)
+        return 1
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
     if result.failures:  # the reason on stderr too, where every failure is reported
@@ -124,11 +135,21 @@ def _ablate(args) -> int:
     return 0
 
 
+class _KeepEarlier(Exception):
+    """An ``ablate --overwrite`` whose cells did not all succeed: the new run is dropped and
+    the earlier one kept (:mod:`.rundir`: a run is replaced only on success)."""
+
+    def __init__(self, result):
+        super().__init__("cells failed")
+        self.result = result
+
+
 def _train_expert(args) -> int:
-    from .jobs.deep_expert import train_deep_expert
+    from .jobs.deep_expert import check_expert_config, train_deep_expert
     from .rl.deep.checkpoint import CHECKPOINT_NAME
 
     cfg = _config(args)
+    check_expert_config(cfg)  # refused before the directory is claimed or a line printed
     out = _target(args, cfg)
     if args.resume and args.overwrite:
         raise ConfigError(["--resume and --overwrite: continue the run in the directory or "
@@ -217,9 +238,24 @@ def _floats(text: str, flag: str) -> list[float]:
                           "command line") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line, as every other message of the command line
+    (argparse prints its usage block first); ``-h`` still shows the usage. The job's
+    parsers are of this class too (``add_subparsers`` makes its parent's kind)."""
+
+    def error(self, message: str):
+        _usage_error(self.prog, message)
+
+
+def _usage_error(prog: str, message: str):
+    print(f"neural-samm: command line: {' '.join(message.split())} (usage: {prog} -h)",
+          file=sys.stderr)
+    raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="neural-samm", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="neural-samm", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     jobs = [("demo", "the paper reproduction on its embedded config (make demo)"),
             ("reproduce", "Tables 1a, 1b and 2 of the paper, every adversary and method"),
@@ -230,12 +266,18 @@ def build_parser() -> argparse.ArgumentParser:
             ("evaluate", "a model directory's expert under every attack and eps")]
     for name, helptext in jobs:
         p = sub.add_parser(name, help=helptext)
+        # evaluate reads the model's own config and experts writes no directory: their
+        # help leaves those options out (given, they are refused with a line saying why)
+        configured, writes = name != "evaluate", name != "experts"
         p.add_argument("--config", help="YAML experiment config (default: the embedded "
-                                        "paper config, = configs/paper_gridworld.yaml)")
-        p.add_argument("--out", help="run directory (default: runs/<name>)")
+                                        "paper config, = configs/paper_gridworld.yaml)"
+                       if configured else argparse.SUPPRESS)
+        p.add_argument("--out", help="run directory (default: runs/<name>)" if writes
+                       else argparse.SUPPRESS)
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         p.add_argument("--overwrite", action="store_true",
-                       help="replace an earlier run in the run directory (on success only)")
+                       help="replace an earlier run in the run directory (on success only)"
+                       if writes else argparse.SUPPRESS)
         p.add_argument("--debug", action="store_true",
                        help="show the traceback of an error")
         if name in ("demo", "reproduce", "ablate"):
@@ -255,21 +297,28 @@ def build_parser() -> argparse.ArgumentParser:
                                 "learned on request; pgd = the critic on CartPole)")
             p.add_argument("--eps", default=None,
                            help="comma-separated L-inf radii (continuous observations; "
-                                "default: the model's adversary.eps)")
+                                "default: the model's adversary.eps, or 0,0.025,0.05,0.1 "
+                                "for a model trained without a positive radius)")
             p.add_argument("--pgd-steps", type=_bounded(MAX_PGD_STEPS), default=None,
                            help="steps of the PGD attack (continuous observations; default: "
-                                f"the model's adversary.pgd_steps; at most {MAX_PGD_STEPS})")
+                                "the model's adversary.pgd_steps, else the attack's; at most "
+                                f"{MAX_PGD_STEPS})")
             p.add_argument("--pgd-objective", default=None,
                            choices=("clean_action_q", "target_cross_entropy"),
                            help="what PGD minimises (default: the model's "
-                                "adversary.pgd_objective)")
+                                "adversary.pgd_objective, else the attack's)")
             p.add_argument("--seed", type=_seed, default=0,
-                           help="seed of the rollouts (0 <= seed < 2**63)")
+                           help="seed of the rollouts (0 <= seed < 2**63; default 0). A "
+                                "model trained with seed s reset its training env with seed "
+                                "s + frames at each segment start (s at the first), so for "
+                                "episodes held out from training pass another seed (the "
+                                "README's numbers use 20000)")
         if name == "ablate":
             p.add_argument("--backend", choices=("process", "ray"), default="process",
                            help="local process pool (default) or a Ray cluster")
         p.add_argument("overrides", nargs="*", metavar="key=value",
-                       help="config overrides, e.g. irl.iterations=5")
+                       help="config overrides, e.g. irl.iterations=5" if configured
+                       else argparse.SUPPRESS)
     return parser
 
 
@@ -316,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     unknown = [a for a in extra if a.startswith("-") or "=" not in a]
     if unknown:
-        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+        _usage_error(f"neural-samm {args.command}", f"unrecognized arguments: "
+                                                    f"{' '.join(unknown)}")
     args.overrides = [*args.overrides, *extra]  # overrides may follow the options too
     torch.set_num_threads(1)  # small env-heavy problems: extra threads only add overhead
     on_main = threading.current_thread() is threading.main_thread()

@@ -19,6 +19,9 @@
 - A new run writes into a temporary sibling (``.OUT.partial-XXXX``) that is renamed onto
   ``OUT`` only when the job succeeds; a run that fails or is interrupted leaves neither the
   sibling nor a changed ``OUT`` behind (an overwritten run is replaced only on success).
+  A resumable job (``train-expert``) works in ``OUT`` itself; ``--overwrite`` keeps the
+  earlier run aside until the new one succeeds or writes its first checkpoint, and puts it
+  back if the new run fails or is interrupted before (:func:`_in_place`).
 
 Every refusal happens before anything is created. Why hand-written: the standard library has
 the pieces (``os.open(O_EXCL)``, ``os.replace``, ``tempfile.mkdtemp``) but no "commit a
@@ -164,10 +167,24 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
     where = Path(os.path.abspath(target))  # "a/b/.." named by what it is
     parent = where.parent
     lock = parent / f"{where.name}.lock"
+    created = [p for p in (parent, *parent.parents) if not p.exists()]  # deepest first
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise _refuse(target, f"cannot be created ({e.strerror})") from None
+    try:
+        yield from _locked(target, where, lock, resume=resume, earlier=earlier, keep=keep)
+    except BaseException:
+        for p in created:  # a refused or failed run leaves no directory it made
+            with contextlib.suppress(OSError):
+                p.rmdir()  # only if empty
+        raise
+
+
+def _locked(target: Path, where: Path, lock: Path, *, resume: bool | None, earlier: bool,
+            keep: str | None) -> Iterator[Path]:
+    """The part of :func:`claimed_run_dir` under the lock file."""
+    parent = where.parent
     try:
         fd = _lock(lock)
     except FileExistsError:
@@ -222,16 +239,30 @@ def _lock(lock: Path) -> int:
 
 
 def _in_place(target: Path, *, earlier: bool, resume: bool, keep: str | None):
+    """A resumable job's run in ``target`` itself. ``--overwrite`` (an earlier run, no
+    resume) moves the earlier run aside (``.OUT.old-XXXX``) and starts from an empty
+    ``OUT``; it is deleted once the new run succeeds or has written ``keep`` (its
+    checkpoint: from then on the new run can be resumed and stands for it), and put back
+    when the new run fails or is interrupted before that (a refused config included)."""
     continuing = earlier and resume
-    if earlier and not resume:  # --overwrite of a resumable job: start from an empty OUT
-        shutil.rmtree(target)
+    aside = None
+    if earlier and not resume:
+        aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-",
+                                      dir=target.absolute().parent))
+        os.replace(target, aside / "run")
     target.mkdir(parents=True, exist_ok=True)
     try:
         yield target
     except BaseException:
         if not continuing and not (keep is not None and (target / keep).exists()):
             _remove(target)
+            if aside is not None:
+                os.replace(aside / "run", target)
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)
         raise
+    if aside is not None:
+        shutil.rmtree(aside, ignore_errors=True)
 
 
 def _remove(path: Path) -> None:

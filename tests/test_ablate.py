@@ -35,6 +35,43 @@ def test_run_cells_keeps_order_and_reports_failures(workers):
     assert "Traceback" in failed[0].error
 
 
+def _mark_and_sleep(folder, i):
+    import time
+    from pathlib import Path
+
+    (Path(folder) / f"started-{i}").write_text("")
+    time.sleep(30)  # a long cell: only stopping its worker ends it early
+    (Path(folder) / f"finished-{i}").write_text("")
+    return i
+
+
+def test_an_interrupt_stops_a_parallel_sweep_at_once(tmp_path):
+    """A KeyboardInterrupt in this process (Ctrl-C, or the CLI's SIGTERM handler) drops
+    the queued cells and ends the running ones: the pool's own exit used to wait for every
+    queued cell. Here the interrupt comes from ``on_done`` after the first (failed) cell."""
+    import time
+
+    def interrupt(result):
+        raise KeyboardInterrupt
+
+    jobs = [(str(tmp_path), i) for i in range(8)]
+    jobs[0] = (str(tmp_path), "bad")  # fails at once: on_done interrupts the sweep
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_cells(_fail_fast_or_sleep, jobs, workers=2, progress=False, on_done=interrupt)
+    elapsed = time.monotonic() - t0
+    started = sorted(p.name for p in tmp_path.glob("started-*"))
+    assert not list(tmp_path.glob("finished-*")), "a running cell was left to finish"
+    assert len(started) <= 2, started  # the queued cells never started
+    assert elapsed < 25, elapsed  # far below one cell's 30 s
+
+
+def _fail_fast_or_sleep(folder, i):
+    if i == "bad":
+        raise ValueError("fails at once")
+    return _mark_and_sleep(folder, i)
+
+
 def test_run_cells_rejects_an_unknown_backend():
     with pytest.raises(ValueError, match="backend must be one of process, ray"):
         run_cells(_square_or_fail, [(1,)], backend="dask")

@@ -140,10 +140,80 @@ def test_a_resumable_job_works_in_place_and_keeps_its_checkpoint_when_interrupte
     with pytest.raises(ConfigError, match="--overwrite to replace it or --resume"):
         with claimed_run_dir(str(out), "x", resume=False, keep=ckpt):
             pass
-    with pytest.raises(RuntimeError):  # --overwrite of a resumable job, failing early
-        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep=ckpt):
+    before = _tree_bytes(out)
+    with pytest.raises(RuntimeError):  # --overwrite of a resumable job, failing early:
+        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep=ckpt) as work:
+            assert _listing(work) == []  # it starts from an empty directory
+            (work / "config.yaml").write_text("name: y\n")
             raise RuntimeError("no checkpoint yet")
-    assert not out.exists()
+    assert _tree_bytes(out) == before  # the earlier run is back, byte for byte
+    assert _listing(tmp_path) == ["m"]  # and nothing beside it
+    with pytest.raises(KeyboardInterrupt):  # once the new run has a checkpoint, it stands
+        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep=ckpt) as work:
+            (work / "config.yaml").write_text("name: y\n")
+            (work / "checkpoints").mkdir()
+            (work / ckpt).write_text("frames 512")
+            raise KeyboardInterrupt
+    assert _listing(out) == ["checkpoints", "config.yaml"]
+    assert (out / ckpt).read_text() == "frames 512"
+    assert _listing(tmp_path) == ["m"]
+    with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep=ckpt) as work:
+        (work / "card.yaml").write_text("new")  # a successful overwrite: only the new run
+    assert _listing(out) == ["card.yaml"] and _listing(tmp_path) == ["m"]
+
+
+def _tree_bytes(root: Path) -> dict:
+    return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None
+            for p in sorted(root.rglob("*"))}
+
+
+def test_a_refused_run_leaves_no_directory_it_made(tmp_path):
+    out = tmp_path / "a" / "b" / "run"
+    with pytest.raises(ConfigError):
+        with claimed_run_dir(str(out), "x"):
+            raise ConfigError(["demos.source: refused inside the claim"], "c.yaml")
+    assert _listing(tmp_path) == []
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "keep.txt").write_text("mine")
+    with pytest.raises(RuntimeError):
+        with claimed_run_dir(str(out), "x", resume=False):
+            raise RuntimeError("failed")
+    assert _listing(tmp_path / "a") == ["keep.txt"]  # what was there before stays
+    with claimed_run_dir(str(out), "x") as work:
+        (work / "config.yaml").write_text("ok")
+    assert _listing(out) == ["config.yaml"]
+
+
+def test_train_expert_overwrite_refused_by_its_config_keeps_the_earlier_run(tmp_path, capsys,
+                                                                            monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    earlier = tmp_path / "m"
+    earlier.mkdir()
+    (earlier / "config.yaml").write_text("name: earlier\n")
+    (earlier / "metrics.json").write_text("{}")
+    config = str(Path(__file__).resolve().parents[1] / "configs" / "expert_grid_critic.yaml")
+    argv = ["train-expert", "--config", config, "--out", "m", "--overwrite", "--quiet",
+            "env.reward_on=believed"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "env.reward_on: a deep grid expert" in err[0], err
+    assert _listing(earlier) == ["config.yaml", "metrics.json"]
+    assert (earlier / "config.yaml").read_text() == "name: earlier\n"
+    assert _listing(tmp_path) == ["m"]
+
+
+def test_ablate_overwrite_with_failed_cells_keeps_the_earlier_run(tmp_path, capsys):
+    out = tmp_path / "ab"
+    cell = ["ablate.feature_sets=[paper_grid]", "ablate.seeds=1", "ablate.methods=[samm]",
+            "irl.iterations=2", "--quiet", "--workers", "1", "--out", str(out)]
+    assert main(["ablate", "ablate.adversaries=[uniform]", *cell]) == 0
+    before = _tree_bytes(out)
+    capsys.readouterr()
+    # the learned adversary needs reward_on true_state: its cell fails
+    assert main(["ablate", "ablate.adversaries=[learned]", "--overwrite", *cell]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "the earlier run in" in err[-1] and "is kept" in err[-1], err
+    assert _tree_bytes(out) == before and _listing(tmp_path) == ["ab"]
 
 
 def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path):

@@ -72,6 +72,7 @@ __all__ = [
     "LoadedExpert",
     "ModelDirError",
     "attack_kinds",
+    "check_expert_config",
     "deep_adversary",
     "load_deep_expert",
     "train_deep_expert",
@@ -356,28 +357,11 @@ def _evaluate(cfg, problem, q_network, seed: int, kernel=None) -> dict:
     return out
 
 
-def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
-                      resume: bool = False, progress: bool = True,
-                      command: str | None = None) -> DeepExpert:
-    """Train, evaluate and record a DQN expert against ``adversary.kind`` (module docs).
-
-    Args:
-        cfg: the config (e.g. ``configs/expert_grid_critic.yaml``).
-        out_dir: the model directory (created).
-        resume: continue from ``out_dir/checkpoints`` (same result as an uninterrupted run).
-            Refused (:func:`_check_resume`, nothing written) when ``cfg`` differs from
-            ``out_dir/config.yaml`` in what training depends on, or the checkpoint cannot
-            be resumed from; ``config.yaml`` is rewritten once training is done.
-        progress: show progress bars.
-        command: the command line recorded in ``card.yaml`` (default: this process's).
-
-    Raises:
-        ConfigError: a refused config, or a refused resume (module docs).
-    """
-    from ..rl.deep import train_dqn
-    from ..rl.deep.checkpoint import CHECKPOINT_NAME, CheckpointError
-
-    torch.set_num_threads(1)
+def check_expert_config(cfg: ExperimentConfig):
+    """Refuse a ``train-expert`` config that cannot train here (one line each, before
+    anything is written: the CLI calls it before it claims the model directory); returns
+    its :class:`~neural_samm.rl.deep.DQNConfig`. The checks that need the built problem
+    (``dqn.num_envs``, the network and buffer sizes) come once it is built."""
     require_own_expert(cfg, "train-expert")
     kind = cfg.adversary.kind
     _attacking_kind(cfg, kind)  # refuses a kind that cannot attack a learner here
@@ -402,11 +386,38 @@ def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
                            f"adversary.kind {kind} re-learns its adversary at the checkpoint "
                            f"boundaries (ATLA's alternation), so it needs some below dqn.frames "
                            f"({dqn_cfg.total_frames}); e.g. the grid preset's 5120"], cfg.name)
-    device = run_device(cfg)  # the networks and replay buffer; the envs step on the CPU
-    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg, device="cpu")
-    if problem is not None and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
+    if cfg.env.kind != "cartpole" and dqn_cfg.frames_per_batch % cfg.dqn.num_envs:
         raise ConfigError([f"dqn.num_envs: {cfg.dqn.num_envs} must divide the preset's "
                            f"frames_per_batch ({dqn_cfg.frames_per_batch})"], cfg.name)
+    return dqn_cfg
+
+
+def train_deep_expert(cfg: ExperimentConfig, out_dir: str | os.PathLike, *,
+                      resume: bool = False, progress: bool = True,
+                      command: str | None = None) -> DeepExpert:
+    """Train, evaluate and record a DQN expert against ``adversary.kind`` (module docs).
+
+    Args:
+        cfg: the config (e.g. ``configs/expert_grid_critic.yaml``).
+        out_dir: the model directory (created).
+        resume: continue from ``out_dir/checkpoints`` (same result as an uninterrupted run).
+            Refused (:func:`_check_resume`, nothing written) when ``cfg`` differs from
+            ``out_dir/config.yaml`` in what training depends on, or the checkpoint cannot
+            be resumed from; ``config.yaml`` is rewritten once training is done.
+        progress: show progress bars.
+        command: the command line recorded in ``card.yaml`` (default: this process's).
+
+    Raises:
+        ConfigError: a refused config, or a refused resume (module docs).
+    """
+    from ..rl.deep import train_dqn
+    from ..rl.deep.checkpoint import CHECKPOINT_NAME, CheckpointError
+
+    torch.set_num_threads(1)
+    dqn_cfg = check_expert_config(cfg)
+    kind = cfg.adversary.kind
+    device = run_device(cfg)  # the networks and replay buffer; the envs step on the CPU
+    problem = None if cfg.env.kind == "cartpole" else build_problem(cfg, device="cpu")
     _check_sizes(cfg, problem, dqn_cfg)
     out = Path(out_dir)
     resuming = resume and (out / "checkpoints" / CHECKPOINT_NAME).exists()

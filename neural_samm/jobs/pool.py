@@ -50,6 +50,21 @@ def _guarded(fn: Callable, args: tuple) -> CellResult:
         return CellResult(args, error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
 
 
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Stop a sweep now: drop the queued cells and end the workers' running ones. The
+    executor's own exit waits for every queued cell (its workers catch a KeyboardInterrupt
+    as a cell's error and go on to the next), which made a Ctrl-C wait for the whole sweep;
+    the workers are found through the executor's ``_processes`` table, the one handle it
+    keeps on them (its public API can only wait for them)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:  # SIGKILL: a forked worker inherits the CLI's SIGTERM handler
+        if proc.is_alive():
+            proc.kill()
+    for proc in processes:
+        proc.join(timeout=5)
+
+
 def _ray():
     try:
         import ray
@@ -118,7 +133,8 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
             for i, args in enumerate(jobs):
                 done(i, _guarded(fn, args))
         else:
-            with ProcessPoolExecutor(workers, mp_context=mp_context()) as pool:
+            pool = ProcessPoolExecutor(workers, mp_context=mp_context())
+            try:
                 futures = {pool.submit(_guarded, fn, args): i for i, args in enumerate(jobs)}
                 for fut in as_completed(futures):
                     i = futures[fut]
@@ -126,6 +142,10 @@ def run_cells(fn: Callable, jobs: Sequence[tuple], *, workers: int | None = None
                         done(i, fut.result())
                     except Exception as exc:  # the worker died (memory, a signal)
                         done(i, CellResult(jobs[i], error=f"{type(exc).__name__}: {exc}"))
+            except BaseException:  # interrupted (Ctrl-C, SIGTERM) or on_done raised
+                _stop(pool)
+                raise
+            pool.shutdown(wait=True)
     finally:
         bar.close()
     return results  # type: ignore[return-value]
