@@ -3,6 +3,7 @@ naming what is wrong, or accepted where the input is meaningful (float32 tables)
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -96,6 +97,22 @@ def test_sizes_beyond_the_documented_limits_are_refused(override, key):
     with pytest.raises(ConfigError, match=rf"{key}: \d+ is out of range; must be an integer "
                                           r"in \[\d+, \d+\]"):
         parse_config({}, [override] if "demos" not in key else [override, "demos.max_steps=5"])
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["env.rows=2000", "env.cols=2000", "env.goal=[1999, 1999]", "env.perturb_radius=1999"],
+     "env.perturb_radius: 1999 gives B(s) up to 7997 states on 4,000,000 states"),
+    (["env.rows=300", "env.cols=300", "env.goal=[299, 299]", "features.kind=one_hot",
+      "features.true_kind=paper_grid"],
+     "features.kind: one_hot features of the 90,000 states hold 8,100,000,000 numbers"),
+])
+def test_tables_beyond_the_limit_are_refused_before_they_are_built(overrides, message):
+    """Keys each inside its own limits whose tables together are not (they allocated 8 GB
+    to 260 TB before a word): refused when the problem is built, before any table."""
+    from neural_samm.jobs import build_problem
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        build_problem(parse_config({}, overrides))
 
 
 def test_a_model_whose_demonstrations_leave_the_world_is_refused(tmp_path):

@@ -580,3 +580,27 @@ def test_a_radius_beyond_the_grid_gives_the_same_perturbation_sets_and_allocates
 
     assert built(3) == brute(4, 6, 3)
     assert built(10**12) == brute(4, 6, 5) == brute(4, 6, 9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_repeats_and_membership_agree_with_the_pairwise_comparison(seed):
+    """The O(S J) duplicate marks of B(s) (``grid._repeats``) and kernel-in-B(s) test
+    (``PerturbationKernel.supported_on``) equal the S x J x J comparisons they replace."""
+    from neural_samm.samdp.grid import _repeats
+
+    g = torch.Generator().manual_seed(seed)
+    for S, J, hi in ((40, 5, 3), (200, 13, 10), (30, 1, 4), (100, 21, 60)):
+        ps = torch.randint(0, hi, (S, J), generator=g)
+        earlier = torch.ones(J, J, dtype=torch.bool).tril(-1)
+        pairwise = ((ps.unsqueeze(2) == ps.unsqueeze(1)) & earlier).any(2)
+        assert torch.equal(_repeats(ps), pairwise)
+        mask = torch.rand(S, J, generator=g) > 0.3
+        index = torch.randint(0, hi, (S, 4), generator=g)
+        weight = torch.rand(S, 4, generator=g, dtype=torch.float64)
+        weight[torch.rand(S, 4, generator=g) < 0.4] = 0.0
+        weight[:, 0] += 1e-3
+        kernel = PerturbationKernel(index, weight / weight.sum(1, keepdim=True))
+        inside = ((index.unsqueeze(2) == ps.unsqueeze(1)) & mask.unsqueeze(1)).any(2)
+        outside = (kernel.weight * ~inside).sum(1) <= 1e-9
+        assert torch.equal(kernel.supported_on(ps, mask), outside)
+

@@ -38,7 +38,8 @@ from ..samdp import GridWorld, ObjectWorld, TabularSAMDP
 from ..samdp.families import GridFamily, LayoutSplit, ObjectWorldFamily
 from ..samdp.threads import single_threaded
 
-__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "check_learned_sizes", "family_of",
+__all__ = ["EXPLORATION_STEPS", "Problem", "build_problem", "check_learned_sizes",
+           "check_table_sizes", "family_of",
            "grid_from_config", "layout_grid", "layout_split", "learner_features",
            "require_own_expert", "run_device", "single_threaded", "true_reward_of"]
 
@@ -194,6 +195,34 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
     return encoder
 
 
+def check_table_sizes(cfg: ExperimentConfig, grid: GridWorld) -> None:
+    """Refuse a grid whose perturbation sets or handcrafted feature tables (the learner's
+    and the true reward's) would hold more than :data:`MAX_TABLE_ENTRIES` numbers, before
+    any of them is allocated (a :class:`ConfigError` naming the key). B(s) holds s and its
+    shifts by 1..r cells in the four directions (a shift past the border adds nothing)."""
+    states = grid.num_states
+    radius = min(grid.perturb_radius, max(grid.rows, grid.cols) - 1)
+    members = 1 + 4 * radius
+    problems = []
+    if states * members > MAX_TABLE_ENTRIES:
+        problems.append(f"env.perturb_radius: {grid.perturb_radius} gives B(s) up to {members} "
+                        f"states on {states:,} states ({states * members:,} entries); at "
+                        f"most {MAX_TABLE_ENTRIES:,} (a smaller radius or grid)")
+    kinds = [("features.true_kind", cfg.features.resolved_true_kind(cfg.env))]
+    if not cfg.features.learned:
+        kinds.insert(0, ("features.kind", cfg.features.kind))
+    for key, kind in kinds:
+        if isinstance(grid, ObjectWorld) and key == "features.true_kind":
+            continue  # an object world's true reward is its object rule
+        dim = make_features(kind, grid).dim
+        if states * dim > MAX_TABLE_ENTRIES:
+            problems.append(f"{key}: {kind} features of the {states:,} states hold "
+                            f"{states * dim:,} numbers; at most {MAX_TABLE_ENTRIES:,} (fewer "
+                            "features or a smaller grid)")
+    if problems:
+        raise ConfigError(problems, cfg.name)
+
+
 def check_learned_sizes(cfg: ExperimentConfig, grid: GridWorld) -> None:
     """Refuse learned features whose tables or encoder would not fit on ``grid``, before any
     of them is allocated (:class:`ConfigError` naming the key; limits in
@@ -287,6 +316,7 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
     grid = layout_grid(cfg, layout)
     if cfg.env.is_family and layout is None:
         layout = cfg.layouts.run_index()
+    check_table_sizes(cfg, grid)
     if cfg.features.learned:
         check_learned_sizes(cfg, grid)
     samdp = grid.build()

@@ -234,10 +234,7 @@ class GridWorld:
         for k in range(1, min(self.perturb_radius, max(self.rows, self.cols) - 1) + 1):
             cands += [self._shift(rc, k * dr, k * dc) for dr, dc in MOVES]
         ps = torch.stack(cands, 1)  # [S, J]
-        J = ps.shape[1]
-        earlier = torch.ones(J, J, dtype=torch.bool, device=rc.device).tril(-1)
-        dup = ((ps.unsqueeze(2) == ps.unsqueeze(1)) & earlier).any(2)
-        pm = ~dup
+        pm = ~_repeats(ps)
         if not self.perturb_goal:
             pm[self.goal_state, 1:] = False
         ps = torch.where(pm, ps, s.unsqueeze(1))
@@ -304,3 +301,13 @@ def random_grid(rows: int, cols: int, n_danger: int, seed: int | None = None, *,
     spec.update(overrides)
     return GridWorld(**spec)
 
+
+def _repeats(ps: Tensor) -> Tensor:
+    """``[S, J]`` bool: whether ``ps[s, j]`` equals an entry of its row before column j. By a
+    stable sort of each row (O(S J) memory; comparing every pair of columns took S J^2
+    booleans, 8 GB on a 150 x 150 grid at radius 149): within a run of equal values the
+    stable order keeps the earliest column first, and every later one repeats it."""
+    values, order = torch.sort(ps, dim=1, stable=True)
+    later = torch.zeros_like(ps, dtype=torch.bool)
+    later[:, 1:] = values[:, 1:] == values[:, :-1]
+    return torch.zeros_like(later).scatter_(1, order, later)

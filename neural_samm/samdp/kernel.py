@@ -152,9 +152,14 @@ class PerturbationKernel:
         return (w * gathered).sum(1)
 
     def supported_on(self, perturb_set: Tensor, perturb_mask: Tensor) -> Tensor:
-        """``[S]`` bool: whether each row puts all its mass inside B(s)."""
-        inside = (self.index.unsqueeze(2) == perturb_set.unsqueeze(1)) & perturb_mask.unsqueeze(1)
-        in_set = inside.any(2)  # [S, J]
+        """``[S]`` bool: whether each row puts all its mass inside B(s). Membership by a
+        binary search in each row's sorted members (O(S J) memory; comparing every pair of
+        entries took S J J' booleans, 8 GB on a 150 x 150 grid at radius 149)."""
+        members = torch.where(perturb_mask, perturb_set, -1)  # padding matches no state
+        members = members.sort(dim=1).values
+        index = self.index.to(members.dtype)
+        at = torch.searchsorted(members, index).clamp_max(members.shape[1] - 1)
+        in_set = members.gather(1, at) == index  # [S, J]
         outside_mass = (self.weight * (~in_set)).sum(1)
         return outside_mass <= _ATOL
 
