@@ -22,6 +22,9 @@ for a refused config or command line, 1 for a failed job, 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
+import os
 import signal
 import sys
 import threading
@@ -205,6 +208,9 @@ def _experts(args) -> int:
 def _evaluate(args) -> int:
     from .jobs.evaluate import evaluate_model, format_evaluation
 
+    if args.model is None:
+        raise ConfigError(["--model: required: the train-expert model directory to "
+                           "evaluate"], "command line")
     if args.config is not None:
         raise ConfigError(["--config: evaluate reads the model directory's own config; "
                            "leave --config out"], "command line")
@@ -287,7 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--resume", action="store_true",
                            help="continue from the run directory's last checkpoint")
         if name == "evaluate":
-            p.add_argument("--model", required=True, help="a train-expert model directory")
+            # checked in _evaluate, not by argparse: an unknown option is named first
+            p.add_argument("--model", default=None,
+                           help="a train-expert model directory (required)")
             p.add_argument("--episodes", type=_bounded(MAX_EVAL_EPISODES), default=20,
                            help="greedy episodes per attack and eps (default 20, at most "
                                 f"{MAX_EVAL_EPISODES:,})")
@@ -373,13 +381,37 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM cleans up as Ctrl-C does (rundir, checkpoints); restored on return
     previous = signal.signal(signal.SIGTERM, _terminated) if on_main else None
     try:
-        with warnings.catch_warnings():  # the caller's warning display is restored after
-            if not args.debug:
+        with warnings.catch_warnings(), _torchrl_quiet(not args.debug):
+            if not args.debug:  # the caller's warning display is restored after
                 warnings.showwarning = _one_line_warning
             return _dispatch(args)
     finally:
         if on_main and previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def _torchrl_quiet(quiet: bool):
+    """TorchRL's INFO lines (``Initialized LazyTensorStorage ...``, in colour) go to stdout
+    among a job's own output: for the job (and its forked workers) its logger is at WARNING,
+    by ``RL_LOGGING_LEVEL`` (read when torchrl is imported: the jobs import it lazily) and
+    on the logger itself if it is imported already; both restored after. A level the user
+    set in ``RL_LOGGING_LEVEL`` is kept, and ``--debug`` keeps them all."""
+    if not quiet or "RL_LOGGING_LEVEL" in os.environ:
+        yield
+        return
+    logger = logging.getLogger("torchrl")
+    imported = "torchrl" in sys.modules
+    level = logger.level if imported else logging.INFO  # what torchrl's import sets
+    os.environ["RL_LOGGING_LEVEL"] = "WARNING"
+    if imported:
+        logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        os.environ.pop("RL_LOGGING_LEVEL", None)
+        if "torchrl" in sys.modules:
+            logger.setLevel(level)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:

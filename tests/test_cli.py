@@ -202,15 +202,16 @@ def test_train_expert_overwrite_refused_by_its_config_keeps_the_earlier_run(tmp_
     assert _listing(tmp_path) == ["m"]
 
 
-def test_ablate_overwrite_with_failed_cells_keeps_the_earlier_run(tmp_path, capsys):
+def test_ablate_overwrite_with_failed_cells_keeps_the_earlier_run(tmp_path, capsys,
+                                                                  monkeypatch):
     out = tmp_path / "ab"
     cell = ["ablate.feature_sets=[paper_grid]", "ablate.seeds=1", "ablate.methods=[samm]",
             "irl.iterations=2", "--quiet", "--workers", "1", "--out", str(out)]
     assert main(["ablate", "ablate.adversaries=[uniform]", *cell]) == 0
     before = _tree_bytes(out)
     capsys.readouterr()
-    # the learned adversary needs reward_on true_state: its cell fails
-    assert main(["ablate", "ablate.adversaries=[learned]", "--overwrite", *cell]) == 1
+    _critic_cells_fail(monkeypatch)
+    assert main(["ablate", "ablate.adversaries=[critic]", "--overwrite", *cell]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert "the earlier run in" in err[-1] and "is kept" in err[-1], err
     assert _tree_bytes(out) == before and _listing(tmp_path) == ["ab"]
@@ -330,31 +331,61 @@ def test_out_under_a_file_says_the_parent_is_a_file(tmp_path, monkeypatch, capsy
 
 
 # errors of the command line ------------------------------------------------------------------
-def test_a_failed_reproduce_cell_is_reported_with_its_whole_reason(tmp_path, capsys):
+def _critic_cells_fail(monkeypatch):
+    """Make every cell of the critic adversary fail (its expert raises), in this process
+    (the tests run sweeps with --workers 1); the other kinds run as usual."""
+    import neural_samm.jobs.ablate as ablate_job
+    import neural_samm.jobs.reproduce as reproduce_job
+
+    real = reproduce_job.train_expert
+
+    def train_expert(problem, adversary, **kw):
+        if adversary == "critic":
+            raise ValueError("the critic expert failed on purpose: a reason of one line")
+        return real(problem, adversary, **kw)
+
+    monkeypatch.setattr(reproduce_job, "train_expert", train_expert)
+    monkeypatch.setattr(ablate_job, "train_expert", train_expert)
+
+
+def test_a_failed_reproduce_cell_is_reported_with_its_whole_reason(tmp_path, capsys,
+                                                                   monkeypatch):
     """The reason used to follow a newline and the CLI kept only the first line."""
+    _critic_cells_fail(monkeypatch)
     out = tmp_path / "out"
     assert main(["reproduce", "--quiet", "--workers", "1", *G3, "irl.iterations=2",
-                 "reproduce.adversaries=[learned]", "reproduce.methods=[samm]",
+                 "reproduce.adversaries=[critic]", "reproduce.methods=[samm]",
                  "reproduce.seeds=1", "--out", str(out)]) == 1
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "->" not in ln]
     assert len(err) == 1, err
-    assert "1 of 1 reproduction cells failed; the first (learned, seed 0): ValueError: " \
-           "the learned adversary" in err[0] and "reward_on='true_state'" in err[0], err
+    assert "1 of 1 reproduction cells failed; the first (critic, seed 0): ValueError: " \
+           "the critic expert failed on purpose: a reason of one line" in err[0], err
     assert "Traceback" not in err[0] and _listing(tmp_path) == []
 
 
-def test_a_failed_ablate_cell_is_reported_on_stderr(tmp_path, capsys):
+def test_a_failed_ablate_cell_is_reported_on_stderr(tmp_path, capsys, monkeypatch):
     """ablate exited 1 with an empty stderr: the reason was only in the stdout report."""
+    _critic_cells_fail(monkeypatch)
     out = tmp_path / "out"
     assert main(["ablate", "--quiet", "--workers", "1", *G3, "irl.iterations=2",
-                 "ablate.feature_sets=[paper_grid]", "ablate.adversaries=[learned]",
+                 "ablate.feature_sets=[paper_grid]", "ablate.adversaries=[critic]",
                  "ablate.methods=[samm]", "ablate.seeds=1", "--out", str(out)]) == 1
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "->" not in ln]
     assert len(err) == 1, err
     assert err[0].startswith("neural-samm ablate: 1 cell(s) failed; the first (paper_grid / "
-                             "learned / seed 0): ValueError: the learned adversary"), err
-    assert "reward_on='true_state'" in err[0] and str(out / "failures.json") in err[0]
+                             "critic / seed 0): ValueError: the critic expert failed"), err
+    assert str(out / "failures.json") in err[0]
     assert (out / "failures.json").is_file()  # the other cells' run is kept
+
+
+def test_an_adversary_the_reward_setting_cannot_pay_is_refused_naming_it(tmp_path, capsys):
+    """The learned adversary is paid the true state's reward: with env.reward_on believed
+    irl failed with a ValueError (exit 1) and sweeps failed that cell after the others."""
+    for argv in (["irl", "adversary.kind=learned"],
+                 ["reproduce", "reproduce.adversaries=[uniform, learned]"],
+                 ["ablate", "ablate.adversaries=[learned]"]):
+        _refused([*argv, "--quiet", "--out", str(tmp_path / "out")],
+                 "env.reward_on: 'believed', but the learned adversary", capsys, tmp_path)
 
 
 @pytest.mark.parametrize("job", ["irl", "reproduce", "ablate"])

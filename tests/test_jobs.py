@@ -17,8 +17,9 @@ from neural_samm.jobs.reproduce import reproduce
 
 def test_config_kinds_match_the_registries():
     # the kinds a config accepts are exactly the registry's (the config reads the registry)
-    for kind in adversaries.ADVERSARIES.names():
-        assert parse_config({}, [f"adversary.kind={kind}"]).adversary.kind == kind
+    for kind in adversaries.ADVERSARIES.names():  # (learned needs the true state's reward)
+        assert parse_config({}, [f"adversary.kind={kind}", "env.reward_on=true_state"]
+                            ).adversary.kind == kind
     assert adversaries.ADVERSARIES.names() == ("none", "uniform", "rs", "critic", "optimal",
                                                "learned")
     with pytest.raises(config.ConfigError, match="is not one of none, uniform, rs, critic, "

@@ -92,10 +92,13 @@ def test_the_learned_kind_from_a_config():
         kind.attack(m, policy=pi, reward=r, reward_on="believed")
     with pytest.raises(ValueError, match="needs the agent's policy"):
         kind.attack(m, reward=r)
-    cfg = parse_config({}, ["adversary.kind=learned", "adversary.frames=4096"])
+    true_state = "env.reward_on=true_state"  # what the kind is paid (refused otherwise)
+    cfg = parse_config({}, ["adversary.kind=learned", "adversary.frames=4096", true_state])
     assert cfg.adversary.options()["frames"] == 4096
     with pytest.raises(ConfigError, match=r"adversary\.frames"):
-        parse_config({}, ["adversary.kind=learned", "adversary.frames=10"])
+        parse_config({}, ["adversary.kind=learned", "adversary.frames=10", true_state])
+    with pytest.raises(ConfigError, match=r"env\.reward_on: 'believed', but the learned"):
+        parse_config({}, ["adversary.kind=learned"])
 
 
 def test_the_learned_kind_keeps_its_best_snapshot_of_a_tenth_of_the_batches():
