@@ -84,7 +84,7 @@ def main() -> None:
                       "envs": args.envs, "frames": int(model.num_timesteps),
                       "greedy_return": float(np.mean(returns)) if returns else None,
                       "train_last10": float(np.mean(train[-10:])) if train else None,
-                      "wall_seconds": round(wall, 1), "wall_s": wall, "cpu_s": cpu}))
+                      "wall_s": wall, "cpu_s": cpu}))
 
 
 if __name__ == "__main__":

@@ -63,7 +63,7 @@ def make_inner_solver(samdp: TabularSAMDP, inner: str, *, solver: str = "exact",
             ignored) or ``clean`` (the clean MDP, Algorithm 1).
         solver: ``exact`` (:mod:`neural_samm.rl`'s exact solvers) or the paper-faithful
             ``sarsa`` (Eq. 65) / ``modified_sarsa`` (Eq. 66) with Table 3's defaults.
-        reward_on: ``believed`` or ``true``.
+        reward_on: ``believed`` or ``true_state``.
         restarts, steps: of the exact policy-gradient solvers.
         seed: seeds restarts / SARSA's exploration (the same starts at every call).
         generator: draw them from this generator instead (new draws at every call;

@@ -207,8 +207,9 @@ def best_response(samdp: TabularSAMDP, reward: Tensor, adversary_kernel=None, *,
         steps: accepted ascent steps per start.
         tol: relative gain under which a step counts as stalled.
         seed: seed of the random starts.
-        init: optional ``[S, A]`` policy to warm-start from (replaces the random starts'
-            first slot; used across IRL iterations).
+        init: optional ``[S, A]`` policy to warm-start from (it replaces the last start of
+            :func:`initial_logits`: with ``restarts=2``, the IRL default, the near-uniform
+            one; used across IRL iterations).
         generator: draw the random starts from this generator instead of ``seed``
             (:mod:`neural_samm.rng`).
         method: ``ascent`` (the softmax ascent above), ``frank_wolfe``
