@@ -114,8 +114,18 @@ def test_a_model_directory_must_match_the_world(tiny, change, match):
         raw[key] = {**raw[key], **value} if isinstance(value, dict) and key != "adversary" \
             else value
     other = parse_config(raw)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ConfigError, match=match):  # a refused config (exit 2), not a failure
         expert_from_model(other, build_problem(other), out)
+
+
+def test_irl_from_a_model_of_another_world_is_refused_in_one_line(tmp_path, capsys):
+    config = str(Path(__file__).resolve().parents[1] / "configs" / "irl_grid_critic_dqn.yaml")
+    assert main(["irl", "--config", config, "--out", str(tmp_path / "r"), "--quiet",
+                 "env.slip=0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "was trained on another world: env.slip is 0.0 there, 0.1 here" \
+        in err[0], err
+    assert not any(tmp_path.iterdir())
 
 
 def test_other_jobs_refuse_a_model_directory(tmp_path, capsys):

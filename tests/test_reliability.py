@@ -115,6 +115,16 @@ def test_tables_beyond_the_limit_are_refused_before_they_are_built(overrides, me
         build_problem(parse_config({}, overrides))
 
 
+def test_true_weights_that_overflow_the_reward_are_refused_naming_the_key():
+    """Each weight is a finite float, but phi w overflows: it was "reward has non-finite
+    entries" from an operator, exit 1, without the key."""
+    from neural_samm.jobs import build_problem
+
+    with pytest.raises(ConfigError, match=r"true_weights: \[1e\+308, 1e\+308, 0\.0, 0\.0, 0\.0\] "
+                                          "give a true reward that is not finite"):
+        build_problem(parse_config({}, ["true_weights=[1e308, 1e308, 0, 0, 0]"]))
+
+
 def test_a_model_whose_demonstrations_leave_the_world_is_refused(tmp_path):
     import dataclasses
     import shutil

@@ -328,6 +328,10 @@ def build_problem(cfg: ExperimentConfig, *, seed: int | None = None,
         true_phi, w = true_reward_of(cfg, grid)
         obs = grid.observe(torch.arange(samdp.num_states), feature_map.obs_mode)
         reward = true_phi @ w
+    if not bool(torch.isfinite(reward).all()):
+        raise ConfigError([f"true_weights: {list(cfg.true_weights)} give a true reward that is "
+                           "not finite in some state (its features times the weights overflow "
+                           "float64); give smaller weights"], cfg.name)
     if bool((reward == reward[0]).all()):
         warnings.warn(f"the true reward is {float(reward[0]):g} in every state (true_weights "
                       f"{list(cfg.true_weights)}): every policy is optimal, and SCC and PCC "

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ..config import DemosConfig, ExperimentConfig, IRLConfig
+from ..config import ConfigError, DemosConfig, ExperimentConfig, IRLConfig
 from ..data import empirical_feature_expectations, sample_demonstrations
 from ..eval import perturbation_radius, reward_correlation
 from ..eval.evd import expected_value_difference
@@ -254,42 +254,47 @@ def expert_from_model(cfg: ExperimentConfig, problem: Problem, model_dir
     (``demos.pt``: true and shown states) on the learner's features.
 
     Raises:
-        ValueError: the model is not a grid model, or its world (the whole ``env`` section,
-            the true reward) or its adversary differs from ``cfg``'s.
+        ConfigError: the model is not a grid model, or its world (the whole ``env`` section,
+            the true reward) or its adversary differs from ``cfg``'s (one line naming
+            ``demos.source``; a ``ValueError``, as before).
     """
     from ..config import config_to_dict, parse_config
     from .deep_expert import load_deep_expert
 
     loaded = load_deep_expert(model_dir)
     where = f"demos.source {str(model_dir)!r}"
+
+    def refuse(why: str) -> ConfigError:  # a model that does not fit this config: exit 2
+        return ConfigError([f"{where}{why}"], cfg.name)
+
     if loaded.policy is None:
-        raise ValueError(f"{where}: not a grid model (no policy.pt); tabular IRL needs a "
-                         "grid expert")
+        raise refuse(": not a grid model (no policy.pt); tabular IRL needs a grid expert")
     # through the schema, so a card written with an older spelling compares as it reads now
     their_cfg = parse_config(loaded.card["config"])
     theirs, ours = config_to_dict(their_cfg), config_to_dict(cfg)
     for key in sorted(set(theirs["env"]) | set(ours["env"])):
         if theirs["env"].get(key) != ours["env"].get(key):
-            raise ValueError(f"{where} was trained on another world: env.{key} is "
-                             f"{theirs['env'].get(key)!r} there, {ours['env'].get(key)!r} here")
+            raise refuse(f" was trained on another world: env.{key} is "
+                         f"{theirs['env'].get(key)!r} there, {ours['env'].get(key)!r} here")
     for key in ("true_weights",):
         if theirs[key] != ours[key]:
-            raise ValueError(f"{where} was trained on another reward: {key} is "
-                             f"{theirs[key]!r} there, {ours[key]!r} here")
+            raise refuse(f" was trained on another reward: {key} is {theirs[key]!r} there, "
+                         f"{ours[key]!r} here")
     their_truth = their_cfg.features.resolved_true_kind(their_cfg.env)
     if their_truth != cfg.features.resolved_true_kind(cfg.env):
-        raise ValueError(f"{where} was trained on another reward: its true reward is on "
-                         f"{their_truth!r} features")
-    if theirs["adversary"]["kind"] != cfg.adversary.kind:
-        raise ValueError(f"{where} was trained against the {theirs['adversary']['kind']!r} "
-                         f"adversary; set adversary.kind: {theirs['adversary']['kind']}")
+        raise refuse(f" was trained on another reward: its true reward is on {their_truth!r} "
+                     "features")
+    their_kind = theirs["adversary"]["kind"]
+    if their_kind != cfg.adversary.kind:
+        raise refuse(f" was trained against the {their_kind!r} adversary; set "
+                     f"adversary.kind: {their_kind}")
     if abs(loaded.demos.gamma - problem.samdp.gamma) > 1e-12:
-        raise ValueError(f"{where}: its demonstrations are discounted with gamma "
-                         f"{loaded.demos.gamma}, the world with {problem.samdp.gamma}")
-    if loaded.card.get("metrics", {}).get("adversary") != theirs["adversary"]["kind"]:
-        raise ValueError(f"{where}: card.yaml's metrics.adversary "
-                         f"{loaded.card.get('metrics', {}).get('adversary')!r} differs from its "
-                         f"config's adversary.kind {theirs['adversary']['kind']!r}")
+        raise refuse(f": its demonstrations are discounted with gamma {loaded.demos.gamma}, "
+                     f"the world with {problem.samdp.gamma}")
+    recorded = loaded.card.get("metrics", {}).get("adversary")
+    if recorded != their_kind:
+        raise refuse(f": card.yaml's metrics.adversary {recorded!r} differs from its config's "
+                     f"adversary.kind {their_kind!r}")
     _check_demos_in_world(problem.samdp.to("cpu"), loaded.demos, where)  # the files' device
     samdp, reward, reward_on = problem.samdp, problem.true_reward, problem.reward_on
     dev = problem.device  # the model's tables join the problem's (neural_samm.devices)
