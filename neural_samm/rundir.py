@@ -105,6 +105,9 @@ def _refuse(target: Path, why: str) -> ConfigError:
 def _check_place(target: Path, reads: Sequence[str | os.PathLike],
                  config: str | os.PathLike | None) -> None:
     """Refuse an ``--out`` that is not a directory of its own (module docs)."""
+    if target.is_symlink() and not target.exists():  # the commit would replace the link
+        raise _refuse(target, f"is a symbolic link to {os.readlink(target)}, which does not "
+                              "exist; give a directory (or create the link's target)")
     if target.exists() and not target.is_dir():
         raise _refuse(target, "is a file, not a directory")
     above = next((p for p in target.parents if p.exists()), None)

@@ -167,6 +167,16 @@ def _tree_bytes(root: Path) -> dict:
             for p in sorted(root.rglob("*"))}
 
 
+def test_a_dangling_symbolic_link_as_out_is_refused(tmp_path, capsys):
+    """It ran the whole job, then failed to rename its run onto the link (exit 1) and left
+    its partial sibling."""
+    (tmp_path / "o").symlink_to(tmp_path / "nowhere")
+    assert main(["irl", "--out", str(tmp_path / "o"), *FAST]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a symbolic link to" in err[0] and "nowhere" in err[0], err
+    assert _listing(tmp_path) == ["o"] and (tmp_path / "o").is_symlink()
+
+
 def test_a_refused_run_leaves_no_directory_it_made(tmp_path):
     out = tmp_path / "a" / "b" / "run"
     with pytest.raises(ConfigError):
