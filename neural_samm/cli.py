@@ -37,7 +37,7 @@ import torch
 from .adversaries.critic import MAX_PGD_STEPS
 from .config import ConfigError, ExperimentConfig, load_config, parse_config
 from .config.fields import MAX_SEED
-from .rundir import claimed_run_dir
+from .rundir import NotCommitted, claimed_run_dir
 
 #: the name of the embedded default config: the config dataclasses' defaults are the paper
 #: reproduction, written out key by key in configs/paper_gridworld.yaml
@@ -77,11 +77,12 @@ def _claim(args, cfg: ExperimentConfig, **kw):
 
 
 def _reproduce(args) -> int:
-    from .jobs.irl import require_discount
+    from .jobs.irl import require_discount, require_reward_settings
     from .jobs.reproduce import format_report, reproduce
 
     cfg = _config(args)
     require_discount(cfg)
+    require_reward_settings(cfg, cfg.reproduce.adversaries, "reproduce.adversaries")
     out = _target(args, cfg)
     with _claim(args, cfg) as work:
         print(f"neural-samm reproduce: {cfg.name} -> {out}", file=sys.stderr)
@@ -92,9 +93,10 @@ def _reproduce(args) -> int:
 
 
 def _irl(args) -> int:
-    from .jobs.irl import run_irl
+    from .jobs.irl import require_reward_settings, run_irl
 
     cfg = _config(args)
+    require_reward_settings(cfg, [cfg.adversary.kind], "adversary.kind")
     out = _target(args, cfg)
     reads = [] if cfg.demos.source is None else [cfg.demos.source]
     with _claim(args, cfg, reads=reads) as work:
@@ -110,11 +112,12 @@ def _irl(args) -> int:
 
 def _ablate(args) -> int:
     from .jobs.ablate import ablate, format_ablation_report, format_failures
-    from .jobs.irl import require_discount
+    from .jobs.irl import require_discount, require_reward_settings
     from .jobs.reproduce import cell_reason
 
     cfg = _config(args)
     require_discount(cfg)
+    require_reward_settings(cfg, cfg.ablate.adversaries, "ablate.adversaries")
     out = _target(args, cfg)
     earlier = out.is_dir() and any(out.iterdir())
     try:
@@ -127,8 +130,9 @@ def _ablate(args) -> int:
     except _KeepEarlier as keep:
         first = keep.result.failures[0]
         print(f"neural-samm ablate: {len(keep.result.failures)} cell(s) failed (the first: "
-              f"{cell_reason(first['error'])}); the earlier run in {out} is kept: "
-              "--overwrite replaces it only when every cell succeeds", file=sys.stderr)
+              f"{cell_reason(first['error'])}); the earlier run in {out} is kept (--overwrite "
+              f"replaces it only when every cell succeeds) and this one is in {keep.kept}",
+              file=sys.stderr)
         return 1
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
@@ -138,9 +142,9 @@ def _ablate(args) -> int:
     return 0
 
 
-class _KeepEarlier(Exception):
-    """An ``ablate --overwrite`` whose cells did not all succeed: the new run is dropped and
-    the earlier one kept (:mod:`.rundir`: a run is replaced only on success)."""
+class _KeepEarlier(NotCommitted):
+    """An ``ablate --overwrite`` whose cells did not all succeed: the earlier run stays and
+    the new one is kept beside it (:mod:`.rundir`: a run is replaced only on success)."""
 
     def __init__(self, result):
         super().__init__("cells failed")
@@ -395,14 +399,17 @@ def _torchrl_quiet(quiet: bool):
     """TorchRL's INFO lines (``Initialized LazyTensorStorage ...``, in colour) go to stdout
     among a job's own output: for the job (and its forked workers) its logger is at WARNING,
     by ``RL_LOGGING_LEVEL`` (read when torchrl is imported: the jobs import it lazily) and
-    on the logger itself if it is imported already; both restored after. A level the user
+    on the logger itself if it is imported already; the logger's and its handlers' levels
+    are restored after (torchrl's INFO if it was imported during the job). A level the user
     set in ``RL_LOGGING_LEVEL`` is kept, and ``--debug`` keeps them all."""
     if not quiet or "RL_LOGGING_LEVEL" in os.environ:
         yield
         return
     logger = logging.getLogger("torchrl")
     imported = "torchrl" in sys.modules
-    level = logger.level if imported else logging.INFO  # what torchrl's import sets
+    # what to restore: the levels now, or those torchrl's import sets (INFO) if it comes
+    # in during the job
+    levels = ([logger.level, *(h.level for h in logger.handlers)] if imported else None)
     os.environ["RL_LOGGING_LEVEL"] = "WARNING"
     if imported:
         logger.setLevel(logging.WARNING)
@@ -411,7 +418,11 @@ def _torchrl_quiet(quiet: bool):
     finally:
         os.environ.pop("RL_LOGGING_LEVEL", None)
         if "torchrl" in sys.modules:
-            logger.setLevel(level)
+            if levels is None or len(levels) != 1 + len(logger.handlers):
+                levels = [logging.INFO] * (1 + len(logger.handlers))
+            logger.setLevel(levels[0])
+            for handler, level in zip(logger.handlers, levels[1:], strict=True):
+                handler.setLevel(level)
 
 
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:

@@ -42,8 +42,8 @@ from pathlib import Path
 from .atomic import TEMP_GLOB, is_temp_name
 from .config import ConfigError
 
-__all__ = ["NAME_PATTERN", "RUN_ENTRIES", "RUN_RECORDS", "check_name", "claimed_run_dir",
-           "looks_like_a_run"]
+__all__ = ["NAME_PATTERN", "RUN_ENTRIES", "RUN_RECORDS", "NotCommitted", "check_name",
+           "claimed_run_dir", "looks_like_a_run"]
 
 #: what ``name`` (the default run directory ``runs/<name>``) may be
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,127}")
@@ -141,7 +141,8 @@ def claimed_run_dir(out: str | None, name: str, *, overwrite: bool = False,
         overwrite: replace an earlier run in ``OUT`` (on success only).
         resume: ``None`` for a job that cannot resume; else whether it continues ``OUT``.
             A resumable job works in ``OUT`` itself (its checkpoints must survive an
-            interruption); ``--overwrite`` then empties ``OUT`` first.
+            interruption); ``--overwrite`` then keeps the earlier run aside until the new
+            one succeeds or checkpoints (:func:`_in_place`).
         keep: for a resumable job, the file whose presence keeps a failed or interrupted
             new run's directory for ``--resume`` (its checkpoint); without it the
             directory is removed.
@@ -200,17 +201,30 @@ def _locked(target: Path, where: Path, lock: Path, *, resume: bool | None, earli
         os.close(fd)
         _clean_leftovers(where)
         if resume is not None:
-            yield from _in_place(target, earlier=earlier, resume=resume, keep=keep)
+            yield from _in_place(target, where, earlier=earlier, resume=resume, keep=keep)
             return
         work = Path(tempfile.mkdtemp(prefix=f".{where.name}.partial-", dir=parent))
         try:
             yield work
+        except NotCommitted as exc:  # kept beside, under another name
+            exc.kept = work.with_name(work.name.replace(".partial-", ".failed-", 1))
+            os.replace(work, exc.kept)
+            raise
         except BaseException:
             _remove(work)
             raise
         _commit(work, where)
     finally:
         lock.unlink(missing_ok=True)
+
+
+class NotCommitted(Exception):
+    """Raised inside :func:`claimed_run_dir` by a job whose finished run must not replace
+    the earlier one in ``OUT`` (``ablate --overwrite`` with failed cells): the run is kept
+    beside it as ``.OUT.failed-XXXX`` (its path in ``kept``) instead of removed, and the
+    exception goes on to the caller."""
+
+    kept: Path | None = None
 
 
 def _clean_leftovers(where: Path) -> None:
@@ -241,31 +255,39 @@ def _lock(lock: Path) -> int:
         raise
 
 
-def _in_place(target: Path, *, earlier: bool, resume: bool, keep: str | None):
-    """A resumable job's run in ``target`` itself. ``--overwrite`` (an earlier run, no
-    resume) moves the earlier run aside (``.OUT.old-XXXX``) and starts from an empty
-    ``OUT``; it is deleted once the new run succeeds or has written ``keep`` (its
-    checkpoint: from then on the new run can be resumed and stands for it), and put back
-    when the new run fails or is interrupted before that (a refused config included)."""
+def _in_place(target: Path, where: Path, *, earlier: bool, resume: bool, keep: str | None):
+    """A resumable job's run in ``OUT`` itself (``where``, ``target`` as the user named
+    it). ``--overwrite`` (an earlier run, no resume) moves the earlier run aside
+    (``.OUT.old-XXXX/run``) and starts from an empty ``OUT``; the earlier run is deleted once
+    the new one succeeds or has written ``keep`` (its checkpoint: from then on the new run
+    can be resumed and stands for it), and put back when the new run fails or is
+    interrupted before that (a refused config included): by two renames first (the failed
+    run out, the earlier one in), the removals after, so that a second interrupt during the
+    removal cannot leave the earlier run hidden."""
     continuing = earlier and resume
     aside = None
     if earlier and not resume:
-        aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-",
-                                      dir=target.absolute().parent))
-        os.replace(target, aside / "run")
-    target.mkdir(parents=True, exist_ok=True)
-    try:
-        yield target
-    except BaseException:
-        if not continuing and not (keep is not None and (target / keep).exists()):
-            _remove(target)
-            if aside is not None:
-                os.replace(aside / "run", target)
-        if aside is not None:
+        aside = Path(tempfile.mkdtemp(prefix=f".{where.name}.old-", dir=where.parent))
+        try:
+            os.replace(where, aside / "run")
+        except OSError as e:  # a mount point, a busy directory: nothing was moved
             shutil.rmtree(aside, ignore_errors=True)
+            raise _refuse(target, f"cannot be replaced ({e.strerror})") from None
+    where.mkdir(parents=True, exist_ok=True)
+    try:
+        yield where
+    except BaseException:
+        if not continuing and not (keep is not None and (where / keep).exists()):
+            if aside is not None:
+                os.replace(where, aside / "failed")
+                os.replace(aside / "run", where)
+            else:
+                _remove(where)
+        if aside is not None:
+            _remove(aside)
         raise
     if aside is not None:
-        shutil.rmtree(aside, ignore_errors=True)
+        _remove(aside)
 
 
 def _remove(path: Path) -> None:

@@ -162,6 +162,29 @@ def test_a_resumable_job_works_in_place_and_keeps_its_checkpoint_when_interrupte
     assert _listing(out) == ["card.yaml"] and _listing(tmp_path) == ["m"]
 
 
+def test_an_interrupt_while_a_failed_overwrite_is_removed_keeps_the_earlier_run(
+        tmp_path, monkeypatch):
+    """The earlier run is put back by renames before anything is removed: a second Ctrl-C
+    during the removal (here: the removal itself raising) used to leave it hidden in
+    .OUT.old-*/run and OUT holding the failed run's leftovers."""
+    import neural_samm.rundir as rundir
+
+    out = tmp_path / "m"
+    out.mkdir()
+    (out / "config.yaml").write_text("name: earlier\n")
+    before = _tree_bytes(out)
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rundir, "_remove", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        with claimed_run_dir(str(out), "x", overwrite=True, resume=False, keep="ckpt") as work:
+            (work / "tb").mkdir()
+            raise RuntimeError("failed")
+    assert _tree_bytes(out) == before
+
+
 def _tree_bytes(root: Path) -> dict:
     return {str(p.relative_to(root)): p.read_bytes() if p.is_file() else None
             for p in sorted(root.rglob("*"))}
@@ -221,10 +244,15 @@ def test_ablate_overwrite_with_failed_cells_keeps_the_earlier_run(tmp_path, caps
     before = _tree_bytes(out)
     capsys.readouterr()
     _critic_cells_fail(monkeypatch)
-    assert main(["ablate", "ablate.adversaries=[critic]", "--overwrite", *cell]) == 1
+    assert main(["ablate", "ablate.adversaries=[uniform, critic]", "--overwrite", *cell]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert "the earlier run in" in err[-1] and "is kept" in err[-1], err
-    assert _tree_bytes(out) == before and _listing(tmp_path) == ["ab"]
+    assert _tree_bytes(out) == before
+    kept = [p for p in tmp_path.iterdir() if p.name != "ab"]
+    assert [p.name.startswith(".ab.failed-") for p in kept] == [True], kept
+    assert str(kept[0]) in err[-1]  # the new run's finished cells, kept and named
+    cells = json.loads((kept[0] / "cells.json").read_text())
+    assert [c["adversary"] for c in cells if c.get("error") is None] == ["uniform"], cells
 
 
 def test_a_lock_left_by_a_killed_run_is_taken_over(tmp_path):
@@ -396,6 +424,9 @@ def test_an_adversary_the_reward_setting_cannot_pay_is_refused_naming_it(tmp_pat
                  ["ablate", "ablate.adversaries=[learned]"]):
         _refused([*argv, "--quiet", "--out", str(tmp_path / "out")],
                  "env.reward_on: 'believed', but the learned adversary", capsys, tmp_path)
+    # a section the job does not read is not checked: irl runs with a sweep list naming it
+    assert main(["irl", "reproduce.adversaries=[uniform, learned]", *FAST, "--out",
+                 str(tmp_path / "irl")]) == 0
 
 
 @pytest.mark.parametrize("job", ["irl", "reproduce", "ablate"])

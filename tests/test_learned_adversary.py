@@ -97,8 +97,12 @@ def test_the_learned_kind_from_a_config():
     assert cfg.adversary.options()["frames"] == 4096
     with pytest.raises(ConfigError, match=r"adversary\.frames"):
         parse_config({}, ["adversary.kind=learned", "adversary.frames=10", true_state])
+    from neural_samm.jobs.irl import require_reward_settings
+
+    believed = parse_config({}, ["adversary.kind=learned"])  # a config the irl job refuses
     with pytest.raises(ConfigError, match=r"env\.reward_on: 'believed', but the learned"):
-        parse_config({}, ["adversary.kind=learned"])
+        require_reward_settings(believed, [believed.adversary.kind], "adversary.kind")
+    require_reward_settings(cfg, [cfg.adversary.kind], "adversary.kind")  # true_state: fine
 
 
 def test_the_learned_kind_keeps_its_best_snapshot_of_a_tenth_of_the_batches():

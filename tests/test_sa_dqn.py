@@ -182,6 +182,29 @@ def test_ball_regularisers_centre_on_the_true_observation_under_an_attack(monkey
     assert not clean and bool(members(torch.cat(seen), torch.cat(shown)).all())
 
 
+def test_a_checkpoint_without_the_true_observations_is_refused(monkeypatch, tmp_path):
+    """A checkpoint of an SA-DQN run under attack written before the buffer kept the true
+    observation: resuming it would centre the hinge on TorchRL's zero fill for every stored
+    transition; it is refused naming the column."""
+    from neural_samm.adversaries.ball_attacks import PGDAttack
+    from neural_samm.adversaries.transform import ObservationAttack
+    from neural_samm.jobs.deep_expert import cartpole_env
+    from neural_samm.rl.deep import learner, train_dqn
+    from neural_samm.rl.deep.checkpoint import CheckpointError
+
+    cfg = DQNConfig.cartpole(frames=1024, init_random_frames=256, updates_per_batch=1,
+                             eps_frames=512, select_every=0, hidden=(16,),
+                             checkpoint_every=512, robust="sa_pgd", robust_eps=0.05)
+    attack = lambda q: ObservationAttack(PGDAttack(q, 0.05, steps=1, targeted=True))  # noqa: E731
+    with monkeypatch.context() as old:  # the buffer of the code before: no true observation
+        old.setattr(learner, "_observation_attack", lambda transform: None)
+        train_dqn(lambda: cartpole_env(1), cfg, adversary=attack, progress=False,
+                  checkpoint_dir=tmp_path, stop_after_frames=512)
+    with pytest.raises(CheckpointError, match="its replay buffer has no clean_observation"):
+        train_dqn(lambda: cartpole_env(1), cfg, adversary=attack, progress=False,
+                  checkpoint_dir=tmp_path, resume=True)
+
+
 def test_train_phase_without_frames_uses_the_full_radius(monkeypatch):
     from neural_samm.rl.deep import learner
 

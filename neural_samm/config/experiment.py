@@ -160,19 +160,8 @@ class ExperimentConfig(ConfigModel):
                 issues.add(("adversary", key),
                            f"only used with {where}; env.kind is {env.kind!r}: leave it out "
                            f"or at its default {fields[key].default!r}")
-        _reward_settings(issues, env, [adversary.kind], "adversary.kind")
         issues.raise_any()
         return adversary
-
-    @field_validator("reproduce", "ablate")
-    @classmethod
-    def _sweeps_take_the_reward(cls, section: Any, info: ValidationInfo) -> Any:
-        env = info.data.get("env")
-        if env is not None:
-            issues = Issues(in_field=True)
-            _reward_settings(issues, env, section.adversaries, f"{info.field_name}.adversaries")
-            issues.raise_any()
-        return section
 
     @field_validator("irl")
     @classmethod
@@ -213,23 +202,3 @@ class ExperimentConfig(ConfigModel):
 SECTIONS: Mapping[str, type[ConfigModel]] = MappingProxyType(
     {name: f.annotation for name, f in ExperimentConfig.model_fields.items()
      if isinstance(f.annotation, type) and issubclass(f.annotation, ConfigModel)})
-
-
-def _reward_settings(issues: Issues, env: EnvConfig, kinds, where: str) -> None:
-    """``env.reward_on`` against what each adversary kind of ``kinds`` can be paid with
-    (its class's ``reward_settings``, e.g. the learned adversary: the true state's reward
-    only), on tabular envs (CartPole has no reward_on); refused naming ``env.reward_on``
-    here instead of failing the run or its cells later."""
-    from ..registry import ADVERSARIES
-
-    if env.kind in CONTINUOUS_ENV_KINDS:
-        return
-    for kind in dict.fromkeys(kinds):
-        settings = getattr(ADVERSARIES[kind], "reward_settings", None) \
-            if kind in ADVERSARIES else None
-        if settings and env.reward_on not in settings:
-            issues.add(("env", "reward_on"), f"{env.reward_on!r}, but the {kind} adversary "
-                       f"({where}) is paid the reward of "
-                       f"{' or '.join(sorted(settings))} only: set env.reward_on: "
-                       f"{sorted(settings)[0]} or choose another kind")
-

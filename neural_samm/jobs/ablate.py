@@ -343,6 +343,9 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
         backend: ``process`` (local pool) or ``ray``.
         progress: show a progress bar.
     """
+    from .irl import require_reward_settings
+
+    require_reward_settings(cfg, cfg.ablate.adversaries, "ablate.adversaries")
     require_own_expert(cfg, "ablate")
     t0 = time.perf_counter()
     _check_feature_sets(cfg)

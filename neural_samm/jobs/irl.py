@@ -30,7 +30,30 @@ from .io import write_json
 from .model_dir import check_model_dir
 from .pipeline import Outcome, expert_from_model, run_experiment, run_method, with_transfer
 
-__all__ = ["require_discount", "run_irl"]
+__all__ = ["require_discount", "require_reward_settings", "run_irl"]
+
+
+def require_reward_settings(cfg: ExperimentConfig, kinds, where: str) -> None:
+    """Refuse adversary ``kinds`` (the ones the job runs, named by ``where``:
+    ``adversary.kind``, ``reproduce.adversaries``, ``ablate.adversaries``) that cannot be
+    paid the config's ``env.reward_on`` (their class's ``reward_settings``; the learned
+    adversary: the true state's reward only), naming ``env.reward_on``, before anything
+    runs (it was a ValueError when the adversary was built, or a failed cell after the
+    others). CartPole has no ``reward_on``."""
+    from ..registry import ADVERSARIES
+
+    if cfg.env.kind == "cartpole":
+        return
+    problems = []
+    for kind in dict.fromkeys(kinds):
+        settings = getattr(ADVERSARIES[kind], "reward_settings", None)
+        if settings and cfg.env.reward_on not in settings:
+            problems.append(f"env.reward_on: {cfg.env.reward_on!r}, but the {kind} adversary "
+                            f"({where}) is paid the reward of {' or '.join(sorted(settings))} "
+                            f"only: set env.reward_on: {sorted(settings)[0]} or choose another "
+                            "kind")
+    if problems:
+        raise ConfigError(problems, cfg.name)
 
 
 def require_discount(cfg: ExperimentConfig) -> None:
@@ -45,6 +68,7 @@ def run_irl(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, progress: bool
             ) -> Outcome:
     """Run one IRL experiment and write its run directory (see the module docs)."""
     require_discount(cfg)
+    require_reward_settings(cfg, [cfg.adversary.kind], "adversary.kind")
     if cfg.demos.source is not None:
         check_model_dir(cfg.demos.source, flag="demos.source")
     out = Path(out_dir)

@@ -364,6 +364,9 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
             1 runs in this process.
         progress: show a progress bar.
     """
+    from .irl import require_reward_settings
+
+    require_reward_settings(cfg, cfg.reproduce.adversaries, "reproduce.adversaries")
     require_own_expert(cfg, "reproduce")
     t0 = time.perf_counter()
     out = Path(out_dir)

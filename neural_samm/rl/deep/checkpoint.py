@@ -292,6 +292,12 @@ def restore_learner(learner: Learner, saved: dict, cfg: DQNConfig, path: Path) -
                               f"{min(frames, cfg.buffer_size)}")
     if stored is not None and not all(_finite(t) for t in stored.values(True, True)):
         raise CheckpointError(f"{path}: its replay buffer holds NaN or inf")
+    needed = learner.buffer_keys()
+    missing = [k for k in needed if stored is not None and k not in stored.keys(True)]
+    if missing:  # TorchRL would fill them with zeros for every transition already stored
+        raise CheckpointError(f"{path}: its replay buffer has no {', '.join(map(str, missing))}"
+                              " column, which this run's regulariser reads (a checkpoint "
+                              "written before it was stored); start again with --overwrite")
     if isinstance(learner.target_update, HardUpdate):
         # it copies on every target_update_every-th step(): after `updates` steps its
         # counter is updates % target_update_every

@@ -89,14 +89,15 @@ class Learner:
     robust_sets: tuple[Callable[[Tensor], Tensor], Tensor, Tensor] | None = None
     robust_key: str = "observation"
 
-    def remember(self, data: TensorDictBase) -> None:
-        """Add a collector batch ``[*B, T]`` to the replay buffer (the keys DQNLoss reads,
-        the true state for the ``sa_set`` regulariser, the true observation for the ball
-        ones under an attack)."""
+    def buffer_keys(self) -> tuple:
+        """What :meth:`remember` stores: the keys DQNLoss reads, the true state for the
+        ``sa_set`` regulariser, the true observation for the ball ones under an attack."""
         keys = _BUFFER_KEYS if self.robust_sets is None else (*_BUFFER_KEYS, "state")
-        if self.robust_key != "observation":
-            keys = (*keys, self.robust_key)
-        self.buffer.extend(data.select(*keys).reshape(-1))
+        return keys if self.robust_key == "observation" else (*keys, self.robust_key)
+
+    def remember(self, data: TensorDictBase) -> None:
+        """Add a collector batch ``[*B, T]`` to the replay buffer (:meth:`buffer_keys`)."""
+        self.buffer.extend(data.select(*self.buffer_keys()).reshape(-1))
 
 
 def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
@@ -130,8 +131,9 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         env = append_attack(env, transform)
         adversary_rngs = generators_of(transform)
         shared = shared_forward(transform, q_network)
-        if cfg.robust in BALL_REGULARISERS and isinstance(transform, ObservationAttack):
-            robust_key = transform.clean_key  # the ball around the true observation
+        attack = _observation_attack(transform)
+        if cfg.robust in BALL_REGULARISERS and attack is not None:
+            robust_key = attack.clean_key  # the ball around the true observation
 
     spec = action_spec.to(device)  # the actions the policy writes live with the networks
     actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
@@ -158,6 +160,16 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
                    adversary_rngs=adversary_rngs, robust_sets=robust_sets,
                    robust_key=robust_key)
+
+
+def _observation_attack(transform: Transform) -> ObservationAttack | None:
+    """The :class:`ObservationAttack` in ``transform`` (itself, or the first one of a
+    ``Compose``, as :func:`~neural_samm.adversaries.intermittent.with_attack_fraction`
+    finds it), else ``None``."""
+    for part in list(getattr(transform, "transforms", [])) or [transform]:
+        if isinstance(part, ObservationAttack):
+            return part
+    return None
 
 
 def shared_forward(transform: Transform, q_network: nn.Module):
