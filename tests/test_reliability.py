@@ -105,6 +105,8 @@ def test_sizes_beyond_the_documented_limits_are_refused(override, key):
     (["env.rows=300", "env.cols=300", "env.goal=[299, 299]", "features.kind=one_hot",
       "features.true_kind=paper_grid"],
      "features.kind: one_hot features of the 90,000 states hold 8,100,000,000 numbers"),
+    (["features.kind=paper_grid[-nosuch]"],  # was a ValueError (exit 1) without the key
+     "features.kind: feature spec 'paper_grid[-nosuch]': unknown feature 'nosuch'"),
 ])
 def test_tables_beyond_the_limit_are_refused_before_they_are_built(overrides, message):
     """Keys each inside its own limits whose tables together are not (they allocated 8 GB

@@ -198,7 +198,8 @@ def learner_features(cfg: FeaturesConfig, grid: GridWorld, samdp: TabularSAMDP, 
 def check_table_sizes(cfg: ExperimentConfig, grid: GridWorld) -> None:
     """Refuse a grid whose perturbation sets or handcrafted feature tables (the learner's
     and the true reward's) would hold more than :data:`MAX_TABLE_ENTRIES` numbers, before
-    any of them is allocated (a :class:`ConfigError` naming the key). B(s) holds s and its
+    any of them is allocated, and a feature kind the registry cannot build on it (a
+    :class:`ConfigError` naming the key). B(s) holds s and its
     shifts by 1..r cells in the four directions (a shift past the border adds nothing)."""
     states = grid.num_states
     radius = min(grid.perturb_radius, max(grid.rows, grid.cols) - 1)
@@ -214,7 +215,11 @@ def check_table_sizes(cfg: ExperimentConfig, grid: GridWorld) -> None:
     for key, kind in kinds:
         if isinstance(grid, ObjectWorld) and key == "features.true_kind":
             continue  # an object world's true reward is its object rule
-        dim = make_features(kind, grid).dim
+        try:
+            dim = make_features(kind, grid).dim
+        except ValueError as exc:  # a subset naming no feature of the kind, ...
+            problems.append(f"{key}: {' '.join(str(exc).split())}")
+            continue
         if states * dim > MAX_TABLE_ENTRIES:
             problems.append(f"{key}: {kind} features of the {states:,} states hold "
                             f"{states * dim:,} numbers; at most {MAX_TABLE_ENTRIES:,} (fewer "
