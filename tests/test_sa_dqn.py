@@ -197,7 +197,7 @@ def test_a_checkpoint_without_the_true_observations_is_refused(monkeypatch, tmp_
                              checkpoint_every=512, robust="sa_pgd", robust_eps=0.05)
     attack = lambda q: ObservationAttack(PGDAttack(q, 0.05, steps=1, targeted=True))  # noqa: E731
     with monkeypatch.context() as old:  # the buffer of the code before: no true observation
-        old.setattr(learner, "_observation_attack", lambda transform: None)
+        old.setattr(learner, "observation_attacks", lambda transform: [])
         train_dqn(lambda: cartpole_env(1), cfg, adversary=attack, progress=False,
                   checkpoint_dir=tmp_path, stop_after_frames=512)
     with pytest.raises(CheckpointError, match="its replay buffer has no clean_observation"):

@@ -104,11 +104,10 @@ def with_attack_fraction(adversary: Callable, fraction: float, *, seed: int) -> 
         return adversary
 
     def build(q_network):
-        from .transform import ObservationAttack
+        from .transform import observation_attacks
 
         transform = adversary(q_network)
-        parts = list(getattr(transform, "transforms", [])) or [transform]
-        attacks = [t for t in parts if isinstance(t, ObservationAttack)]
+        attacks = observation_attacks(transform)
         if not attacks:
             raise ValueError(f"attack_fraction {fraction} needs an adversary transform that "
                              f"is an ObservationAttack; got {type(transform).__name__}")

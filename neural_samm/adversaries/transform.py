@@ -9,7 +9,7 @@ from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from .env_attacks import EnvAttack
 
-__all__ = ["ObservationAttack", "append_attack"]
+__all__ = ["ObservationAttack", "append_attack", "observation_attacks", "parts_of"]
 
 #: the children of a ``TransformedEnv`` that its step reads as attributes
 _CHILDREN = ("base_env", "_transform")
@@ -153,4 +153,15 @@ class ObservationAttack(Transform):
         return (f"ObservationAttack({self.attack!r}, in_key={self.in_key!r}, "
                 f"clean_key={self.clean_key!r})")
 
+
+def parts_of(transform: Transform) -> list[Transform]:
+    """The transforms an adversary transform is made of: those of a ``Compose``, else the
+    transform itself (the one spelling of the generators' walk, the attack fraction's and
+    the ball regularisers' centre)."""
+    return list(getattr(transform, "transforms", [])) or [transform]
+
+
+def observation_attacks(transform: Transform) -> list[ObservationAttack]:
+    """The :class:`ObservationAttack` parts of ``transform``, in order (:func:`parts_of`)."""
+    return [t for t in parts_of(transform) if isinstance(t, ObservationAttack)]
 

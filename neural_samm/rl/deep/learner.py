@@ -26,7 +26,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 
 from ...adversaries.env_attacks import OBS_TABLE_MAX
-from ...adversaries.transform import ObservationAttack, append_attack
+from ...adversaries.transform import append_attack, observation_attacks, parts_of
 from ...config.dqn import BALL_REGULARISERS
 from .config import DQNConfig
 from .explore import explore_module, greedy_module
@@ -131,9 +131,9 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
         env = append_attack(env, transform)
         adversary_rngs = generators_of(transform)
         shared = shared_forward(transform, q_network)
-        attack = _observation_attack(transform)
-        if cfg.robust in BALL_REGULARISERS and attack is not None:
-            robust_key = attack.clean_key  # the ball around the true observation
+        attacks = observation_attacks(transform)
+        if cfg.robust in BALL_REGULARISERS and attacks:
+            robust_key = attacks[0].clean_key  # the ball around the true observation
 
     spec = action_spec.to(device)  # the actions the policy writes live with the networks
     actor = QValueActor(q_network, in_keys=["observation"], spec=spec)
@@ -160,16 +160,6 @@ def build_learner(env_fn: Callable[[], EnvBase], cfg: DQNConfig, *,
                    optimizer=optimizer, target_update=target_update, buffer=buffer,
                    adversary_rngs=adversary_rngs, robust_sets=robust_sets,
                    robust_key=robust_key)
-
-
-def _observation_attack(transform: Transform) -> ObservationAttack | None:
-    """The :class:`ObservationAttack` in ``transform`` (itself, or the first one of a
-    ``Compose``, as :func:`~neural_samm.adversaries.intermittent.with_attack_fraction`
-    finds it), else ``None``."""
-    for part in list(getattr(transform, "transforms", [])) or [transform]:
-        if isinstance(part, ObservationAttack):
-            return part
-    return None
 
 
 def shared_forward(transform: Transform, q_network: nn.Module):
@@ -228,8 +218,7 @@ def generators_of(transform: Transform) -> list[torch.Generator]:
     order: their states go into the checkpoint so a stochastic adversary resumes exactly
     too."""
     found: list[torch.Generator] = []
-    stack = list(getattr(transform, "transforms", [])) or [transform]
-    for t in stack:
+    for t in parts_of(transform):
         chain, obj = [], t
         while obj is not None and all(obj is not seen for seen in chain):
             chain.append(obj)  # the transform, its attack, an attack that one wraps, ...
