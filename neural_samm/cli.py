@@ -113,26 +113,22 @@ def _irl(args) -> int:
 def _ablate(args) -> int:
     from .jobs.ablate import ablate, format_ablation_report, format_failures
     from .jobs.irl import require_discount, require_reward_settings
-    from .jobs.reproduce import cell_reason
 
     cfg = _config(args)
     require_discount(cfg)
     require_reward_settings(cfg, cfg.ablate.adversaries, "ablate.adversaries")
     out = _target(args, cfg)
-    earlier = out.is_dir() and any(out.iterdir())
     try:
         with _claim(args, cfg) as work:
             print(f"neural-samm ablate: {cfg.name} -> {out}", file=sys.stderr)
             result = ablate(cfg, work, workers=args.workers, backend=args.backend,
                             progress=not args.quiet)
-            if result.failures and earlier:  # only --overwrite gets here with an earlier run
+            if result.failures:  # committed unless it would replace an earlier run
                 raise _KeepEarlier(result)
     except _KeepEarlier as keep:
-        first = keep.result.failures[0]
-        print(f"neural-samm ablate: {len(keep.result.failures)} cell(s) failed (the first: "
-              f"{cell_reason(first['error'])}); the earlier run in {out} is kept (--overwrite "
-              f"replaces it only when every cell succeeds) and this one is in {keep.kept}",
-              file=sys.stderr)
+        print(f"neural-samm ablate: {format_failures(keep.result, keep.kept)}; the earlier "
+              f"run in {out} is kept (--overwrite replaces it only when every cell "
+              "succeeds), this one beside it", file=sys.stderr)
         return 1
     print(format_ablation_report(cfg, result))
     print(f"Run directory: {out} (TensorBoard HParams: tensorboard --logdir {out / 'tb'})")
@@ -143,8 +139,8 @@ def _ablate(args) -> int:
 
 
 class _KeepEarlier(NotCommitted):
-    """An ``ablate --overwrite`` whose cells did not all succeed: the earlier run stays and
-    the new one is kept beside it (:mod:`.rundir`: a run is replaced only on success)."""
+    """An ``ablate`` whose cells did not all succeed: an earlier run stays and the new one
+    is kept beside it (:mod:`.rundir`: a run is replaced only on success)."""
 
     def __init__(self, result):
         super().__init__("cells failed")

@@ -206,9 +206,12 @@ def _locked(target: Path, where: Path, lock: Path, *, resume: bool | None, earli
         work = Path(tempfile.mkdtemp(prefix=f".{where.name}.partial-", dir=parent))
         try:
             yield work
-        except NotCommitted as exc:  # kept beside, under another name
+        except NotCommitted as exc:
+            if not earlier:  # nothing to keep: the run stands, and the signal ends here
+                _commit(work, where)
+                return
             exc.kept = work.with_name(work.name.replace(".partial-", ".failed-", 1))
-            os.replace(work, exc.kept)
+            os.replace(work, exc.kept)  # kept beside the earlier run, under another name
             raise
         except BaseException:
             _remove(work)
@@ -220,9 +223,10 @@ def _locked(target: Path, where: Path, lock: Path, *, resume: bool | None, earli
 
 class NotCommitted(Exception):
     """Raised inside :func:`claimed_run_dir` by a job whose finished run must not replace
-    the earlier one in ``OUT`` (``ablate --overwrite`` with failed cells): the run is kept
-    beside it as ``.OUT.failed-XXXX`` (its path in ``kept``) instead of removed, and the
-    exception goes on to the caller."""
+    an earlier one (``ablate`` with failed cells): with an earlier run in ``OUT`` (so
+    ``--overwrite``) the new run is kept beside it as ``.OUT.failed-XXXX`` (its path in
+    ``kept``) and the exception goes on to the caller; without one the run is committed as
+    usual and the exception ends in the claim."""
 
     kept: Path | None = None
 
