@@ -93,10 +93,9 @@ def _reproduce(args) -> int:
 
 
 def _irl(args) -> int:
-    from .jobs.irl import require_reward_settings, run_irl
+    from .jobs.irl import run_irl
 
     cfg = _config(args)
-    require_reward_settings(cfg, [cfg.adversary.kind], "adversary.kind")
     out = _target(args, cfg)
     reads = [] if cfg.demos.source is None else [cfg.demos.source]
     with _claim(args, cfg, reads=reads) as work:

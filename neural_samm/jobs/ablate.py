@@ -55,6 +55,7 @@ from .build import (
 from .encoders import ENCODER_CACHE_ENV, cross_layout_encoder
 from .experts import Expert, train_expert
 from .io import append_json_line, atomic_write_text, write_json
+from .irl import require_reward_settings
 from .pipeline import Outcome, expert_feature_expectations, run_method, with_transfer
 from .pool import run_cells
 from .reproduce import cell_reason
@@ -343,8 +344,6 @@ def ablate(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int | 
         backend: ``process`` (local pool) or ``ray``.
         progress: show a progress bar.
     """
-    from .irl import require_reward_settings
-
     require_reward_settings(cfg, cfg.ablate.adversaries, "ablate.adversaries")
     require_own_expert(cfg, "ablate")
     t0 = time.perf_counter()

@@ -51,6 +51,7 @@ from ..samdp import feature_expectations
 from .build import Problem, build_problem, require_own_expert, run_device
 from .experts import train_expert
 from .io import write_json
+from .irl import require_reward_settings
 from .pipeline import Outcome, expert_feature_expectations, run_method
 from .pool import run_cells
 from .reproduce_figures import figure_inputs, write_figures
@@ -364,8 +365,6 @@ def reproduce(cfg: ExperimentConfig, out_dir: str | os.PathLike, *, workers: int
             1 runs in this process.
         progress: show a progress bar.
     """
-    from .irl import require_reward_settings
-
     require_reward_settings(cfg, cfg.reproduce.adversaries, "reproduce.adversaries")
     require_own_expert(cfg, "reproduce")
     t0 = time.perf_counter()
